@@ -156,24 +156,26 @@ def propagate(
     Returns the new ``(pos, vel)``. Exact CW (ZOH) within each substep.
     """
     phi, gam = cw_zoh_matrices(n, substep_dt)
-    dtype = pos.dtype
-    phi_rr = jnp.asarray(phi[:3, :3], dtype)
-    phi_rv = jnp.asarray(phi[:3, 3:], dtype)
-    phi_vr = jnp.asarray(phi[3:, :3], dtype)
-    phi_vv = jnp.asarray(phi[3:, 3:], dtype)
-    gam_r = jnp.asarray(gam[:3], dtype)
-    gam_v = jnp.asarray(gam[3:], dtype)
-    # the acceleration contribution is the same every substep
-    dr = accel @ gam_r.T
-    dv = accel @ gam_v.T
+    # constant 3×3 blocks applied as fused multiply-adds (tiny batched matmuls are slow on CPU)
+    dr = _matvec(gam[:3], accel)
+    dv = _matvec(gam[3:], accel)
     for _ in range(substeps):
         pos, vel = (
-            pos @ phi_rr.T + vel @ phi_rv.T + dr,
-            pos @ phi_vr.T + vel @ phi_vv.T + dv,
+            _matvec(phi[:3, :3], pos) + _matvec(phi[:3, 3:], vel) + dr,
+            _matvec(phi[3:, :3], pos) + _matvec(phi[3:, 3:], vel) + dv,
         )
         if max_speed is not None:
             vel = jnp.clip(vel, -max_speed, max_speed)
     return pos, vel
+
+
+def _matvec(m: np.ndarray, x: jnp.ndarray) -> jnp.ndarray:
+    """``x @ m.T`` for a constant (3, 3) NumPy matrix, skipping its zero entries."""
+    cols = []
+    for i in range(m.shape[0]):
+        terms = [x[..., j] * x.dtype.type(m[i, j]) for j in range(m.shape[1]) if m[i, j] != 0.0]
+        cols.append(sum(terms[1:], terms[0]) if terms else jnp.zeros_like(x[..., 0]))
+    return jnp.stack(cols, axis=-1)
 
 
 def step_matrices(n: float, substep_dt: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,285 @@
+r"""Compact, jit-able, purely functional replay ring buffer with stream columns.
+
+Layout
+------
+Arrays are ``[rows, columns, ...]``. Each column is one data stream (for instance one
+environment slot of one agent) with its own write pointer ``ptr[c]`` (next row to write) and
+fill count ``count[c] <= rows``; ``rows = capacity // columns``. Row ``r`` of column ``c``
+holds one time step of that stream:
+
+* ``obs_float[r, c]``: float32, the first ``n_float`` observation values;
+* ``obs_hist[r, c]``:  uint8, the remaining ``n_hist`` values (a histogram in [0, 1]),
+  quantised ``q = round(255 p)``, decoded ``p~ = q / 255``, so ``|p~ - p| <= 1/510`` for
+  ``p in [0, 1]`` (values outside [0, 1] are clipped first);
+* ``action`` float32 ``[act_dim]``, ``reward`` float32, ``terminal`` bool (no bootstrap),
+  ``next_valid`` bool (the next row of this column is this step's true successor).
+
+The next observation is NOT stored: the successor of the transition at ``(r, c)`` is the
+observation stored at ``((r + 1) mod rows, c)``. Evader layout (6 floats + 900-bin histogram,
+3-D action): 24 + 900 + 12 + 4 + 1 + 1 = 942 bytes per transition.
+
+Next-observation / truncation rule
+----------------------------------
+A stored row ``(r, c)`` is *sampleable* iff it is written and
+
+* it is ``terminal`` (no successor needed; the returned ``next_obs`` is a placeholder equal to
+  ``obs`` and is multiplied by ``1 - terminal = 0`` in the TD target), or
+* ``next_valid`` is set AND its successor row has already been written (the row is not the
+  newest row of its column).
+
+``next_valid = not truncated`` at insertion. So a time-limit-truncated step (whose true final
+observation ``s_T`` is not stored; the next row is the reset observation of a new episode) is
+never sampled: it only serves as the successor of the step before it. This drops one
+transition per truncated episode (the last one) from training, a small, documented bias
+(``1 / episode_length`` of the data); every other stored transition is sampled exactly
+uniformly. The newest non-terminal row of each column becomes sampleable when the next row
+of its column is written (one-step delay). When ``terminal`` and ``truncated`` are both set,
+terminal wins (the transition is valid and not bootstrapped).
+
+Callers must keep each column a sequence of consecutive steps of one stream, except across
+rows flagged terminal or truncated. If a stream is re-routed away from a column mid-episode
+(so the next row written to that column is not the successor), call :func:`break_streams` on
+that column before writing to it again (it clears ``next_valid`` of the column's newest row).
+
+Sampling cost: :func:`sample` and :func:`size` build the validity mask over all
+``rows * columns`` slots and an int32 prefix sum (one O(capacity) pass), then draw with a
+binary search, giving exact uniform sampling over sampleable transitions (with replacement).
+
+Empty buffer: if ``size(buffer) == 0`` :func:`sample` returns the (meaningless) contents of
+slot ``(0, 0)`` for every batch entry; the caller must check ``size(buffer) > 0`` (SAC's
+warm-up guarantees it) or request ``return_valid=True`` and use ``batch["valid"]``.
+
+For in-place updates, jit :func:`insert` with ``donate_argnums=0``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+HIST_LEVELS = 255
+#: Maximum decode error of the uint8 histogram encoding, 1/(2*255).
+HIST_MAX_ERROR = 0.5 / HIST_LEVELS
+
+_SLOT_FIELDS = ("obs_float", "obs_hist", "action", "reward", "terminal", "next_valid")
+
+
+@flax.struct.dataclass
+class ReplayBuffer:
+    """Ring-buffer pytree; shapes carry ``rows, columns, n_float, n_hist, act_dim``."""
+
+    obs_float: jax.Array  # [rows, columns, n_float] float32
+    obs_hist: jax.Array  # [rows, columns, n_hist] uint8
+    action: jax.Array  # [rows, columns, act_dim] float32
+    reward: jax.Array  # [rows, columns] float32
+    terminal: jax.Array  # [rows, columns] bool
+    next_valid: jax.Array  # [rows, columns] bool
+    ptr: jax.Array  # [columns] int32, next row to write
+    count: jax.Array  # [columns] int32, rows written (saturates at rows)
+
+    @property
+    def rows(self) -> int:
+        return self.reward.shape[0]
+
+    @property
+    def columns(self) -> int:
+        return self.reward.shape[1]
+
+    @property
+    def n_float(self) -> int:
+        return self.obs_float.shape[-1]
+
+    @property
+    def n_hist(self) -> int:
+        return self.obs_hist.shape[-1]
+
+    @property
+    def act_dim(self) -> int:
+        return self.action.shape[-1]
+
+
+def init_buffer(capacity: int, columns: int, n_float: int, n_hist: int, act_dim: int):
+    """Zeroed buffer of ``rows = capacity // columns`` rows per column (static sizes).
+
+    Observations have ``n_float + n_hist`` values: the first ``n_float`` stored as float32,
+    the rest as uint8 histogram levels. Requires ``rows >= 2``.
+    """
+    for name, v, low in (
+        ("capacity", capacity, 1),
+        ("columns", columns, 1),
+        ("n_float", n_float, 0),
+        ("n_hist", n_hist, 0),
+        ("act_dim", act_dim, 1),
+    ):
+        if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < low:
+            raise ValueError(f"replay.{name} must be an integer >= {low}, got {v!r}")
+    if n_float + n_hist < 1:
+        raise ValueError("replay observation must have n_float + n_hist >= 1 values")
+    rows = int(capacity) // int(columns)
+    if rows < 2:
+        raise ValueError(
+            f"replay.capacity // columns must be >= 2, got {capacity} // {columns} = {rows}"
+        )
+    shape = (rows, int(columns))
+    return ReplayBuffer(
+        obs_float=jnp.zeros((*shape, n_float), jnp.float32),
+        obs_hist=jnp.zeros((*shape, n_hist), jnp.uint8),
+        action=jnp.zeros((*shape, act_dim), jnp.float32),
+        reward=jnp.zeros(shape, jnp.float32),
+        terminal=jnp.zeros(shape, jnp.bool_),
+        next_valid=jnp.zeros(shape, jnp.bool_),
+        ptr=jnp.zeros((columns,), jnp.int32),
+        count=jnp.zeros((columns,), jnp.int32),
+    )
+
+
+def encode_hist(p: jax.Array) -> jax.Array:
+    """``q = round(255 * clip(p, 0, 1))`` as uint8."""
+    return jnp.round(jnp.clip(p, 0.0, 1.0) * HIST_LEVELS).astype(jnp.uint8)
+
+
+def decode_hist(q: jax.Array) -> jax.Array:
+    """``p~ = q / 255`` as float32; ``|p~ - p| <= 1/510`` for ``p in [0, 1]``."""
+    return q.astype(jnp.float32) / HIST_LEVELS
+
+
+def bytes_per_transition(buffer: ReplayBuffer) -> int:
+    """Bytes of storage per transition slot, from the per-slot array dtypes and shapes.
+
+    ``sum over slot arrays of itemsize * prod(shape[2:])``; the per-column pointers
+    (8 bytes per column) are excluded. Works on ``jax.eval_shape`` outputs (no allocation).
+    """
+    total = 0
+    for name in _SLOT_FIELDS:
+        x = getattr(buffer, name)
+        total += np.dtype(x.dtype).itemsize * math.prod(x.shape[2:])
+    return int(total)
+
+
+def insert(
+    buffer: ReplayBuffer,
+    obs: jax.Array,
+    action: jax.Array,
+    reward: jax.Array,
+    terminal: jax.Array,
+    truncated: jax.Array,
+    mask: jax.Array,
+) -> ReplayBuffer:
+    """Write one step per masked column at its pointer; unmasked columns are untouched.
+
+    Args (leading axis ``columns``): ``obs [C, n_float + n_hist]``, ``action [C, act_dim]``,
+    ``reward [C]``, ``terminal [C]`` (no bootstrap), ``truncated [C]`` (episode cut, e.g.
+    time limit: the next row of the column is not this step's successor), ``mask [C]`` bool.
+
+    Masked columns advance ``ptr <- (ptr + 1) mod rows`` and ``count <- min(count + 1, rows)``
+    (ring overwrite of the oldest row when full). Stored ``next_valid = not truncated``.
+    """
+    cols = buffer.columns
+    n_float = buffer.n_float
+    obs = jnp.asarray(obs, jnp.float32)
+    if obs.shape != (cols, n_float + buffer.n_hist):
+        raise ValueError(
+            f"replay.insert obs must have shape {(cols, n_float + buffer.n_hist)}, got {obs.shape}"
+        )
+    mask = jnp.asarray(mask, jnp.bool_).reshape(cols)
+    terminal = jnp.asarray(terminal).astype(jnp.bool_).reshape(cols)
+    truncated = jnp.asarray(truncated).astype(jnp.bool_).reshape(cols)
+    new = {
+        "obs_float": obs[:, :n_float],
+        "obs_hist": encode_hist(obs[:, n_float:]),
+        "action": jnp.asarray(action, jnp.float32).reshape(cols, buffer.act_dim),
+        "reward": jnp.asarray(reward, jnp.float32).reshape(cols),
+        "terminal": terminal,
+        "next_valid": jnp.logical_not(truncated),
+    }
+    col_idx = jnp.arange(cols)
+    ptr = buffer.ptr
+    updates = {}
+    for name, value in new.items():
+        arr = getattr(buffer, name)
+        old = arr[ptr, col_idx]
+        m = mask.reshape((cols,) + (1,) * (value.ndim - 1))
+        updates[name] = arr.at[ptr, col_idx].set(jnp.where(m, value.astype(arr.dtype), old))
+    updates["ptr"] = jnp.where(mask, (ptr + 1) % buffer.rows, ptr).astype(jnp.int32)
+    updates["count"] = jnp.where(
+        mask, jnp.minimum(buffer.count + 1, buffer.rows), buffer.count
+    ).astype(jnp.int32)
+    return buffer.replace(**updates)
+
+
+def break_streams(buffer: ReplayBuffer, mask: jax.Array) -> ReplayBuffer:
+    """Mark the newest row of each masked (non-empty) column as having no valid successor.
+
+    Use when the next row written to a column will not be the successor of its newest row
+    (e.g. the stream was re-routed mid-episode); that row is then never sampled unless it is
+    terminal.
+    """
+    cols = buffer.columns
+    mask = jnp.asarray(mask, jnp.bool_).reshape(cols) & (buffer.count > 0)
+    newest = (buffer.ptr - 1) % buffer.rows
+    col_idx = jnp.arange(cols)
+    old = buffer.next_valid[newest, col_idx]
+    nv = buffer.next_valid.at[newest, col_idx].set(jnp.where(mask, False, old))
+    return buffer.replace(next_valid=nv)
+
+
+def valid_mask(buffer: ReplayBuffer) -> jax.Array:
+    """Bool ``[rows, columns]``: slots holding a sampleable transition (module docstring rule).
+
+    ``age = (ptr - 1 - r) mod rows`` (0 = newest); written iff ``age < count``; the successor
+    is stored iff ``age >= 1``.
+    """
+    r = jnp.arange(buffer.rows)[:, None]
+    age = (buffer.ptr[None, :] - 1 - r) % buffer.rows
+    written = age < buffer.count[None, :]
+    has_successor = age >= 1
+    return written & (buffer.terminal | (buffer.next_valid & has_successor))
+
+
+def size(buffer: ReplayBuffer) -> jax.Array:
+    """Number of sampleable transitions (int32 scalar)."""
+    return jnp.sum(valid_mask(buffer), dtype=jnp.int32)
+
+
+def _decode_obs(buffer: ReplayBuffer, r: jax.Array, c: jax.Array) -> jax.Array:
+    return jnp.concatenate([buffer.obs_float[r, c], decode_hist(buffer.obs_hist[r, c])], axis=-1)
+
+
+def sample(
+    buffer: ReplayBuffer, key: jax.Array, batch_size: int, return_valid: bool = False
+) -> dict[str, jax.Array]:
+    """Draw ``batch_size`` transitions uniformly (with replacement) among sampleable ones.
+
+    Returns float32 ``obs [B, n_float + n_hist]``, ``action [B, act_dim]``, ``reward [B]``,
+    ``next_obs [B, n_float + n_hist]`` (decoded from row ``r + 1`` of the same column;
+    equals ``obs`` for terminal transitions), ``terminal [B]`` (1.0 = no bootstrap); with
+    ``return_valid=True`` (static) also ``valid [B]`` (1.0 iff a sampleable transition was
+    drawn, i.e. 0.0 everywhere only for an empty buffer). Method: int32 prefix sum of the
+    validity mask and ``searchsorted`` of ``u ~ U{0, .., size - 1}``: exactly uniform.
+    """
+    valid = valid_mask(buffer).reshape(-1)
+    cum = jnp.cumsum(valid, dtype=jnp.int32)
+    total = cum[-1]
+    u = jax.random.randint(key, (batch_size,), 0, jnp.maximum(total, 1), dtype=jnp.int32)
+    flat = jnp.searchsorted(cum, u, side="right").astype(jnp.int32)
+    flat = jnp.minimum(flat, valid.shape[0] - 1)
+    r = flat // buffer.columns
+    c = flat % buffer.columns
+    terminal = buffer.terminal[r, c]
+    obs = _decode_obs(buffer, r, c)
+    next_obs = _decode_obs(buffer, (r + 1) % buffer.rows, c)
+    next_obs = jnp.where(terminal[:, None], obs, next_obs)
+    batch = {
+        "obs": obs,
+        "action": buffer.action[r, c],
+        "reward": buffer.reward[r, c],
+        "next_obs": next_obs,
+        "terminal": terminal.astype(jnp.float32),
+    }
+    if return_valid:
+        batch["valid"] = (valid[flat] & (total > 0)).astype(jnp.float32)
+    return batch

@@ -1,0 +1,274 @@
+"""Tests of the compact stream-column replay buffer (darl.agents.replay)."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from darl.agents import replay as R
+
+# Small layout used by most tests: obs = 3 float tags [column, t, 7] + 2 histogram values.
+N_FLOAT, N_HIST, ACT_DIM = 3, 2, 1
+COLS = 3
+CAPACITY = 15  # rows = 5 per column
+SAMPLE_B = 64
+
+
+@pytest.fixture(scope="module")
+def fns():
+    return {
+        "insert": jax.jit(R.insert),
+        "sample": jax.jit(partial(R.sample, batch_size=SAMPLE_B, return_valid=True)),
+        "size": jax.jit(R.size),
+        "break": jax.jit(R.break_streams),
+    }
+
+
+def _obs(cols, t):
+    """Observation tags: float part [column, t, 7], hist part [(t mod 256)/255, 1 - that]."""
+    t = np.asarray(t, np.float32)
+    h = (t % 256) / 255.0
+    return np.stack([np.arange(cols, dtype=np.float32), t, np.full(cols, 7.0), h, 1.0 - h], -1)
+
+
+def _step(fns, buf, t, mask, terminal=None, truncated=None):
+    cols = buf.columns
+    z = np.zeros(cols, bool)
+    return fns["insert"](
+        buf,
+        _obs(cols, t),
+        np.asarray(t, np.float32).reshape(cols, 1) / 100.0,
+        np.asarray(t, np.float32) + 0.5,
+        z if terminal is None else np.asarray(terminal),
+        z if truncated is None else np.asarray(truncated),
+        np.asarray(mask),
+    )
+
+
+def _tags(x):
+    x = np.asarray(x)
+    return [(int(c), int(t)) for c, t in zip(x[:, 0], x[:, 1], strict=True)]
+
+
+# ---------------------------------------------------------------- layout / memory
+
+
+def test_init_validation():
+    with pytest.raises(ValueError, match="capacity"):
+        R.init_buffer(5, 3, 1, 0, 1)  # 1 row per column
+    with pytest.raises(ValueError, match="act_dim"):
+        R.init_buffer(10, 1, 1, 0, 0)
+
+
+def test_evader_bytes_per_transition_and_10M_capacity():
+    buf = R.init_buffer(4, 2, 6, 900, 3)
+    bpt = R.bytes_per_transition(buf)
+    assert bpt == 6 * 4 + 900 + 3 * 4 + 4 + 1 + 1  # float obs, uint8 hist, action, r, flags
+    assert bpt <= 1024
+    # 1e7 transitions: shapes only (jax.eval_shape allocates nothing)
+    shapes = jax.eval_shape(lambda: R.init_buffer(10_000_000, 8, 6, 900, 3))
+    assert shapes.obs_hist.dtype == jnp.uint8 and shapes.obs_hist.shape == (1_250_000, 8, 900)
+    total = R.bytes_per_transition(shapes) * shapes.rows * shapes.columns
+    assert total <= 10e9
+    # the per-slot count agrees with the real total allocation of a small buffer
+    leaves = jax.tree_util.tree_leaves(buf)
+    assert sum(x.nbytes for x in leaves) == bpt * 4 + 2 * 2 * 4  # + ptr and count
+
+
+def test_uint8_histogram_round_trip_error():
+    p = np.concatenate(
+        [np.linspace(0.0, 1.0, 10_001), (np.arange(255) + 0.5) / 255 + 1e-7, [0.0, 1.0]]
+    ).astype(np.float32)
+    q = jax.jit(R.encode_hist)(p)
+    assert q.dtype == jnp.uint8
+    err = np.abs(np.asarray(R.decode_hist(q), np.float64) - p.astype(np.float64))
+    assert err.max() <= R.HIST_MAX_ERROR + 1e-6
+    assert R.HIST_MAX_ERROR == pytest.approx(1 / 510)
+    assert err.max() > 0.9 * R.HIST_MAX_ERROR  # the bound is tight (midpoints hit it)
+
+
+# ---------------------------------------------------------------- insertion
+
+
+def test_masked_insertion_routes_only_to_masked_columns(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    buf = _step(fns, buf, [1, 1, 1], [True, False, True])
+    buf = _step(fns, buf, [2, 2, 2], [False, False, True])
+    np.testing.assert_array_equal(buf.ptr, [1, 0, 2])
+    np.testing.assert_array_equal(buf.count, [1, 0, 2])
+    of = np.asarray(buf.obs_float)
+    assert np.all(of[:, 1] == 0.0) and np.all(np.asarray(buf.reward)[:, 1] == 0.0)
+    np.testing.assert_array_equal(of[0, 0], [0, 1, 7])
+    np.testing.assert_array_equal(of[:2, 2, 1], [1, 2])
+    np.testing.assert_array_equal(of[1:, 0], 0.0)
+    # only column 2 has a transition with a stored successor
+    assert int(fns["size"](buf)) == 1
+    batch = fns["sample"](buf, jax.random.PRNGKey(0))
+    assert set(_tags(batch["obs"])) == {(2, 1)}
+    assert set(_tags(batch["next_obs"])) == {(2, 2)}
+    np.testing.assert_allclose(batch["reward"], 1.5)
+    np.testing.assert_allclose(batch["action"], 0.01)
+
+
+def test_next_obs_is_next_insert_of_same_column(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    rng = np.random.default_rng(0)
+    t = np.zeros(COLS, int)
+    for _ in range(4):
+        mask = rng.random(COLS) < 0.7
+        buf = _step(fns, buf, t, mask)
+        t = t + mask  # per-column time index
+    batch = fns["sample"](buf, jax.random.PRNGKey(1))
+    assert batch["valid"].min() == 1.0
+    for (c, tt), (c2, t2) in zip(_tags(batch["obs"]), _tags(batch["next_obs"]), strict=True):
+        assert c2 == c and t2 == tt + 1
+    # the histogram part of next_obs is decoded from the successor row too
+    h_next = (np.asarray(batch["obs"])[:, 1] + 1) % 256 / 255.0
+    np.testing.assert_allclose(np.asarray(batch["next_obs"])[:, 3], h_next, atol=R.HIST_MAX_ERROR)
+    assert set(batch.keys()) == {"obs", "action", "reward", "next_obs", "terminal", "valid"}
+    assert all(v.dtype == jnp.float32 for v in batch.values())
+
+
+def test_terminal_transitions(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    only0 = [True, False, False]
+    buf = _step(fns, buf, [0, 0, 0], only0)
+    buf = _step(fns, buf, [1, 1, 1], only0, terminal=[True, False, False])
+    # the terminal step is sampleable at once (no successor needed)
+    assert int(fns["size"](buf)) == 2
+    buf = _step(fns, buf, [2, 2, 2], only0)  # reset observation of the next episode
+    batch = fns["sample"](buf, jax.random.PRNGKey(2))
+    tags = _tags(batch["obs"])
+    assert set(tags) == {(0, 0), (0, 1)}
+    for i, (_, t) in enumerate(tags):
+        if t == 1:
+            assert batch["terminal"][i] == 1.0
+            # placeholder next_obs = obs, never the next episode's reset obs
+            np.testing.assert_array_equal(batch["next_obs"][i], batch["obs"][i])
+        else:
+            assert batch["terminal"][i] == 0.0
+            assert _tags(batch["next_obs"][i : i + 1]) == [(0, 1)]
+
+
+def test_truncated_transitions_are_never_sampled(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    only1 = [False, True, False]
+    buf = _step(fns, buf, [0, 0, 0], only1)
+    buf = _step(fns, buf, [1, 1, 1], only1, truncated=[False, True, False])  # time limit
+    buf = _step(fns, buf, [2, 2, 2], only1)  # reset obs: NOT the successor of t=1
+    buf = _step(fns, buf, [3, 3, 3], only1)
+    assert int(fns["size"](buf)) == 2  # t=0 (-> 1) and t=2 (-> 3)
+    for seed in range(3):
+        batch = fns["sample"](buf, jax.random.PRNGKey(seed))
+        pairs = set(zip(_tags(batch["obs"]), _tags(batch["next_obs"]), strict=True))
+        assert pairs == {((1, 0), (1, 1)), ((1, 2), (1, 3))}
+    # both terminal and truncated: terminal wins, valid, no bootstrap
+    buf = _step(fns, buf, [4, 4, 4], only1, terminal=only1, truncated=only1)
+    assert int(fns["size"](buf)) == 4
+
+
+def test_break_streams(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    buf = _step(fns, buf, [0, 0, 0], [True, True, True])
+    buf = fns["break"](buf, np.array([True, False, False]))
+    buf = _step(fns, buf, [1, 1, 1], [True, True, True])
+    assert int(fns["size"](buf)) == 2
+    batch = fns["sample"](buf, jax.random.PRNGKey(3))
+    assert set(_tags(batch["obs"])) == {(1, 0), (2, 0)}
+
+
+def test_ring_wraparound_keeps_newest(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)  # 5 rows per column
+    for t in range(12):
+        buf = _step(fns, buf, [t, t, t], [True, False, False])
+    assert int(buf.count[0]) == 5 and int(buf.ptr[0]) == 12 % 5
+    assert sorted(np.asarray(buf.obs_float)[:, 0, 1].astype(int)) == [7, 8, 9, 10, 11]
+    assert int(fns["size"](buf)) == 4  # 7..10; 11 waits for its successor
+    batch = fns["sample"](buf, jax.random.PRNGKey(4))
+    pairs = set(zip(_tags(batch["obs"]), _tags(batch["next_obs"]), strict=True))
+    assert pairs == {((0, t), (0, t + 1)) for t in (7, 8, 9, 10)}
+
+
+def test_empty_buffer_sample_reports_invalid(fns):
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    assert int(fns["size"](buf)) == 0
+    batch = fns["sample"](buf, jax.random.PRNGKey(5))
+    assert batch["obs"].shape == (SAMPLE_B, N_FLOAT + N_HIST)
+    assert float(batch["valid"].max()) == 0.0
+    buf = _step(fns, buf, [0, 0, 0], [True, True, True])  # no successors yet: still empty
+    assert int(fns["size"](buf)) == 0
+
+
+def test_sampling_is_uniform_over_valid_transitions():
+    # column 0: 7 steps, one truncated -> 5 valid; column 1: 3 steps -> 2 valid. 7 in all,
+    # so each must have probability 1/7 regardless of its column's fill level.
+    buf = R.init_buffer(16, 2, 2, 0, 1)
+    ins = jax.jit(R.insert)
+    for t in range(7):
+        obs = np.array([[0, t], [1, t]], np.float32)
+        mask = np.array([True, t < 3])
+        trunc = np.array([t == 3, False])
+        buf = ins(buf, obs, np.zeros((2, 1)), np.zeros(2), np.zeros(2, bool), trunc, mask)
+    n = 7000
+    batch = jax.jit(partial(R.sample, batch_size=n))(buf, jax.random.PRNGKey(6))
+    tags, counts = np.unique(np.asarray(batch["obs"]), axis=0, return_counts=True)
+    expected = {(0, 0), (0, 1), (0, 2), (0, 4), (0, 5), (1, 0), (1, 1)}
+    assert {tuple(int(v) for v in row) for row in tags} == expected
+    sigma = np.sqrt(n * (1 / 7) * (6 / 7))
+    assert np.all(np.abs(counts - n / 7) < 4.5 * sigma)
+
+
+# ---------------------------------------------------------------- property test
+
+
+_step_strategy = st.tuples(
+    st.lists(st.booleans(), min_size=COLS, max_size=COLS),  # mask
+    st.lists(st.booleans(), min_size=COLS, max_size=COLS),  # terminal
+    st.lists(st.booleans(), min_size=COLS, max_size=COLS),  # truncated
+    st.lists(st.integers(0, 9), min_size=COLS, max_size=COLS),  # 0 -> break the stream
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(steps=st.lists(_step_strategy, min_size=1, max_size=16), seed=st.integers(0, 2**16))
+def test_sampling_never_returns_invalid_transition(fns, steps, seed):
+    rows = CAPACITY // COLS
+    buf = R.init_buffer(CAPACITY, COLS, N_FLOAT, N_HIST, ACT_DIM)
+    # reference model: per column, list of [t, terminal, next_valid]
+    ref: list[list[list]] = [[] for _ in range(COLS)]
+    t = np.zeros(COLS, int)
+    for mask, term, trunc, brk in steps:
+        buf = _step(fns, buf, t, mask, term, trunc)
+        for c in range(COLS):
+            if mask[c]:
+                ref[c].append([int(t[c]), term[c], not trunc[c]])
+        t = t + np.asarray(mask)
+        brk_mask = np.array([b == 0 for b in brk])
+        buf = fns["break"](buf, brk_mask)
+        for c in range(COLS):
+            if brk_mask[c] and ref[c]:
+                ref[c][-1][2] = False
+    valid = {}
+    for c in range(COLS):
+        kept = ref[c][-rows:]
+        for k, (tt, term, nv) in enumerate(kept):
+            if term or (nv and k + 1 < len(kept)):
+                valid[(c, tt)] = bool(term)
+    assert int(fns["size"](buf)) == len(valid)
+    batch = fns["sample"](buf, jax.random.PRNGKey(seed))
+    if not valid:
+        assert float(batch["valid"].max()) == 0.0
+        return
+    assert float(batch["valid"].min()) == 1.0
+    obs_tags, next_tags = _tags(batch["obs"]), _tags(batch["next_obs"])
+    for i, (c, tt) in enumerate(obs_tags):
+        assert (c, tt) in valid
+        assert batch["terminal"][i] == float(valid[(c, tt)])
+        if not valid[(c, tt)]:
+            assert next_tags[i] == (c, tt + 1)
