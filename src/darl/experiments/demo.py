@@ -11,20 +11,10 @@ import numpy as np
 
 from darl.agents.experts import ROLE_NAMES
 from darl.agents.policy import expert_adversaries, scripted_evader
+from darl.experiments.stats import wilson_interval
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (float(max(0.0, centre - half)), float(min(1.0, centre + half)))
 
 
 def run_demo(episodes: int, seed: int, out: Path, console=None) -> dict:

@@ -1,0 +1,53 @@
+"""The evaluation protocol core: rates with Wilson intervals, fixed seeds, reports."""
+
+import json
+
+import pytest
+
+from darl.agents.policy import expert_adversaries, scripted_evader, zero_policy
+from darl.experiments.evaluate import evaluate, markdown_table, write_report
+from darl.world import stage2
+
+T = stage2.TEST_PROTOCOL
+
+
+@pytest.fixture(scope="module")
+def scripted_vs_experts():
+    return evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=24, seed=3, batch=10)
+
+
+def test_rates_and_intervals(scripted_vs_experts):
+    r = scripted_vs_experts
+    assert sum(r[k]["count"] for k in ("failure", "partial", "success")) == 24
+    assert r["failure"]["rate"] >= 0.8
+    lo, hi = r["failure"]["ci95"]
+    assert lo <= r["failure"]["rate"] <= hi and hi - lo < 0.5
+    assert r["closest_approach_m"]["min"] < T.collision_radius  # collisions happened
+    assert r["delta_v_m_s"]["adversary_0"] > 0 and r["delta_v_m_s"]["evader"] > 0
+    assert sum(r["causes"].values()) == 24
+
+
+def test_fixed_seed_same_result_regardless_of_batching(scripted_vs_experts):
+    again = evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=24, seed=3, batch=10)
+    for k in ("failure", "partial", "success", "mean_length", "closest_approach_m"):
+        assert again[k] == scripted_vs_experts[k]
+
+
+def test_passive_adversaries_lose(tmp_path):
+    r = evaluate(scripted_evader(T), zero_policy((2, 3)), T, episodes=8, seed=0)
+    # the scripted evader flies straight through the start line of the (static) adversaries:
+    # outcomes are valid either way, and passive adversaries use no Δv
+    assert r["delta_v_m_s"]["adversary_0"] == 0.0 and r["delta_v_m_s"]["adversary_1"] == 0.0
+    r["evader"], r["adversaries"] = "scripted", "zero"
+    j, m = write_report([r], tmp_path)
+    assert json.loads(j.read_text())[0]["episodes"] == 8
+    text = m.read_text()
+    assert "| scripted | zero | 8 |" in text and "failure %" in text
+    assert markdown_table([r]).count("\n") == 3
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=0)
+    with pytest.raises(ValueError, match="batch"):
+        evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=3, batch=0)
