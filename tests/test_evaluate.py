@@ -51,3 +51,24 @@ def test_bad_arguments():
         evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=0)
     with pytest.raises(ValueError, match="batch"):
         evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=3, batch=0)
+
+
+def test_evaluate_command(tmp_path, capsys):
+    from darl import cli
+
+    plugin = tmp_path / "myadv.py"
+    plugin.write_text(
+        "import jax.numpy as jnp\n"
+        "def make(params):\n"
+        "    def act(key, obs, state):\n"
+        "        return -jnp.clip(obs[:, 0:3] * 10, -1, 1)\n"  # thrust away from the evader
+        "    return act\n"
+    )
+    rc = cli.main(["evaluate", "--evader", "scripted", "--adversaries", "experts",
+                   "--adversaries", f"{plugin}:make", "--episodes", "6", "--out", str(tmp_path)])
+    assert rc == 0
+    data = json.loads((tmp_path / "evaluation.json").read_text())
+    assert [d["adversaries"] for d in data] == ["experts", f"{plugin}:make"]
+    assert data[0]["failure"]["rate"] >= data[1]["failure"]["rate"]
+    rc = cli.main(["evaluate", "--evader", "nonsense", "--out", str(tmp_path)])
+    assert rc == 2 and "unknown evader 'nonsense'" in capsys.readouterr().err

@@ -1,0 +1,76 @@
+"""``darl evaluate``: the test protocol (SPEC §5) for evaders against adversary sets.
+
+Usage::
+
+    darl evaluate --evader scripted --evader evade --evader runs/stage2_darl \\
+                  --adversaries experts --episodes 1000 --seed 0 --out runs/eval
+
+Every evader meets every adversary set on the same fixed episode starts. Writes
+``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
+:mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
+``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
+``random``, a plugin).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from darl.cli import positive_int
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    e = subparsers.add_parser(
+        "evaluate", help="test-protocol evaluation with 95%% Wilson intervals (JSON + Markdown)"
+    )
+    e.add_argument(
+        "--evader",
+        action="append",
+        metavar="SPEC",
+        help="scripted | evade | CHECKPOINT_DIR | module:callable (repeatable; default: scripted)",
+    )
+    e.add_argument(
+        "--adversaries",
+        action="append",
+        metavar="SPEC",
+        help="experts | blocker | collider | zero | random | module:callable "
+        "(repeatable; default: experts)",
+    )
+    e.add_argument("--episodes", type=positive_int("--episodes"), default=1000)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--batch", type=positive_int("--batch"), default=500, help="episodes per compiled call"
+    )
+    e.add_argument("--out", type=Path, default=Path("runs/evaluate"))
+    e.set_defaults(func=run)
+    return e
+
+
+def run(args) -> int:
+    from rich.console import Console
+
+    from darl.experiments.evaluate import evaluate, markdown_table, write_report
+    from darl.experiments.players import resolve_adversaries, resolve_evader
+    from darl.world.stage2 import TEST_PROTOCOL
+
+    evaders = args.evader or ["scripted"]
+    adversaries = args.adversaries or ["experts"]
+    params = TEST_PROTOCOL
+    # resolve everything first, so a bad spec fails before any long run
+    ev = {s: resolve_evader(s, params) for s in evaders}
+    ad = {s: resolve_adversaries(s, params) for s in adversaries}
+    console = Console()
+    results = []
+    for es, ep in ev.items():
+        for as_, ap in ad.items():
+            console.print(f"evaluating evader {es!r} against {as_!r} ({args.episodes} episodes)")
+            r = evaluate(
+                ep, ap, params, args.episodes, args.seed, args.batch, name=f"{es} vs {as_}"
+            )
+            r["evader"], r["adversaries"] = es, as_
+            results.append(r)
+    j, m = write_report(results, args.out)
+    console.print(markdown_table(results))
+    console.print(f"wrote {j} and {m}")
+    return 0

@@ -1,0 +1,101 @@
+"""``darl render``: one episode as a static PNG and an offline interactive HTML replay.
+
+Usage::
+
+    darl render [--evader SPEC] [--adversaries SPEC] [--seed S] [--out DIR]
+                [--protocol test|train] [--stride N]
+
+See :mod:`darl.experiments.players` for the specs (including ``module:callable`` plugins) and
+:mod:`darl.experiments.render` for what is drawn.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+# kept in sync with darl.experiments.players / render (tested); not imported here so that
+# building the ``darl`` parser stays cheap (no jax import)
+EVADER_SPECS = ("scripted", "evade")
+ADVERSARY_SPECS = ("experts", "blocker", "collider", "zero", "random")
+PROTOCOLS = ("test", "train")
+MAX_FRAMES = 300
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--stride must be an integer >= 1, got {text!r}"
+        ) from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--stride must be an integer >= 1, got {v}")
+    return v
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``render`` command to the ``darl`` sub-parsers."""
+    r = subparsers.add_parser(
+        "render",
+        help="play one episode; write episode.png and an offline interactive episode.html",
+        description="Play one Stage II episode and write episode.png (static 3D) and "
+        "episode.html (self-contained interactive replay with the evader's histogram).",
+    )
+    r.add_argument(
+        "--evader",
+        default="scripted",
+        metavar="SPEC",
+        help=f"{' | '.join(EVADER_SPECS)} | CHECKPOINT_DIR | module:callable (default: scripted)",
+    )
+    r.add_argument(
+        "--adversaries",
+        default="experts",
+        metavar="SPEC",
+        help=f"{' | '.join(ADVERSARY_SPECS)} | module:callable (default: experts)",
+    )
+    r.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    r.add_argument("--out", type=Path, default=Path("runs/render"), help="output directory")
+    r.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        default="test",
+        help="test: 1 m collision, no cut-off (default); train: 3 m collision, 60 m cut-off",
+    )
+    r.add_argument(
+        "--stride",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help=f"steps per replay frame (default: smallest giving <= {MAX_FRAMES} frames)",
+    )
+    r.add_argument("--json", action="store_true", help="print the outcome as JSON")
+    r.set_defaults(func=_render)
+    return r
+
+
+def _render(args) -> int:
+    from darl.experiments.render import render_episode
+
+    out = render_episode(
+        args.evader,
+        args.adversaries,
+        seed=args.seed,
+        out_dir=args.out,
+        protocol=args.protocol,
+        stride=args.stride,
+    )
+    if args.json:
+        print(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in out.items()}))
+    else:
+        print(
+            f"{out['evader']} vs {out['adversaries']}, seed {out['seed']}, {out['protocol']} "
+            f"protocol: {out['result']} ({out['cause']}) after {out['length']} steps "
+            f"({out['duration_s'] / 60:.1f} min), closest approach "
+            f"{out['closest_approach']:.2f} m"
+        )
+        print(
+            f"wrote {out['png']} and {out['html']} ({out['frames']} frames, stride {out['stride']})"
+        )
+    return 0

@@ -1,0 +1,380 @@
+"""Who plays: turn the command line's ``--evader`` / ``--adversaries`` specs into policies.
+
+Shared by ``darl render`` and ``darl evaluate``. Every resolved player is a
+:class:`darl.agents.policy.Policy` bound to one :class:`~darl.world.stage2.CatMouseParams`.
+
+Evader specs (:func:`resolve_evader`):
+
+* ``scripted``: the go-to-goal evader, blind to the adversaries;
+* ``evade``: the EVADE planner baseline (SPEC §6, :mod:`darl.agents.evade`);
+* a checkpoint directory written by training (:func:`load_evader_checkpoint`);
+* ``module:callable``: a user plugin (below).
+
+Adversary specs (:func:`resolve_adversaries`):
+
+* ``experts``: the expert heuristics, slots alternating blocker, collider (the test protocol);
+* ``blocker`` / ``collider``: every slot plays that expert role;
+* ``zero``: no thrust; ``random``: uniform random thrust in [-1, 1] per axis and step;
+* ``module:callable``: a user plugin (below).
+
+Plugin protocol
+---------------
+``module:callable`` names a factory: ``module`` is a dotted module name importable from
+``sys.path`` (the current directory is tried too) or a path to a ``.py`` file, and ``callable`` an
+attribute of it (dots allowed, e.g. ``pkg.mod:Factory.build``). The factory is called once with
+the ``CatMouseParams`` of the episode and must return either
+
+* a :class:`darl.agents.policy.Policy` ``(init, act, name)``, with
+  ``carry = init(key, env_state)`` and ``action, carry = act(key, obs, env_state, carry)``
+  (the carry returned by ``act`` must have the structure, shapes and dtypes of ``init``'s); or
+* a plain function ``act(key, obs, env_state) -> action``, wrapped into a Policy with no carry.
+
+``key`` is a JAX PRNG key, ``obs`` the player's own observation (the evader's (6 + m²,) vector:
+goal offset / goal_distance, velocity / velocity_scale, the m × m proximity histogram; the
+adversaries' (K, 12 + 6 (K - 1)) stack, positions / 60 m and velocities / velocity_scale) and
+``env_state`` the full :class:`~darl.world.stage2.Stage2State` (positions in m, velocities in
+m/s). The action is normalised thrust in [-1, 1] per axis (values outside are clipped, NaN → 0):
+shape (3,) for an evader, (K, 3) for the adversaries, K = ``params.num_adversaries``. The
+functions must be traceable by JAX (``jax.numpy``, no Python side effects on traced values): they
+run inside ``jax.jit`` / ``lax.scan``. A Policy is a static argument of ``jax.jit``, so it must be
+hashable (plain functions and closures are).
+
+The plugin is checked when it is resolved: one reset and one ``act`` step are traced with
+``jax.eval_shape`` (no computation). A wrong action shape, an exception raised by the factory or
+inside the plugin, or a non-conforming return value gives a ``ValueError`` that names the plugin,
+what was expected and what was returned or raised.
+
+Example (``my_adv.py`` in the current directory, used as ``--adversaries my_adv:make``)::
+
+    import jax.numpy as jnp
+
+    def make(params):
+        def act(key, obs, state):  # push every adversary towards the evader
+            d = state.evader_pos - state.adv_pos  # (K, 3) m
+            return jnp.clip(d / 10.0, -1.0, 1.0)
+        return act
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import importlib
+import importlib.util
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from darl.agents.policy import (
+    Policy,
+    expert_adversaries,
+    random_policy,
+    scripted_evader,
+    zero_policy,
+)
+from darl.world import stage2
+from darl.world.stage2 import CatMouseParams
+
+EVADER_SPECS = ("scripted", "evade")
+"""Named evader specs; a checkpoint directory or ``module:callable`` are accepted too."""
+ADVERSARY_SPECS = ("experts", "blocker", "collider", "zero", "random")
+"""Named adversary specs; ``module:callable`` is accepted too."""
+
+_EXPERT_ROLES = {"blocker": 0, "collider": 1}
+
+
+def _no_carry(key, state):
+    return ()
+
+
+def _allowed(role: str) -> str:
+    if role == "evader":
+        names = ", ".join(EVADER_SPECS)
+        return f"{names}, a checkpoint directory, or module:callable (a plugin)"
+    return f"{', '.join(ADVERSARY_SPECS)}, or module:callable (a plugin)"
+
+
+def _check_spec(spec: Any, role: str) -> str:
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"the {role} spec must be a non-empty string; allowed: {_allowed(role)}")
+    return spec.strip()
+
+
+def resolve_evader(spec: str, params: CatMouseParams) -> Policy:
+    """The evader policy named by ``spec`` (see the module docstring), bound to ``params``.
+
+    Named evaders are cached per ``(spec, params)``, so repeated calls return the same (hashable)
+    Policy and ``jax.jit`` reuses its compiled rollout. Raises ValueError for an unknown spec or
+    a non-conforming plugin / checkpoint, and FileNotFoundError for a path that does not exist.
+    """
+    spec = _check_spec(spec, "evader")
+    if spec in EVADER_SPECS:
+        return _named_evader(spec, params)
+    path = Path(spec).expanduser()
+    if path.is_dir():
+        return validate_policy(
+            load_evader_checkpoint(path, params), params, "evader", f"checkpoint {spec!r}"
+        )
+    if _is_plugin(spec):
+        return load_plugin(spec, params, "evader")
+    if os.sep in spec or spec.startswith((".", "~")) or path.exists():
+        if path.exists():
+            raise ValueError(f"evader checkpoint {spec!r} is not a directory")
+        raise FileNotFoundError(f"evader checkpoint directory {spec!r} does not exist")
+    raise ValueError(f"unknown evader {spec!r}; allowed: {_allowed('evader')}")
+
+
+@functools.lru_cache(maxsize=64)
+def _named_evader(spec: str, params: CatMouseParams) -> Policy:
+    if spec == "scripted":
+        return scripted_evader(params)
+    try:
+        evade = importlib.import_module("darl.agents.evade")
+    except ModuleNotFoundError as e:
+        if e.name != "darl.agents.evade":
+            raise
+        raise ValueError(
+            "evader 'evade' needs the EVADE planner (module darl.agents.evade), which is not "
+            "available in this installation"
+        ) from None
+    return evade.evade_policy(params)
+
+
+def resolve_adversaries(spec: str, params: CatMouseParams) -> Policy:
+    """The adversary policy (all K slots) named by ``spec``, bound to ``params``.
+
+    Named adversaries are cached per ``(spec, params)`` like named evaders. Raises ValueError
+    for an unknown spec or a non-conforming plugin.
+    """
+    spec = _check_spec(spec, "adversaries")
+    if spec in ADVERSARY_SPECS:
+        return _named_adversaries(spec, params)
+    if _is_plugin(spec):
+        return load_plugin(spec, params, "adversaries")
+    raise ValueError(f"unknown adversaries {spec!r}; allowed: {_allowed('adversaries')}")
+
+
+@functools.lru_cache(maxsize=64)
+def _named_adversaries(spec: str, params: CatMouseParams) -> Policy:
+    k = params.num_adversaries
+    if spec == "experts":
+        return expert_adversaries(params)
+    if spec in _EXPERT_ROLES:
+        return expert_adversaries(params, (_EXPERT_ROLES[spec],) * k)._replace(name=spec)
+    if spec == "zero":
+        return zero_policy((k, 3))
+    return random_policy((k, 3))
+
+
+def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
+    """Display names of the K adversary slots for ``spec`` (figure legends).
+
+    ``experts`` → ``("blocker", "collider", ...)``; ``blocker`` / ``collider`` → that role with
+    the slot index; anything else → ``"adversary 0"``, ``"adversary 1"``, ...
+    """
+    k = params.num_adversaries
+    spec = spec.strip() if isinstance(spec, str) else ""
+    if spec == "experts":
+        names = [("blocker", "collider")[i % 2] for i in range(k)]
+        counts = {n: names.count(n) for n in names}
+        seen: dict[str, int] = {}
+        out = []
+        for n in names:
+            seen[n] = seen.get(n, 0) + 1
+            out.append(n if counts[n] == 1 else f"{n} {seen[n] - 1}")
+        return tuple(out)
+    if spec in _EXPERT_ROLES:
+        return tuple(spec if k == 1 else f"{spec} {i}" for i in range(k))
+    return tuple(f"adversary {i}" for i in range(k))
+
+
+def load_evader_checkpoint(path: str | os.PathLike, params: CatMouseParams) -> Policy:
+    """The evader Policy stored in a training checkpoint directory.
+
+    Delegates to ``darl.experiments.checkpoint.load_evader_policy(path, params)``; raises a
+    ValueError while that module (or function) is not available.
+    """
+    try:
+        ckpt = importlib.import_module("darl.experiments.checkpoint")
+    except ModuleNotFoundError as e:
+        if e.name != "darl.experiments.checkpoint":
+            raise
+        raise ValueError(
+            f"cannot load the evader checkpoint {str(path)!r}: checkpoint support "
+            "(module darl.experiments.checkpoint) is not available in this installation"
+        ) from None
+    loader = getattr(ckpt, "load_evader_policy", None)
+    if loader is None:
+        raise ValueError(
+            f"cannot load the evader checkpoint {str(path)!r}: "
+            "darl.experiments.checkpoint has no load_evader_policy(path, params)"
+        )
+    return loader(Path(path), params)
+
+
+# --------------------------------------------------------------------------------------------
+# plugins
+
+
+def _is_plugin(spec: str) -> bool:
+    module, sep, attr = spec.rpartition(":")
+    return bool(sep and module and attr)
+
+
+@contextlib.contextmanager
+def _cwd_on_path():
+    cwd = os.getcwd()
+    added = cwd not in sys.path and "" not in sys.path
+    if added:
+        sys.path.insert(0, cwd)
+    try:
+        yield
+    finally:
+        if added:
+            with contextlib.suppress(ValueError):
+                sys.path.remove(cwd)
+
+
+def _import_factory(spec: str, label: str):
+    module_name, _, attr = spec.rpartition(":")
+    try:
+        if module_name.endswith(".py"):
+            file = Path(module_name).expanduser()
+            if not file.is_file():
+                raise FileNotFoundError(f"{label}: file {module_name!r} does not exist")
+            name = f"darl_plugin_{file.stem}_{abs(hash(str(file.resolve())))}"
+            mod_spec = importlib.util.spec_from_file_location(name, file)
+            module = importlib.util.module_from_spec(mod_spec)
+            sys.modules[name] = module
+            try:
+                mod_spec.loader.exec_module(module)
+            except BaseException:
+                sys.modules.pop(name, None)
+                raise
+        else:
+            with _cwd_on_path():
+                module = importlib.import_module(module_name)
+    except FileNotFoundError:
+        raise
+    except Exception as e:
+        raise ValueError(
+            f"{label}: cannot import module {module_name!r}: {type(e).__name__}: {e}"
+        ) from e
+    obj = module
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise ValueError(
+                f"{label}: module {module_name!r} has no attribute {attr!r}; expected a factory "
+                "callable(params) returning a Policy or act(key, obs, env_state)"
+            ) from None
+    if not callable(obj):
+        raise ValueError(
+            f"{label}: {attr!r} in {module_name!r} is a {type(obj).__name__}, not a callable "
+            "factory(params)"
+        )
+    return obj
+
+
+def _as_policy(out: Any, label: str, default_name: str) -> Policy:
+    if isinstance(out, Policy):
+        return out
+    init, act = getattr(out, "init", None), getattr(out, "act", None)
+    if callable(init) and callable(act) and not callable(out):
+        return Policy(init, act, str(getattr(out, "name", default_name)))
+    if callable(out):
+        fn = out
+
+        def act3(key, obs, state, carry):
+            return fn(key, obs, state), carry
+
+        return Policy(_no_carry, act3, default_name)
+    raise ValueError(
+        f"{label}: the factory must return a darl.agents.policy.Policy or a function "
+        f"act(key, obs, env_state) -> action, got {type(out).__name__}"
+    )
+
+
+def load_plugin(spec: str, params: CatMouseParams, role: str) -> Policy:
+    """Import, build and validate the ``module:callable`` plugin ``spec`` for ``role``
+    (``"evader"`` or ``"adversaries"``); see the module docstring for the protocol."""
+    label = f"{role} plugin {spec!r}"
+    factory = _import_factory(spec, label)
+    try:
+        out = factory(params)
+    except Exception as e:
+        raise ValueError(
+            f"{label}: the factory raised {type(e).__name__}: {e} when called with the "
+            "CatMouseParams"
+        ) from e
+    policy = _as_policy(out, label, spec.rpartition(":")[2])
+    return validate_policy(policy, params, role, label)
+
+
+def _describe(tree: Any) -> str:
+    leaves = jax.tree.leaves(tree)
+    if len(leaves) == 1 and leaves[0] is tree:
+        return f"shape {tuple(tree.shape)} {tree.dtype}"
+    return str(jax.tree.map(lambda x: f"{tuple(x.shape)} {x.dtype}", tree))
+
+
+def validate_policy(policy: Policy, params: CatMouseParams, role: str, label: str) -> Policy:
+    """Check ``policy`` by tracing one reset, ``init`` and ``act`` with ``jax.eval_shape``.
+
+    ``role``: ``"evader"`` (action shape (3,)) or ``"adversaries"`` ((K, 3)). Returns the policy;
+    raises ValueError naming ``label`` on an exception, a wrong action shape or dtype, a carry
+    whose structure changes, or an unhashable policy.
+    """
+    if role not in ("evader", "adversaries"):
+        raise ValueError(f"role must be 'evader' or 'adversaries', got {role!r}")
+    want = (3,) if role == "evader" else (params.num_adversaries, 3)
+    obs_key = "evader" if role == "evader" else "adversary"
+    try:
+        hash(policy)
+    except TypeError as e:
+        raise ValueError(f"{label}: the Policy must be hashable (jax.jit static): {e}") from None
+
+    def probe(key):
+        k_reset, k_init, k_act = jax.random.split(key, 3)
+        state, obs = stage2.reset(k_reset, params)
+        carry = policy.init(k_init, state)
+        out = policy.act(k_act, obs[obs_key], state, carry)
+        return carry, out
+
+    try:
+        carry, out = jax.eval_shape(probe, jax.random.key(0))
+    except Exception as e:
+        raise ValueError(
+            f"{label}: expected {role} actions of shape {want}, but tracing one step raised "
+            f"{type(e).__name__}: {e}"
+        ) from e
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ValueError(
+            f"{label}: Policy.act must return (action, carry), got {type(out).__name__}"
+        )
+    action, carry2 = out
+    if not hasattr(action, "shape") or not hasattr(action, "dtype"):
+        raise ValueError(
+            f"{label}: expected a {role} action array of shape {want}, got "
+            f"{type(action).__name__}: {action!r}"
+        )
+    if tuple(action.shape) != want:
+        raise ValueError(
+            f"{label}: expected {role} actions of shape {want} (normalised thrust per axis), "
+            f"got shape {tuple(action.shape)}"
+        )
+    if not (np.issubdtype(action.dtype, np.floating) or np.issubdtype(action.dtype, np.integer)):
+        raise ValueError(f"{label}: expected a numeric {role} action, got dtype {action.dtype}")
+    s1 = jax.tree.map(lambda x: (tuple(x.shape), np.dtype(x.dtype)), carry)
+    s2 = jax.tree.map(lambda x: (tuple(x.shape), np.dtype(x.dtype)), carry2)
+    if jax.tree.structure(carry) != jax.tree.structure(carry2) or s1 != s2:
+        raise ValueError(
+            f"{label}: the carry returned by act must match the one from init; init gave "
+            f"{_describe(carry)}, act returned {_describe(carry2)}"
+        )
+    return policy

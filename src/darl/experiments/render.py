@@ -1,0 +1,593 @@
+"""``darl render``: play one Stage II episode and draw it.
+
+Writes into the output directory
+
+* ``episode.png``: a static 3D figure (:func:`darl.experiments.plots.trajectory_png`):
+  trajectories, start, goal, the collision spheres (body radius + collision radius) and the
+  evader's sensing sphere;
+* ``episode.html``: a self-contained interactive replay that works offline (plotly.js and the
+  episode data are inlined, nothing is fetched): play / pause, a scrub slider, playback speed,
+  the evader, adversaries, current goal, trails, collision and sensing spheres in 3D (m), and
+  beside it the evader's m × m proximity histogram at the current step as a heat map
+  (azimuth × elevation, degrees; proximity 1 - d/R). Keys: space plays / pauses, ← / → step.
+  The URL fragment ``#frame=N`` opens frame N, ``#play`` starts playing and ``#speed=X`` sets
+  the speed (0.25, 0.5, 1, 2 or 4), e.g. ``episode.html#frame=10&play&speed=2``.
+
+The episode is the one :func:`darl.world.rollout.jit_rollout_catmouse` plays with
+``jax.random.key(seed)`` and a batch of one (so ``seed`` 0 with the scripted evader and the
+experts is the episode of ``darl demo``'s ``trajectory.png``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from darl.agents.policy import Policy
+from darl.experiments import players
+from darl.world import stage2
+from darl.world.common import CAUSE_NAMES
+from darl.world.rollout import jit_rollout_catmouse
+
+PROTOCOLS = ("test", "train")
+MAX_FRAMES = 300
+"""Default upper bound on the number of replay frames (the stride is chosen to fit)."""
+FRAMES_PER_SECOND = 12
+"""Replay speed at 1×, frames per second of wall time."""
+
+_EVADER_COLOR = "#1f77b4"
+_ADVERSARY_COLORS = ("#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
+_GOAL_COLOR = "#2ca02c"
+
+
+def protocol_params(protocol: str) -> stage2.CatMouseParams:
+    """``"test"``: :data:`darl.world.stage2.TEST_PROTOCOL` (1 m collision, no cut-off, no
+    leash); ``"train"``: the training defaults ``CatMouseParams()`` (3 m collision, 60 m
+    cut-off, 30 m leash)."""
+    if protocol == "test":
+        return stage2.TEST_PROTOCOL
+    if protocol == "train":
+        return stage2.CatMouseParams()
+    raise ValueError(f"unknown protocol {protocol!r}; allowed: {', '.join(PROTOCOLS)}")
+
+
+def play_episode(
+    evader: Policy, adversaries: Policy, params: stage2.CatMouseParams, seed: int
+) -> dict[str, Any]:
+    """Play one episode; return its recorded states (numpy, only the ``length + 1`` states
+    actually reached: the start and one per step) and outcome.
+
+    Keys: ``evader_pos`` (n, 3) m, ``adversary_pos`` (n, K, 3) m, ``goal`` (n, 3) m (the
+    current goal), ``adversary_active`` (n, K) bool, ``histogram`` (n, m²) proximities,
+    ``result`` / ``cause`` (names), ``length`` (steps), ``evader_return``,
+    ``closest_approach`` (m, evader centre to the nearest adversary point), ``evader_delta_v``
+    (m/s).
+    """
+    summ = jit_rollout_catmouse(jax.random.key(int(seed)), params, evader, adversaries, 1, True)
+    length = int(summ.length[0])
+    n = length + 1
+    tr = {k: np.asarray(v[0, :n]) for k, v in summ.trajectory.items()}
+    return {
+        "evader_pos": tr["evader_pos"].astype(np.float64),
+        "adversary_pos": tr["adversary_pos"].astype(np.float64),
+        "goal": tr["goal"].astype(np.float64),
+        "adversary_active": tr["adversary_active"].astype(bool),
+        "histogram": tr["histogram"].astype(np.float64),
+        "result": stage2.RESULT_NAMES[int(summ.result[0])],
+        "cause": CAUSE_NAMES[int(summ.cause[0])],
+        "length": length,
+        "evader_return": float(summ.evader_return[0]),
+        "closest_approach": float(summ.closest_approach[0]),
+        "evader_delta_v": float(summ.evader_delta_v[0]),
+    }
+
+
+def default_stride(num_states: int, max_frames: int = MAX_FRAMES) -> int:
+    """The smallest stride (steps per frame) giving at most ``max_frames`` frames for an
+    episode of ``num_states`` recorded states (the last state is always a frame)."""
+    if max_frames < 2:
+        raise ValueError(f"max_frames must be >= 2, got {max_frames}")
+    return max(1, math.ceil((num_states - 1) / (max_frames - 1)))
+
+
+def frame_steps(num_states: int, stride: int) -> np.ndarray:
+    """Step indices shown as frames: 0, stride, 2 stride, ... and always the last state."""
+    if int(stride) < 1:
+        raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
+    steps = list(range(0, max(num_states - 1, 0), int(stride))) + [max(num_states - 1, 0)]
+    return np.asarray(sorted(set(steps)), dtype=np.int64)
+
+
+def _round(a: np.ndarray, decimals: int = 3) -> list:
+    return np.round(np.asarray(a, dtype=np.float64), decimals).tolist()
+
+
+def _sparse_histograms(hist: np.ndarray) -> list[list[list]]:
+    """Per frame ``[indices, values]`` of the non-zero bins (values rounded to 1e-3)."""
+    out = []
+    for h in hist:
+        idx = np.flatnonzero(h > 0)
+        out.append([idx.tolist(), np.round(h[idx], 3).tolist()])
+    return out
+
+
+def _scene_range(episode: dict, params: stage2.CatMouseParams) -> list[list[float]]:
+    allp = np.concatenate(
+        [
+            episode["evader_pos"],
+            episode["adversary_pos"].reshape(-1, 3),
+            episode["goal"],
+        ]
+    )
+    lo, hi = allp.min(0), allp.max(0)
+    mid = (lo + hi) / 2
+    half = max(float((hi - lo).max()) / 2, params.sensor_range) + 2.0 * (
+        params.body_radius + params.collision_radius
+    )
+    return [[float(m - half), float(m + half)] for m in mid]
+
+
+def _figure(episode: dict, params: stage2.CatMouseParams, labels, title: str):
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    k = episode["adversary_pos"].shape[1]
+    m = params.histogram_bins
+    fig = make_subplots(
+        rows=1,
+        cols=2,
+        column_widths=[0.64, 0.36],
+        horizontal_spacing=0.06,
+        specs=[[{"type": "scene"}, {"type": "xy"}]],
+        subplot_titles=("", "evader proximity histogram (1 - d/R)"),
+    )
+    line3 = lambda name, color, width, **kw: go.Scatter3d(
+        x=[], y=[], z=[], mode="lines", name=name, line=dict(color=color, width=width), **kw
+    )
+    # 0: evader trail, 1..K: adversary trails
+    fig.add_trace(line3("evader", _EVADER_COLOR, 5), 1, 1)
+    for i in range(k):
+        fig.add_trace(line3(labels[i], _ADVERSARY_COLORS[i % len(_ADVERSARY_COLORS)], 4), 1, 1)
+    marker3 = lambda name, color, size, symbol, **kw: go.Scatter3d(
+        x=[],
+        y=[],
+        z=[],
+        mode="markers",
+        name=name,
+        marker=dict(color=color, size=size, symbol=symbol, line=dict(color="black", width=1)),
+        **kw,
+    )
+    # K+1: evader now, K+2: adversaries now, K+3: current goal
+    fig.add_trace(marker3("evader (now)", _EVADER_COLOR, 7, "circle", showlegend=False), 1, 1)
+    fig.add_trace(
+        marker3("adversaries (now)", [_ADVERSARY_COLORS[0]] * k, 6, "square", showlegend=False),
+        1,
+        1,
+    )
+    fig.add_trace(marker3("current goal", _GOAL_COLOR, 8, "diamond"), 1, 1)
+    # K+4: collision spheres, K+5: sensing sphere
+    fig.add_trace(
+        line3(
+            f"collision sphere ({params.body_radius + params.collision_radius:g} m)",
+            "rgba(214,39,40,0.55)",
+            2,
+        ),
+        1,
+        1,
+    )
+    fig.add_trace(
+        line3(f"sensing range ({params.sensor_range:g} m)", "rgba(31,119,180,0.35)", 2), 1, 1
+    )
+    # static: start and first goal
+    start, goal0 = episode["evader_pos"][0], episode["goal"][0]
+    fig.add_trace(
+        go.Scatter3d(
+            x=[start[0]],
+            y=[start[1]],
+            z=[start[2]],
+            mode="markers",
+            name="start",
+            marker=dict(color="black", size=4),
+        ),
+        1,
+        1,
+    )
+    fig.add_trace(
+        go.Scatter3d(
+            x=[goal0[0]],
+            y=[goal0[1]],
+            z=[goal0[2]],
+            mode="markers",
+            name="goal",
+            marker=dict(color=_GOAL_COLOR, size=4, opacity=0.6),
+        ),
+        1,
+        1,
+    )
+    centres = lambda n: ((np.arange(n) + 0.5) / n).tolist()
+    fig.add_trace(
+        go.Heatmap(
+            z=np.zeros((m, m)).tolist(),
+            x=[-180.0 + 360.0 * c for c in centres(m)],
+            y=[-90.0 + 180.0 * c for c in centres(m)],
+            zmin=0.0,
+            zmax=1.0,
+            colorscale="Inferno",
+            colorbar=dict(title=dict(text="1 - d/R"), len=0.8),
+            name="histogram",
+            hovertemplate="azimuth %{x:.0f}°<br>elevation %{y:.0f}°<br>proximity %{z:.2f}"
+            "<extra></extra>",
+        ),
+        1,
+        2,
+    )
+    rng = _scene_range(episode, params)
+    axis = lambda label, r: dict(title=dict(text=label), range=r, autorange=False)
+    fig.update_layout(
+        title=dict(text=title, x=0.01, font=dict(size=15)),
+        template="plotly_white",
+        margin=dict(l=10, r=10, t=60, b=10),
+        legend=dict(x=0.0, y=1.0, bgcolor="rgba(255,255,255,0.7)", font=dict(size=11)),
+        uirevision="keep",
+        scene=dict(
+            xaxis=axis("x radial (m)", rng[0]),
+            yaxis=axis("y along-track (m)", rng[1]),
+            zaxis=axis("z cross-track (m)", rng[2]),
+            aspectmode="cube",
+            camera=dict(eye=dict(x=1.4, y=1.4, z=0.8)),
+        ),
+        xaxis=dict(title=dict(text="azimuth (°)"), range=[-180, 180], constrain="domain"),
+        yaxis=dict(
+            title=dict(text="elevation (°)"),
+            range=[-90, 90],
+            scaleanchor="x",
+            scaleratio=1.0,
+            constrain="domain",
+        ),
+    )
+    return fig
+
+
+_PAGE = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>__TITLE__</title>
+<script>
+window.__darlErrors = [];
+window.addEventListener("error", function (e) { window.__darlErrors.push(String(e.message)); });
+window.addEventListener("unhandledrejection", function (e) {
+  window.__darlErrors.push("unhandled rejection: " + String(e.reason));
+});
+(function () {
+  var orig = console.error;
+  console.error = function () {
+    window.__darlErrors.push(Array.prototype.join.call(arguments, " "));
+    return orig.apply(console, arguments);
+  };
+})();
+</script>
+<style>
+body { font-family: sans-serif; margin: 0; padding: 8px 12px; background: #fff; color: #222; }
+#controls { display: flex; align-items: center; gap: 10px; margin: 4px 0 6px 0; }
+#controls button { min-width: 74px; padding: 4px 10px; font-size: 14px; }
+#slider { flex: 1; }
+#step-label { font-variant-numeric: tabular-nums; min-width: 150px; }
+#info { font-size: 13px; color: #444; margin-bottom: 4px; font-variant-numeric: tabular-nums; }
+#darl-errors { color: #b00; white-space: pre-wrap; }
+#darl-errors:empty { display: none; }
+#plot-wrap { height: calc(100vh - 110px); min-height: 420px; }
+#plot-wrap > div, #darl-episode { height: 100%; }
+</style>
+</head>
+<body>
+<div id="controls">
+  <button id="play" type="button">&#9654; Play</button>
+  <input id="slider" type="range" min="0" max="0" value="0" step="1" aria-label="frame">
+  <span id="step-label"></span>
+  <label>speed <select id="speed">
+    <option value="0.25">0.25&times;</option><option value="0.5">0.5&times;</option>
+    <option value="1" selected>1&times;</option><option value="2">2&times;</option>
+    <option value="4">4&times;</option></select></label>
+</div>
+<div id="info"></div>
+<pre id="darl-errors"></pre>
+<div id="plot-wrap">__PLOT__</div>
+<script>
+const DARL = __DATA__;
+</script>
+<script>
+__APP__
+</script>
+</body>
+</html>
+"""
+
+_APP_JS = r"""
+(function () {
+  "use strict";
+  const gd = document.getElementById("darl-episode");
+  const slider = document.getElementById("slider");
+  const playBtn = document.getElementById("play");
+  const speedSel = document.getElementById("speed");
+  const label = document.getElementById("step-label");
+  const info = document.getElementById("info");
+  const errBox = document.getElementById("darl-errors");
+  const D = DARL, K = D.num_adversaries, M = D.bins, F = D.frames.length;
+  const T = { evTrail: 0, advTrail: 1, ev: K + 1, adv: K + 2, goal: K + 3,
+              danger: K + 4, sense: K + 5, heat: K + 8 };
+  const N_CIRCLE = 36;
+  let frame = 0, playing = false, timer = null, drawing = false, pending = null;
+
+  function circles(c, r, xs, ys, zs) {
+    // three great circles (xy, xz, yz planes) of radius r (m) around c, separated by nulls
+    for (let plane = 0; plane < 3; plane++) {
+      for (let i = 0; i <= N_CIRCLE; i++) {
+        const a = 2 * Math.PI * i / N_CIRCLE, u = r * Math.cos(a), v = r * Math.sin(a);
+        const p = plane === 0 ? [u, v, 0] : plane === 1 ? [u, 0, v] : [0, u, v];
+        xs.push(c[0] + p[0]); ys.push(c[1] + p[1]); zs.push(c[2] + p[2]);
+      }
+      xs.push(null); ys.push(null); zs.push(null);
+    }
+  }
+  function trail(pts, t) {
+    const x = [], y = [], z = [];
+    for (let i = 0; i <= t; i++) { x.push(pts[i][0]); y.push(pts[i][1]); z.push(pts[i][2]); }
+    return [x, y, z];
+  }
+  function dist(a, b) { return Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]); }
+  function heat(f) {
+    const z = [];
+    for (let e = 0; e < M; e++) z.push(new Array(M).fill(0));
+    const h = D.hist[f];
+    for (let j = 0; j < h[0].length; j++) {
+      const idx = h[0][j], a = Math.floor(idx / M), e = idx % M;  // index = azimuth * m + elevation
+      z[e][a] = h[1][j];
+    }
+    return z;
+  }
+  function setTrace(i, x, y, z) { gd.data[i].x = x; gd.data[i].y = y; gd.data[i].z = z; }
+
+  function update(f) {
+    const t = D.frames[f], ev = D.evader[t];
+    let xyz = trail(D.evader, t);
+    setTrace(T.evTrail, xyz[0], xyz[1], xyz[2]);
+    const ax = [], ay = [], az = [], colors = [], dx = [], dy = [], dz = [];
+    let nearest = Infinity;
+    for (let k = 0; k < K; k++) {
+      const pts = D.adversaries.map(function (s) { return s[k]; });
+      xyz = trail(pts, t);
+      setTrace(T.evTrail + 1 + k, xyz[0], xyz[1], xyz[2]);
+      const p = pts[t], on = D.active[t][k];
+      ax.push(p[0]); ay.push(p[1]); az.push(p[2]);
+      colors.push(on ? D.colors[k % D.colors.length] : "#bbbbbb");
+      if (on) {
+        circles(p, D.danger_radius, dx, dy, dz);
+        nearest = Math.min(nearest, dist(ev, p) - D.body_radius);
+      }
+    }
+    setTrace(T.ev, [ev[0]], [ev[1]], [ev[2]]);
+    setTrace(T.adv, ax, ay, az);
+    gd.data[T.adv].marker.color = colors;
+    const g = D.goal[t];
+    setTrace(T.goal, [g[0]], [g[1]], [g[2]]);
+    setTrace(T.danger, dx, dy, dz);
+    const sx = [], sy = [], sz = [];
+    circles(ev, D.sensor_range, sx, sy, sz);
+    setTrace(T.sense, sx, sy, sz);
+    gd.data[T.heat].z = heat(f);
+    gd.layout.datarevision = f;
+
+    const returning = dist(g, D.evader[0]) < 1e-6 && t > 0;
+    let text = "t = " + (t * D.dt).toFixed(0) + " s (" + (t * D.dt / 60).toFixed(1) + " min)"
+      + " · distance to current goal " + dist(ev, g).toFixed(1) + " m"
+      + " · nearest adversary surface " + (isFinite(nearest) ? nearest.toFixed(1) + " m" : "none")
+      + " · " + (returning ? "returning to the start" : "heading to the goal");
+    if (f === F - 1) text += " · END: " + D.result + " (" + D.cause + ")";
+    info.textContent = text;
+    label.textContent = "step " + t + " / " + D.length + "  (frame " + (f + 1) + "/" + F + ")";
+  }
+
+  function draw(f) {
+    frame = Math.max(0, Math.min(F - 1, f));
+    slider.value = String(frame);
+    if (drawing) { pending = frame; return Promise.resolve(); }
+    drawing = true;
+    update(frame);
+    return Plotly.react(gd, gd.data, gd.layout).then(function () {
+      drawing = false;
+      document.body.dataset.frame = String(frame);
+      document.body.dataset.ready = "1";
+      errBox.textContent = window.__darlErrors.join("\n");
+      if (pending !== null) { const p = pending; pending = null; return draw(p); }
+    });
+  }
+  function stop() {
+    playing = false; clearTimeout(timer);
+    playBtn.innerHTML = "&#9654; Play";
+  }
+  function tick() {
+    if (!playing) return;
+    if (frame >= F - 1) { stop(); return; }
+    const started = performance.now();
+    draw(frame + 1).then(function () {
+      const wait = 1000 / (D.fps * Number(speedSel.value)) - (performance.now() - started);
+      timer = setTimeout(tick, Math.max(0, wait));
+    });
+  }
+  function play() {
+    if (frame >= F - 1) frame = 0;
+    playing = true;
+    playBtn.innerHTML = "&#10074;&#10074; Pause";
+    draw(frame).then(function () { timer = setTimeout(tick, 1000 / (D.fps * Number(speedSel.value))); });
+  }
+  playBtn.addEventListener("click", function () { if (playing) stop(); else play(); });
+  slider.addEventListener("input", function () { stop(); draw(Number(slider.value)); });
+  document.addEventListener("keydown", function (e) {
+    if (e.target && e.target.tagName === "SELECT") return;
+    if (e.key === " ") { e.preventDefault(); if (playing) stop(); else play(); }
+    else if (e.key === "ArrowRight") { stop(); draw(frame + 1); }
+    else if (e.key === "ArrowLeft") { stop(); draw(frame - 1); }
+  });
+
+  slider.max = String(F - 1);
+  const hash = window.location.hash || "";
+  const m = /frame=(\d+)/.exec(hash), sp = /speed=([0-9.]+)/.exec(hash);
+  if (sp && Array.prototype.some.call(speedSel.options, function (o) { return o.value === sp[1]; }))
+    speedSel.value = sp[1];
+  draw(m ? Number(m[1]) : 0).then(function () { if (/play/.test(hash)) play(); });
+})();
+"""
+
+
+def episode_html(
+    path: str | os.PathLike,
+    episode: dict,
+    params: stage2.CatMouseParams,
+    labels: tuple[str, ...],
+    title: str,
+    stride: int,
+) -> Path:
+    """Write the self-contained interactive replay of ``episode`` (see :func:`play_episode`)
+    to ``path`` atomically; frames every ``stride`` steps (plus the last state). Positions are
+    stored at every step (rounded to 1 mm), histograms only at the frames (sparse)."""
+    import plotly.io as pio
+
+    path = Path(path)
+    steps = frame_steps(len(episode["evader_pos"]), stride)
+    k = episode["adversary_pos"].shape[1]
+    data = {
+        "title": title,
+        "dt": params.dt,
+        "fps": FRAMES_PER_SECOND,
+        "length": int(episode["length"]),
+        "result": episode["result"],
+        "cause": episode["cause"],
+        "num_adversaries": int(k),
+        "labels": list(labels),
+        "colors": list(_ADVERSARY_COLORS),
+        "bins": int(params.histogram_bins),
+        "sensor_range": float(params.sensor_range),
+        "body_radius": float(params.body_radius),
+        "danger_radius": float(params.body_radius + params.collision_radius),
+        "frames": steps.tolist(),
+        "evader": _round(episode["evader_pos"]),
+        "adversaries": _round(episode["adversary_pos"]),
+        "goal": _round(episode["goal"]),
+        "active": episode["adversary_active"].astype(bool).tolist(),
+        "hist": _sparse_histograms(episode["histogram"][steps]),
+    }
+    fig = _figure(episode, params, labels, title)
+    plot = pio.to_html(
+        fig,
+        include_plotlyjs=True,
+        full_html=False,
+        div_id="darl-episode",
+        default_height="100%",
+        config={"displaylogo": False, "responsive": True},
+        auto_play=False,
+    )
+    as_json = json.dumps(data, separators=(",", ":"), allow_nan=False)
+    html_title = title.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    page = (
+        _PAGE.replace("__TITLE__", html_title)
+        .replace("__APP__", _APP_JS)
+        .replace("__DATA__", as_json.replace("<", "\\u003c"))
+        .replace("__PLOT__", plot)
+    )
+    _write_text_atomic(path, page)
+    return path
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to a temporary file beside ``path``, fsync, then rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def render_episode(
+    evader_spec: str = "scripted",
+    adversary_spec: str = "experts",
+    seed: int = 0,
+    out_dir: str | os.PathLike = "runs/render",
+    protocol: str = "test",
+    stride: int | None = None,
+    params: stage2.CatMouseParams | None = None,
+) -> dict[str, Any]:
+    """Play one episode and write ``episode.png`` and ``episode.html`` into ``out_dir``.
+
+    Args:
+      evader_spec, adversary_spec: player specs (:mod:`darl.experiments.players`).
+      seed: the episode's PRNG seed (reset and stochastic policies).
+      protocol: ``"test"`` (default) or ``"train"`` (:func:`protocol_params`); ignored when
+        ``params`` is given.
+      stride: steps per replay frame (default: the smallest giving <= 300 frames).
+
+    Returns a dict: ``png`` and ``html`` (Paths), ``result`` (``success`` / ``partial`` /
+    ``failure``), ``cause`` (end cause), ``length`` (steps), ``duration_s`` (s of simulated
+    time), ``evader_return``, ``closest_approach`` (m), ``evader_delta_v`` (m/s), ``frames``,
+    ``stride``, ``seed``, ``protocol``, ``evader``, ``adversaries``.
+    """
+    from darl.experiments.plots import trajectory_png
+
+    if params is None:
+        params = protocol_params(protocol)
+    if stride is not None and (isinstance(stride, bool) or int(stride) != stride or stride < 1):
+        raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
+    evader = players.resolve_evader(evader_spec, params)
+    adversaries = players.resolve_adversaries(adversary_spec, params)
+    labels = players.adversary_labels(adversary_spec, params)
+    out = Path(out_dir)
+    episode = play_episode(evader, adversaries, params, int(seed))
+    n = len(episode["evader_pos"])
+    stride = default_stride(n) if stride is None else int(stride)
+    title = (
+        f"{evader_spec} vs {adversary_spec} · seed {seed} · {protocol} protocol: "
+        f"{episode['result']} ({episode['cause']}, {episode['length']} steps)"
+    )
+    png = trajectory_png(
+        out / "episode.png",
+        episode["evader_pos"],
+        episode["adversary_pos"],
+        episode["goal"][0],
+        episode["evader_pos"][0],
+        params.collision_radius,
+        params.sensor_range,
+        params.body_radius,
+        title=title,
+        roles=labels,
+    )
+    html = episode_html(out / "episode.html", episode, params, labels, title, stride)
+    return {
+        "png": png,
+        "html": html,
+        "result": episode["result"],
+        "cause": episode["cause"],
+        "length": episode["length"],
+        "duration_s": episode["length"] * params.dt,
+        "evader_return": episode["evader_return"],
+        "closest_approach": episode["closest_approach"],
+        "evader_delta_v": episode["evader_delta_v"],
+        "frames": len(frame_steps(n, stride)),
+        "stride": stride,
+        "seed": int(seed),
+        "protocol": protocol,
+        "evader": evader_spec,
+        "adversaries": adversary_spec,
+    }

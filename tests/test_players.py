@@ -1,0 +1,215 @@
+"""Resolving who plays (darl.experiments.players): named specs, plugins, clear errors."""
+
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from darl.agents.policy import Policy
+from darl.experiments import players
+from darl.world.stage2 import TEST_PROTOCOL
+
+PARAMS = TEST_PROTOCOL
+K = PARAMS.num_adversaries
+
+PLUGIN_SOURCE = textwrap.dedent(
+    """
+    import jax.numpy as jnp
+    from darl.agents.policy import Policy
+
+    def make_adversary(params):
+        def act(key, obs, state):  # chase the evader, m -> normalised thrust
+            return jnp.clip((state.evader_pos - state.adv_pos) / 10.0, -1.0, 1.0)
+        return act
+
+    def make_evader_policy(params):
+        def init(key, state):
+            return jnp.zeros((), jnp.int32)
+        def act(key, obs, state, carry):
+            return jnp.clip(obs[:3], -1.0, 1.0), carry + 1
+        return Policy(init, act, "plugin-evader")
+
+    def wrong_shape(params):
+        return lambda key, obs, state: jnp.zeros(3)
+
+    def raises_inside(params):
+        def act(key, obs, state):
+            raise RuntimeError("boom inside act")
+        return act
+
+    def factory_raises(params):
+        raise KeyError("no such setting")
+
+    def returns_number(params):
+        return 42
+
+    def bad_carry(params):
+        def init(key, state):
+            return jnp.zeros(2)
+        def act(key, obs, state, carry):
+            return jnp.zeros(3), jnp.zeros(5)
+        return Policy(init, act, "bad-carry")
+
+    NOT_CALLABLE = 3
+    """
+)
+
+
+@pytest.fixture
+def plugin(tmp_path, monkeypatch):
+    """A plugin module ``darl_test_plugin`` on sys.path."""
+    (tmp_path / "darl_test_plugin.py").write_text(PLUGIN_SOURCE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield "darl_test_plugin"
+
+
+def _act_shape(policy, role):
+    from darl.world import stage2
+
+    def probe(key):
+        state, obs = stage2.reset(key, PARAMS)
+        carry = policy.init(key, state)
+        a, _ = policy.act(key, obs["evader" if role == "evader" else "adversary"], state, carry)
+        return a
+
+    return jax.eval_shape(probe, jax.random.key(0)).shape
+
+
+@pytest.mark.parametrize("spec", players.ADVERSARY_SPECS)
+def test_named_adversaries(spec):
+    pol = players.resolve_adversaries(spec, PARAMS)
+    assert isinstance(pol, Policy)
+    assert _act_shape(pol, "adversaries") == (K, 3)
+    # cached: the same hashable object, so jit reuses the compiled rollout
+    assert players.resolve_adversaries(spec, PARAMS) is pol
+
+
+def test_named_evader_and_roles():
+    pol = players.resolve_evader("scripted", PARAMS)
+    assert _act_shape(pol, "evader") == (3,)
+    assert players.resolve_evader(" scripted ", PARAMS) is pol
+    assert players.adversary_labels("experts", PARAMS) == ("blocker", "collider")
+    assert players.adversary_labels("collider", PARAMS) == ("collider 0", "collider 1")
+    assert players.adversary_labels("zero", PARAMS) == ("adversary 0", "adversary 1")
+
+
+def test_blocker_slots_share_the_role():
+    from darl.world import stage2
+
+    blk = players.resolve_adversaries("blocker", PARAMS)
+
+    @jax.jit
+    def targets_and_mid(key):
+        state, _ = stage2.reset(key, PARAMS)
+        return blk.init(key, state).targets, 0.5 * (state.evader_pos + state.goal)
+
+    targets, mid = targets_and_mid(jax.random.key(3))
+    assert jnp.allclose(targets, jnp.broadcast_to(mid, (K, 3)))
+
+
+def test_plugin_function_and_policy(plugin):
+    adv = players.resolve_adversaries(f"{plugin}:make_adversary", PARAMS)
+    assert isinstance(adv, Policy) and adv.name == "make_adversary"
+    assert _act_shape(adv, "adversaries") == (K, 3)
+    ev = players.resolve_evader(f"{plugin}:make_evader_policy", PARAMS)
+    assert ev.name == "plugin-evader"
+    assert _act_shape(ev, "evader") == (3,)
+
+
+def test_plugin_from_file_path(tmp_path):
+    f = tmp_path / "my_adv.py"
+    f.write_text(PLUGIN_SOURCE)
+    adv = players.resolve_adversaries(f"{f}:make_adversary", PARAMS)
+    assert _act_shape(adv, "adversaries") == (K, 3)
+
+
+def test_plugin_wrong_shape(plugin):
+    spec = f"{plugin}:wrong_shape"
+    with pytest.raises(ValueError) as e:
+        players.resolve_adversaries(spec, PARAMS)
+    msg = str(e.value)
+    assert spec in msg and "(2, 3)" in msg and "got shape (3,)" in msg
+    # an adversary plugin used as the evader: (K, 3) instead of (3,)
+    with pytest.raises(ValueError, match=r"expected evader actions of shape \(3,\).*\(2, 3\)"):
+        players.resolve_evader(f"{plugin}:make_adversary", PARAMS)
+
+
+def test_plugin_raising(plugin):
+    with pytest.raises(ValueError, match=r"raises_inside.*RuntimeError: boom inside act"):
+        players.resolve_evader(f"{plugin}:raises_inside", PARAMS)
+    with pytest.raises(ValueError, match=r"factory_raises.*factory raised KeyError"):
+        players.resolve_adversaries(f"{plugin}:factory_raises", PARAMS)
+
+
+def test_plugin_bad_return_values(plugin):
+    with pytest.raises(ValueError, match=r"must return a darl.agents.policy.Policy.*got int"):
+        players.resolve_evader(f"{plugin}:returns_number", PARAMS)
+    with pytest.raises(ValueError, match=r"carry returned by act must match"):
+        players.resolve_evader(f"{plugin}:bad_carry", PARAMS)
+    with pytest.raises(ValueError, match=r"not a callable"):
+        players.resolve_evader(f"{plugin}:NOT_CALLABLE", PARAMS)
+    with pytest.raises(ValueError, match=r"has no attribute 'missing'"):
+        players.resolve_evader(f"{plugin}:missing", PARAMS)
+    with pytest.raises(ValueError, match=r"cannot import module 'no_such_module_xyz'"):
+        players.resolve_adversaries("no_such_module_xyz:make", PARAMS)
+    with pytest.raises(FileNotFoundError, match=r"nowhere\.py"):
+        players.resolve_adversaries("/nowhere.py:make", PARAMS)
+
+
+@pytest.mark.parametrize("spec", ["experts", "scriptd", "", "zero"])
+def test_unknown_evader_lists_allowed(spec):
+    with pytest.raises(ValueError) as e:
+        players.resolve_evader(spec, PARAMS)
+    assert "scripted" in str(e.value) and "module:callable" in str(e.value)
+
+
+@pytest.mark.parametrize("spec", ["scripted", "expert", "  "])
+def test_unknown_adversaries_lists_allowed(spec):
+    with pytest.raises(ValueError) as e:
+        players.resolve_adversaries(spec, PARAMS)
+    for name in players.ADVERSARY_SPECS:
+        assert name in str(e.value)
+
+
+def test_checkpoint_paths(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        players.resolve_evader(str(tmp_path / "no_run"), PARAMS)
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="not a directory"):
+        players.resolve_evader(str(f), PARAMS)
+
+
+def test_checkpoint_hook_delegates(tmp_path, monkeypatch):
+    import importlib
+
+    calls = []
+
+    def fake_loader(path, params):
+        calls.append(path)
+        return players.resolve_evader("scripted", params)
+
+    try:
+        ckpt = importlib.import_module("darl.experiments.checkpoint")
+    except ModuleNotFoundError:
+        with pytest.raises(ValueError, match="checkpoint"):
+            players.resolve_evader(str(tmp_path), PARAMS)
+        return
+    monkeypatch.setattr(ckpt, "load_evader_policy", fake_loader, raising=False)
+    pol = players.resolve_evader(str(tmp_path), PARAMS)
+    assert calls == [tmp_path] and isinstance(pol, Policy)
+    monkeypatch.delattr(ckpt, "load_evader_policy")
+    with pytest.raises(ValueError, match="load_evader_policy"):
+        players.resolve_evader(str(tmp_path), PARAMS)
+
+
+def test_evade_spec():
+    try:
+        import darl.agents.evade  # noqa: F401
+    except ModuleNotFoundError:
+        with pytest.raises(ValueError, match="darl.agents.evade"):
+            players.resolve_evader("evade", PARAMS)
+        return
+    pol = players.resolve_evader("evade", PARAMS)
+    assert _act_shape(pol, "evader") == (3,)
