@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "darl.experiments.cli_train",
     "darl.experiments.cli_evaluate",
     "darl.experiments.cli_render",
+    "darl.experiments.cli_reproduce",
 )
 BENCH_MODULES = ("darl.experiments.bench_learner", "darl.experiments.bench_train")
 
