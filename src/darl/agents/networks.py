@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
+from jax import lax
 
 #: Allowed values of :attr:`Actor.output`.
 ACTOR_OUTPUTS = ("linear", "sine")
@@ -25,17 +26,58 @@ LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
 
 
+class _ConcatDense(nn.Dense):
+    """``nn.Dense`` applied to ``concatenate(parts, axis=-1)`` without forming the concatenation.
+
+    Same parameters (``kernel`` ``[sum of part widths, features]``, ``bias``), initialisers and
+    parameter names as ``nn.Dense`` on the concatenated input; the product is computed as
+    ``sum_p parts[p] @ kernel[rows of p]`` (equal up to float rounding). This lets XLA skip
+    the input gradient of parts that are not differentiated (the observation in the actor
+    loss) and share ``obs @ kernel[:obs_dim]`` between critic calls on the same observations.
+    """
+
+    @nn.compact
+    def __call__(self, parts: tuple[jnp.ndarray, ...]) -> jnp.ndarray:  # type: ignore[override]
+        in_dim = sum(p.shape[-1] for p in parts)
+        kernel = self.param("kernel", self.kernel_init, (in_dim, self.features), self.param_dtype)
+        bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
+        *parts, kernel, bias = self.promote_dtype(*parts, kernel, bias, dtype=self.dtype)
+        y = None
+        start = 0
+        for p in parts:
+            width = p.shape[-1]
+            term = lax.dot_general(
+                p,
+                kernel[start : start + width],
+                (((p.ndim - 1,), (0,)), ((), ())),
+                precision=self.precision,
+            )
+            y = term if y is None else y + term
+            start += width
+        return y + jnp.reshape(bias, (1,) * (y.ndim - 1) + (-1,))
+
+
 class MLP(nn.Module):
-    """ReLU multilayer perceptron with a linear output layer of width ``out_dim``."""
+    """ReLU multilayer perceptron with a linear output layer of width ``out_dim``.
+
+    ``x`` is an array ``[..., in_dim]`` or a tuple of arrays, meaning their concatenation on
+    the last axis (see :class:`_ConcatDense`). Layers are named ``Dense_0 .. Dense_{L}``.
+    """
 
     hidden: Sequence[int]
     out_dim: int
 
     @nn.compact
-    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(self.out_dim)(x)
+    def __call__(self, x: jnp.ndarray | tuple[jnp.ndarray, ...]) -> jnp.ndarray:
+        for i, width in enumerate(self.hidden):
+            if isinstance(x, tuple):
+                x = _ConcatDense(width, name=f"Dense_{i}")(x)
+            else:
+                x = nn.Dense(width, name=f"Dense_{i}")(x)
+            x = nn.relu(x)
+        if isinstance(x, tuple):  # no hidden layer
+            return _ConcatDense(self.out_dim, name=f"Dense_{len(self.hidden)}")(x)
+        return nn.Dense(self.out_dim, name=f"Dense_{len(self.hidden)}")(x)
 
 
 class Actor(nn.Module):
@@ -85,7 +127,7 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
-        x = jnp.concatenate([obs, action], axis=-1)
+        x = (obs, action)  # = concatenate([obs, action], -1), see _ConcatDense
         q1 = MLP(tuple(self.hidden), 1, name="q1")(x)
         q2 = MLP(tuple(self.hidden), 1, name="q2")(x)
         return jnp.concatenate([q1, q2], axis=-1)

@@ -1,0 +1,696 @@
+r"""``darl bench learner``: SAC learner throughput (JSON), not a timed test.
+
+Measured in one run, at the paper widths by default (actor and twin critic 512 x 512, observation
+906 = 6 floats + 900-bin histogram, action 3, batch 256):
+
+1. **JAX updates/s** of :meth:`darl.agents.sac.SAC.update`: ``updates_per_call`` updates per
+   compiled call (``lax.scan`` over that many distinct synthetic batches, learner state donated),
+   best of ``repeats`` timed calls after a compiling warm-up call.
+2. **Achieved FLOP/s**: the analytic FLOP count of one update (:func:`sac_update_flops`) divided
+   by the best time per update, cross-checked with XLA's ``cost_analysis()`` of the compiled
+   single update, and compared with this machine's float32 dense-matmul rate measured in the same
+   run (square ``peak_size`` matmul and the layer shapes ``B x obs x h0`` and ``B x h0 x h1``;
+   ``FLOP = 2 m n k``; the best shape's best repeat is the "peak").
+3. **PyTorch reference**: the same SAC update written in PyTorch (section at the end of this
+   module, torch imported lazily; ``pip install darl[bench]``), timed the same way with
+   ``torch.set_num_threads(cores)`` (the threads XLA uses) and, on a multi-core machine, also
+   with 1 thread (eager PyTorch's per-op threading overheads can make it faster on a busy
+   machine); the speed ratio is given for both and the target is checked against the faster.
+   Skipped, with the reason, when torch cannot be imported.
+4. **Replay memory**: :func:`darl.agents.replay.bytes_per_transition` for the evader layout and
+   the implied size of a 10^7-transition buffer.
+
+Noise: the JAX, PyTorch and matmul timings are interleaved round by round (one call of each per
+round, ``gap_s`` apart so that the previous runtime's worker threads have stopped spinning), so
+that load from other processes affects all of them alike; the JSON gives, for each, the best
+(headline), median and worst time and the load average before and after.
+
+FLOP counting rule (see :func:`sac_update_flops`): only dense-layer matrix products count; a
+layer ``[B, i] @ [i, o]`` costs ``2 B i o`` FLOPs (multiply + add) forward, ``2 B i o`` for its
+weight gradient when its parameters are differentiated and ``2 B i o`` for its input gradient
+when an upstream quantity is differentiated (never for the observations). Biases, activations,
+losses, sampling, gradient clipping, Adam and Polyak averaging are not counted (XLA's count,
+reported alongside, includes them: about 1 % more).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+#: Evader observation layout (SPEC): 6 float features + 900-bin point-cloud histogram.
+EVADER_N_FLOAT = 6
+EVADER_N_HIST = 900
+EVADER_ACT_DIM = 3
+REPLAY_CAPACITY = 10_000_000
+
+#: Timed calls of each peak matmul per round (the best counts).
+MATMUL_CALLS_PER_ROUND = 3
+
+TARGET_UTILISATION = 0.6
+TARGET_SPEEDUP_VS_TORCH = 1.3
+
+
+# --------------------------------------------------------------------------------------
+# FLOP count
+# --------------------------------------------------------------------------------------
+
+
+def sac_update_flops(
+    obs_dim: int, act_dim: int, hidden: tuple[int, ...], batch: int
+) -> dict[str, Any]:
+    """Matrix-product FLOPs of one SAC update (counting rule in the module docstring).
+
+    Networks: actor MLP ``obs -> hidden -> 2 act`` and twin critic, two MLPs
+    ``obs + act -> hidden -> 1``. Parts of one update:
+
+    * critic loss: actor forward on ``s'`` (no gradient), target twin-critic forward on
+      ``(s', a')``, twin-critic forward on ``(s, a)`` and backward (weight gradients of every
+      layer, input gradients of every layer but the first);
+    * actor loss: actor forward on ``s`` and backward (weights of every layer, inputs of every
+      layer but the first), twin-critic forward on ``(s, a~)`` and backward to ``a~`` only
+      (input gradients of every layer but the first; of the first layer only the ``act_dim``
+      action columns), no critic weight gradient.
+
+    Returns ``model`` (the sum of the parts: what a straightforward implementation such as the
+    PyTorch reference executes, up to the full first-layer input gradient PyTorch computes for
+    ``concat(s, a~)``), ``executed`` (``model`` minus the observation half of the online critic's
+    first-layer forward, ``s @ W_obs``, which is the same product in both online-critic calls and
+    is computed once by XLA), and ``parts``.
+    """
+    widths_in = lambda d_in: [d_in, *hidden]
+    mm = lambda i, o: 2 * batch * i * o
+
+    def layers(d_in: int, d_out: int) -> list[tuple[int, int]]:
+        return list(zip(widths_in(d_in), [*hidden, d_out], strict=True))
+
+    actor = layers(obs_dim, 2 * act_dim)
+    q = layers(obs_dim + act_dim, 1)
+    fwd = lambda ls: sum(mm(i, o) for i, o in ls)
+    dx_after_first = lambda ls: sum(mm(i, o) for i, o in ls[1:])
+    twin = 2
+    parts = {
+        "next_action_actor_forward": fwd(actor),
+        "target_critic_forward": twin * fwd(q),
+        "critic_forward": twin * fwd(q),
+        "critic_backward": twin * (fwd(q) + dx_after_first(q)),
+        "actor_forward": fwd(actor),
+        "actor_backward": fwd(actor) + dx_after_first(actor),
+        "policy_critic_forward": twin * fwd(q),
+        "policy_critic_backward": twin * (dx_after_first(q) + mm(act_dim, hidden[0])),
+    }
+    model = sum(parts.values())
+    shared = twin * mm(obs_dim, hidden[0])
+    return {"model": int(model), "executed": int(model - shared), "parts": parts}
+
+
+# --------------------------------------------------------------------------------------
+# Timing helpers
+# --------------------------------------------------------------------------------------
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _stats(times: list[float], per: int) -> dict[str, Any]:
+    """Per-item seconds from per-call timings: best (headline), median, worst, spread."""
+    t = sorted(x / per for x in times)
+    return {
+        "best_s": t[0],
+        "median_s": statistics.median(t),
+        "worst_s": t[-1],
+        "median_over_best": statistics.median(t) / t[0],
+        "repeats": len(t),
+    }
+
+
+def _synthetic_batches(key, n: int, batch: int, obs_dim: int, act_dim: int) -> dict:
+    k = jax.random.split(key, 5)
+    return {
+        "obs": jax.random.normal(k[0], (n, batch, obs_dim), jnp.float32),
+        "action": jax.random.uniform(k[1], (n, batch, act_dim), jnp.float32, -1.0, 1.0),
+        "reward": jax.random.normal(k[2], (n, batch), jnp.float32),
+        "next_obs": jax.random.normal(k[3], (n, batch, obs_dim), jnp.float32),
+        "terminal": (jax.random.uniform(k[4], (n, batch)) < 0.01).astype(jnp.float32),
+    }
+
+
+def _xla_flops(compiled) -> float | None:
+    try:
+        ca = compiled.cost_analysis()
+    except Exception:  # noqa: BLE001 - backend without cost analysis
+        return None
+    if isinstance(ca, list | tuple):
+        ca = ca[0] if ca else None
+    if not ca or "flops" not in ca:
+        return None
+    return float(ca["flops"])
+
+
+class _JaxLearner:
+    """``n`` SAC updates per compiled call over ``n`` stacked batches, state donated."""
+
+    def __init__(self, sac, batches: dict, n: int, seed: int = 0):
+        self.n = n
+        self.batches = batches
+
+        def many(state, batches, key):
+            def body(s, x):
+                b, k = x
+                s, m = sac.update(s, b, k)
+                return s, m["critic_loss"]
+
+            return jax.lax.scan(body, state, (batches, jax.random.split(key, n)))
+
+        self.state = jax.jit(sac.init)(jax.random.key(seed))
+        one = jax.tree_util.tree_map(lambda x: x[0], batches)
+        self.xla_flops_per_update = _xla_flops(
+            jax.jit(sac.update).lower(self.state, one, jax.random.key(0)).compile()
+        )
+        t = time.perf_counter()
+        self.fn = jax.jit(many, donate_argnums=0).lower(self.state, batches, jax.random.key(0))
+        self.fn = self.fn.compile()
+        self.compile_s = time.perf_counter() - t
+        self.calls = 0
+        self.last_loss = float("nan")
+
+    def __call__(self) -> float:
+        self.calls += 1
+        t = time.perf_counter()
+        self.state, losses = self.fn(self.state, self.batches, jax.random.key(self.calls))
+        jax.block_until_ready((self.state, losses))
+        dt = time.perf_counter() - t
+        self.last_loss = float(losses[-1])
+        return dt
+
+
+class _Matmul:
+    """``reps`` float32 products ``[m, k] @ [k, n]`` per call (distinct left operands)."""
+
+    def __init__(self, m: int, k: int, n: int, reps: int):
+        self.flops = 2 * m * n * k * reps
+        kx, kw = jax.random.split(jax.random.key(7))
+        self.x = jax.random.normal(kx, (reps, m, k), jnp.float32)
+        self.w = jax.random.normal(kw, (k, n), jnp.float32) / math.sqrt(k)
+
+        def run(x, w):
+            def body(acc, xi):
+                return acc + xi @ w, None
+
+            return jax.lax.scan(body, jnp.zeros((m, n), jnp.float32), x)[0]
+
+        self.fn = jax.jit(run)
+        jax.block_until_ready(self.fn(self.x, self.w))
+
+    def __call__(self) -> float:
+        t = time.perf_counter()
+        jax.block_until_ready(self.fn(self.x, self.w))
+        return time.perf_counter() - t
+
+
+# --------------------------------------------------------------------------------------
+# Benchmark
+# --------------------------------------------------------------------------------------
+
+
+def _replay_section() -> dict[str, Any]:
+    from darl.agents import replay
+
+    buf = replay.init_buffer(8, 1, EVADER_N_FLOAT, EVADER_N_HIST, EVADER_ACT_DIM)
+    nbytes = replay.bytes_per_transition(buf)
+    return {
+        "layout": {
+            "n_float": EVADER_N_FLOAT,
+            "n_hist": EVADER_N_HIST,
+            "act_dim": EVADER_ACT_DIM,
+        },
+        "bytes_per_transition": nbytes,
+        "capacity": REPLAY_CAPACITY,
+        "gb": nbytes * REPLAY_CAPACITY / 1e9,
+        "gib": nbytes * REPLAY_CAPACITY / 2**30,
+    }
+
+
+def bench_learner(
+    hidden: tuple[int, ...] = (512, 512),
+    obs_dim: int = EVADER_N_FLOAT + EVADER_N_HIST,
+    act_dim: int = EVADER_ACT_DIM,
+    batch: int = 256,
+    updates_per_call: int = 10,
+    repeats: int = 7,
+    peak_size: int = 2048,
+    torch: bool = True,
+    torch_threads: int | None = None,
+    out: Path | None = None,
+    seed: int = 0,
+    gap_s: float = 0.2,
+) -> dict[str, Any]:
+    """Run the learner benchmark, print its JSON on stdout, optionally write it to ``out``."""
+    from darl.agents import sac as S
+    from darl.experiments.bench import machine_info
+
+    for name, v in (
+        ("obs_dim", obs_dim),
+        ("act_dim", act_dim),
+        ("batch", batch),
+        ("updates_per_call", updates_per_call),
+        ("repeats", repeats),
+        ("peak_size", peak_size),
+    ):
+        if not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if not (isinstance(gap_s, int | float) and math.isfinite(gap_s) and gap_s >= 0):
+        raise ValueError(f"gap_s must be a finite number >= 0, got {gap_s!r}")
+    hidden = tuple(hidden)
+    cfg = S.SACConfig(hidden=hidden, batch_size=batch)
+    sac = S.make_sac(cfg, obs_dim, act_dim)
+    cores = _cores()
+    load_before = os.getloadavg()
+
+    batches = _synthetic_batches(
+        jax.random.key(seed + 1), updates_per_call, batch, obs_dim, act_dim
+    )
+    learner = _JaxLearner(sac, batches, updates_per_call, seed)
+    learner()  # warm-up (first execution)
+
+    shapes = {
+        f"{peak_size}x{peak_size}x{peak_size}": (peak_size, peak_size, peak_size, 1),
+        f"{batch}x{obs_dim}x{hidden[0]}": (batch, obs_dim, hidden[0], 8),
+        f"{batch}x{hidden[0]}x{hidden[-1]}": (batch, hidden[0], hidden[-1], 8),
+    }
+    matmuls = {name: _Matmul(*s) for name, s in shapes.items()}
+    for mmf in matmuls.values():
+        mmf()
+
+    torch_ref = None
+    torch_info: dict[str, Any] = {"status": "skipped"}
+    torch_threads = torch_threads or cores
+    if not torch:
+        torch_info["reason"] = "disabled with --no-torch"
+    else:
+        try:
+            torch_ref = TorchSAC(cfg, obs_dim, act_dim, threads=torch_threads, seed=seed)
+        except ImportError as e:
+            torch_info["reason"] = f"torch not importable: {e}"
+    # torch thread settings: the requested one (default: the cores, as XLA uses) and 1 thread,
+    # whose eager overheads can be lower on a busy machine; the faster one is the reference
+    torch_settings = [torch_threads] + ([1] if torch_threads > 1 else [])
+    if torch_ref is not None:
+        torch_batches = {k: np.array(v, dtype=np.float32) for k, v in batches.items()}
+        for n_threads in torch_settings:
+            torch_ref.set_threads(n_threads)
+            torch_ref.run(torch_batches, 1)  # warm-up
+
+    def pause() -> None:
+        # let the other runtime's worker threads stop spinning (XLA's pool, OpenMP) first
+        if gap_s > 0:
+            time.sleep(gap_s)
+
+    times: dict[str, list[float]] = {"jax": [], **{n: [] for n in matmuls}}
+    times.update({f"torch_{n}": [] for n in torch_settings})
+    for _ in range(repeats):  # interleaved rounds
+        times["jax"].append(learner())
+        pause()
+        if torch_ref is not None:
+            for n_threads in torch_settings:
+                torch_ref.set_threads(n_threads)
+                times[f"torch_{n_threads}"].append(torch_ref.run(torch_batches, updates_per_call))
+                pause()
+        for name, mmf in matmuls.items():  # cheap: several calls a round, keep the best
+            times[name].append(min(mmf() for _ in range(MATMUL_CALLS_PER_ROUND)))
+        pause()
+    load_after = os.getloadavg()
+
+    flops = sac_update_flops(obs_dim, act_dim, hidden, batch)
+    jax_t = _stats(times["jax"], updates_per_call)
+    peak_rates = {name: matmuls[name].flops / min(times[name]) for name in matmuls}
+    peak = max(peak_rates.values())
+    achieved = flops["executed"] / jax_t["best_s"]
+    util = achieved / peak
+    result: dict[str, Any] = {
+        "machine": {
+            **machine_info(),
+            "cores": cores,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "loadavg_before": list(load_before),
+            "loadavg_after": list(load_after),
+        },
+        "config": {
+            "hidden": list(hidden),
+            "obs_dim": obs_dim,
+            "act_dim": act_dim,
+            "batch": batch,
+            "updates_per_call": updates_per_call,
+            "repeats": repeats,
+            "gap_s": gap_s,
+            "dtype": "float32",
+            "twin_q": True,
+            "actor_output": cfg.output,
+        },
+        "jax": {
+            "updates_per_s": 1.0 / jax_t["best_s"],
+            "seconds_per_update": jax_t,
+            "compile_s": learner.compile_s,
+            "final_critic_loss": learner.last_loss,
+        },
+        "flops": {
+            "rule": (
+                "dense-layer products only: 2*B*in*out per layer forward, the same for its "
+                "weight gradient when its parameters are differentiated and for its input "
+                "gradient when something upstream is differentiated (never the observations; "
+                "of the critic's first layer in the actor loss only the action columns); "
+                "biases, activations, losses, sampling, clipping, Adam, Polyak not counted"
+            ),
+            "per_update_model": flops["model"],
+            "per_update_executed": flops["executed"],
+            "per_update_xla_cost_analysis": learner.xla_flops_per_update,
+            "xla_over_executed": (
+                learner.xla_flops_per_update / flops["executed"]
+                if learner.xla_flops_per_update
+                else None
+            ),
+            "parts": flops["parts"],
+            "achieved_flop_per_s": achieved,
+            "achieved_model_flop_per_s": flops["model"] / jax_t["best_s"],
+        },
+        "matmul_peak": {
+            "flop_per_s": peak,
+            "best_shape": max(peak_rates, key=peak_rates.get),
+            "by_shape_flop_per_s": peak_rates,
+            "by_shape_median_over_best": {
+                n: statistics.median(times[n]) / min(times[n]) for n in matmuls
+            },
+            "rule": "m x k x n float32 jnp matmul, FLOP = 2 m n k, best of all timed calls",
+        },
+        "utilisation": {
+            "achieved_over_peak": util,
+            "model_flops_over_peak": flops["model"] / jax_t["best_s"] / peak,
+            "target": TARGET_UTILISATION,
+            "met": util >= TARGET_UTILISATION,
+        },
+        "replay": _replay_section(),
+    }
+    if torch_ref is not None:
+        by_threads = {}
+        for n_threads in torch_settings:
+            tt = _stats(times[f"torch_{n_threads}"], updates_per_call)
+            by_threads[str(n_threads)] = {
+                "updates_per_s": 1.0 / tt["best_s"],
+                "seconds_per_update": tt,
+                "model_flop_per_s": flops["model"] / tt["best_s"],
+                "ours_over_torch_speed": tt["best_s"] / jax_t["best_s"],
+            }
+        same = by_threads[str(torch_threads)]
+        fastest = max(by_threads, key=lambda k: by_threads[k]["updates_per_s"])
+        ratio = by_threads[fastest]["ours_over_torch_speed"]
+        torch_info = {
+            "status": "ok",
+            "version": torch_ref.version,
+            "threads": torch_threads,
+            "updates_per_s": same["updates_per_s"],
+            "seconds_per_update": same["seconds_per_update"],
+            "ours_over_torch_speed": same["ours_over_torch_speed"],
+            "by_threads": by_threads,
+            "fastest_threads": int(fastest),
+            "ours_over_fastest_torch_speed": ratio,
+            "final_critic_loss": torch_ref.last_critic_loss,
+            "target": TARGET_SPEEDUP_VS_TORCH,
+            "met": ratio >= TARGET_SPEEDUP_VS_TORCH,
+        }
+    result["torch"] = torch_info
+    text = json.dumps(result, indent=2)
+    print(text)
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    return result
+
+
+# --------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        v = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--hidden must be comma-separated integers, got {text!r}"
+        ) from None
+    if not v or min(v) < 1:
+        raise argparse.ArgumentTypeError(f"--hidden entries must be >= 1, got {text!r}")
+    return v
+
+
+def _handler(args: argparse.Namespace) -> int:
+    bench_learner(
+        hidden=args.hidden,
+        obs_dim=args.obs_dim,
+        act_dim=args.act_dim,
+        batch=args.batch,
+        updates_per_call=args.updates_per_call,
+        repeats=args.repeats,
+        peak_size=args.peak_size,
+        torch=not args.no_torch,
+        torch_threads=args.torch_threads,
+        out=args.out,
+        seed=args.seed,
+        gap_s=args.gap_s,
+    )
+    return 0
+
+
+def register_bench(subparsers) -> argparse.ArgumentParser:
+    """Add ``darl bench learner`` to the ``darl bench`` sub-parsers."""
+    from darl.cli import positive_int
+
+    p = subparsers.add_parser(
+        "learner",
+        help="SAC updates/s, FLOP/s vs matmul peak, PyTorch reference, replay bytes (JSON)",
+    )
+    p.add_argument("--hidden", type=_int_list, default=(512, 512), help="widths, e.g. 512,512")
+    p.add_argument("--obs-dim", type=positive_int("--obs-dim"), default=906)
+    p.add_argument("--act-dim", type=positive_int("--act-dim"), default=3)
+    p.add_argument("--batch", type=positive_int("--batch"), default=256)
+    p.add_argument(
+        "--updates-per-call",
+        type=positive_int("--updates-per-call"),
+        default=10,
+        help="SAC updates per timed call (lax.scan)",
+    )
+    p.add_argument(
+        "--repeats", type=positive_int("--repeats"), default=7, help="timed calls (best of)"
+    )
+    p.add_argument(
+        "--peak-size",
+        type=positive_int("--peak-size"),
+        default=2048,
+        help="square matmul size of the peak measurement",
+    )
+    p.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
+    p.add_argument(
+        "--torch-threads",
+        type=positive_int("--torch-threads"),
+        default=None,
+        help="torch.set_num_threads (default: the cores available)",
+    )
+    p.add_argument(
+        "--gap-s",
+        type=float,
+        default=0.2,
+        help="pause between timed sections, so thread pools go idle (seconds)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.set_defaults(func=_handler)
+    return p
+
+
+# --------------------------------------------------------------------------------------
+# PyTorch reference (torch imported lazily; optional [bench] extra)
+# --------------------------------------------------------------------------------------
+
+
+class TorchSAC:
+    """The SAC update of :mod:`darl.agents.sac` written in PyTorch (float32, eager).
+
+    Same networks (ReLU MLPs; actor ``obs -> hidden -> [mean, log_std]`` with the config's
+    output head; twin critic on ``concat(obs, action)``), same losses (twin-Q critic loss with
+    the soft TD target of the target critic, reparameterised tanh-Gaussian actor loss with the
+    stable ``log(1 - tanh^2)``, temperature loss on ``log_alpha``), each gradient computed from
+    the same parameter snapshot, clipped by global norm (``torch.nn.utils.clip_grad_norm_``)
+    and applied with Adam, then Polyak averaging of the target critic.
+
+    Raises ``ImportError`` when torch is not installed.
+    """
+
+    def __init__(self, cfg, obs_dim: int, act_dim: int, threads: int, seed: int = 0):
+        import torch
+        from torch import nn
+
+        from darl.agents.networks import LOG_STD_MAX, LOG_STD_MIN
+
+        self.torch = torch
+        self.version = torch.__version__
+        self.set_threads(threads)
+        torch.manual_seed(seed)
+        self.cfg = cfg
+        self.act_dim = act_dim
+        self.log_std_bounds = (LOG_STD_MIN, LOG_STD_MAX)
+
+        def mlp(d_in: int, d_out: int) -> nn.Sequential:
+            layers: list[nn.Module] = []
+            for h in cfg.hidden:
+                layers += [nn.Linear(d_in, h), nn.ReLU()]
+                d_in = h
+            layers.append(nn.Linear(d_in, d_out))
+            return nn.Sequential(*layers)
+
+        self.actor = mlp(obs_dim, 2 * act_dim)
+        self.q1 = mlp(obs_dim + act_dim, 1)
+        self.q2 = mlp(obs_dim + act_dim, 1)
+        self.t1 = mlp(obs_dim + act_dim, 1)
+        self.t2 = mlp(obs_dim + act_dim, 1)
+        self.t1.load_state_dict(self.q1.state_dict())
+        self.t2.load_state_dict(self.q2.state_dict())
+        for p in [*self.t1.parameters(), *self.t2.parameters()]:
+            p.requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(cfg.init_temperature), requires_grad=True)
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = [*self.q1.parameters(), *self.q2.parameters()]
+        self.target_params = [*self.t1.parameters(), *self.t2.parameters()]
+        self.actor_opt = torch.optim.Adam(self.actor_params, lr=cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+        self.last_critic_loss = float("nan")
+
+    def set_threads(self, threads: int) -> None:
+        self.torch.set_num_threads(threads)
+        self.threads = self.torch.get_num_threads()
+
+    # ---- weights from the JAX learner (for equivalence checks)
+    def load_jax_state(self, state) -> None:
+        """Copy actor, critic and target-critic weights and ``log_alpha`` from a ``SACState``
+        (flax ``Dense`` kernel ``[in, out]`` -> ``nn.Linear`` weight ``[out, in]``)."""
+        torch = self.torch
+
+        def load(seq, tree) -> None:
+            linears = [m for m in seq if isinstance(m, torch.nn.Linear)]
+            with torch.no_grad():
+                for i, lin in enumerate(linears):
+                    d = tree[f"Dense_{i}"]
+                    lin.weight.copy_(torch.from_numpy(np.array(d["kernel"]).T.copy()))
+                    lin.bias.copy_(torch.from_numpy(np.array(d["bias"])))
+
+        load(self.actor, state.actor_params["params"]["MLP_0"])
+        for seq, name in ((self.q1, "q1"), (self.q2, "q2")):
+            load(seq, state.critic_params["params"][name])
+        for seq, name in ((self.t1, "q1"), (self.t2, "q2")):
+            load(seq, state.target_critic_params["params"][name])
+        with torch.no_grad():
+            self.log_alpha.copy_(torch.tensor(float(state.log_alpha)))
+
+    # ---- pieces
+    def _policy(self, obs):
+        z = self.actor(obs)
+        if self.cfg.output == "sine":
+            mean, log_std = self.torch.sin(z).chunk(2, dim=-1)
+        else:
+            mean, log_std = z.chunk(2, dim=-1)
+            log_std = log_std.clamp(*self.log_std_bounds)
+        return mean, log_std
+
+    def _sample(self, obs, eps):
+        """``a = tanh(mean + std eps)`` and ``log pi(a|s)`` (SAC eq. 26, stable tanh term)."""
+        F = self.torch.nn.functional
+        mean, log_std = self._policy(obs)
+        u = mean + log_std.exp() * eps
+        gauss = -0.5 * eps.square() - log_std - 0.5 * math.log(2.0 * math.pi)
+        log1m_tanh_sq = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+        return self.torch.tanh(u), (gauss - log1m_tanh_sq).sum(-1)
+
+    def _twin(self, n1, n2, obs, action):
+        x = self.torch.cat([obs, action], dim=-1)
+        return self.torch.cat([n1(x), n2(x)], dim=-1)
+
+    def losses(self, batch: dict, eps_next, eps):
+        """``(critic_loss, actor_loss, alpha_loss, log_prob)`` from the current parameters.
+
+        ``eps_next`` / ``eps``: standard-normal noise ``[B, act_dim]`` of the next-action and
+        the policy samples (``batch`` values: torch tensors).
+        """
+        torch = self.torch
+        cfg = self.cfg
+        alpha = self.log_alpha.exp()
+        with torch.no_grad():
+            next_action, next_log_prob = self._sample(batch["next_obs"], eps_next)
+            next_q = self._twin(self.t1, self.t2, batch["next_obs"], next_action)
+            soft_v = next_q.min(dim=-1).values - alpha * next_log_prob
+            y = batch["reward"] + cfg.gamma * (1.0 - batch["terminal"]) * soft_v
+        q = self._twin(self.q1, self.q2, batch["obs"], batch["action"])
+        critic_loss = (0.5 * (q - y[:, None]).square()).mean(dim=0).sum()
+        action, log_prob = self._sample(batch["obs"], eps)
+        q_pi = self._twin(self.q1, self.q2, batch["obs"], action)
+        actor_loss = (alpha.detach() * log_prob - q_pi.min(dim=-1).values).mean()
+        alpha_loss = -(alpha * (log_prob.detach() + cfg.target_entropy)).mean()
+        return critic_loss, actor_loss, alpha_loss, log_prob
+
+    def update(self, batch: dict, eps_next=None, eps=None) -> dict:
+        """One simultaneous SAC step (critic, actor, temperature), then Polyak averaging."""
+        torch = self.torch
+        cfg = self.cfg
+        b = batch["obs"].shape[0]
+        if eps_next is None:
+            eps_next = torch.randn(b, self.act_dim)
+        if eps is None:
+            eps = torch.randn(b, self.act_dim)
+        c_loss, a_loss, t_loss, log_prob = self.losses(batch, eps_next, eps)
+        c_grads = torch.autograd.grad(c_loss, self.critic_params)
+        a_grads = torch.autograd.grad(a_loss, self.actor_params)
+        (t_grad,) = torch.autograd.grad(t_loss, [self.log_alpha])
+        for params, grads, opt in (
+            (self.critic_params, c_grads, self.critic_opt),
+            (self.actor_params, a_grads, self.actor_opt),
+            ([self.log_alpha], (t_grad,), self.alpha_opt),
+        ):
+            for p, g in zip(params, grads, strict=True):
+                p.grad = g
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
+            opt.step()
+        with torch.no_grad():  # theta_bar <- theta_bar + tau (theta - theta_bar)
+            torch._foreach_lerp_(self.target_params, self.critic_params, cfg.tau)
+        return {
+            "critic_loss": c_loss.detach(),
+            "actor_loss": a_loss.detach(),
+            "alpha_loss": t_loss.detach(),
+            "entropy": -log_prob.detach().mean(),
+        }
+
+    def run(self, batches: dict, n: int) -> float:
+        """``n`` updates over the first ``n`` of the stacked numpy ``batches``; seconds."""
+        torch = self.torch
+        tb = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batches.items()}
+        count = next(iter(tb.values())).shape[0]
+        t = time.perf_counter()
+        for i in range(n):
+            m = self.update({k: v[i % count] for k, v in tb.items()})
+        self.last_critic_loss = float(m["critic_loss"])
+        return time.perf_counter() - t
