@@ -283,3 +283,38 @@ def sample(
     if return_valid:
         batch["valid"] = (valid[flat] & (total > 0)).astype(jnp.float32)
     return batch
+
+
+def sample_many(
+    buffer: ReplayBuffer, key: jax.Array, num_batches: int, batch_size: int
+) -> dict[str, jax.Array]:
+    """Draw ``num_batches`` independent batches of ``batch_size`` with ONE validity-mask /
+    prefix-sum pass (the O(capacity) part of :func:`sample`), for several gradient steps on
+    the same buffer contents.
+
+    Same distribution per entry as :func:`sample` (uniform with replacement among sampleable
+    transitions). Returns the :func:`sample` keys with a leading ``[num_batches]`` axis
+    (``obs [N, B, obs_dim]``, ...), plus ``size`` (int32 scalar, number of sampleable
+    transitions; batches are meaningless when it is 0).
+    """
+    valid = valid_mask(buffer).reshape(-1)
+    cum = jnp.cumsum(valid, dtype=jnp.int32)
+    total = cum[-1]
+    shape = (num_batches, batch_size)
+    u = jax.random.randint(key, shape, 0, jnp.maximum(total, 1), dtype=jnp.int32)
+    flat = jnp.searchsorted(cum, u.reshape(-1), side="right").astype(jnp.int32)
+    flat = jnp.minimum(flat, valid.shape[0] - 1).reshape(shape)
+    r = flat // buffer.columns
+    c = flat % buffer.columns
+    terminal = buffer.terminal[r, c]
+    obs = _decode_obs(buffer, r, c)
+    next_obs = _decode_obs(buffer, (r + 1) % buffer.rows, c)
+    next_obs = jnp.where(terminal[..., None], obs, next_obs)
+    return {
+        "obs": obs,
+        "action": buffer.action[r, c],
+        "reward": buffer.reward[r, c],
+        "next_obs": next_obs,
+        "terminal": terminal.astype(jnp.float32),
+        "size": total,
+    }

@@ -1,0 +1,80 @@
+"""``darl train``: Stage I and Stage II training commands.
+
+Usage::
+
+    darl train stage1 --preset quick --out runs/stage1 [--set sac.batch_size=512 ...] [--resume]
+    darl train stage2 --method darl --evader runs/stage1 --out runs/darl \
+        [--preset quick] [--set k=v ...] [--resume]
+
+``--set`` takes ``section.key=value`` (value a TOML literal), repeatable; ``--preset`` a
+packaged preset name (paper, quick, smoke) or a TOML file. Logs (TensorBoard + JSONL),
+``config.json``, ``versions.json`` and checkpoints go to ``--out``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def _summary(result: dict) -> str:
+    return json.dumps({k: v for k, v in result.items() if k != "final_state"}, indent=1)
+
+
+def _stage1(args) -> int:
+    from darl.experiments.train_config import load_config
+    from darl.experiments.train_stage1 import train_stage1
+
+    overrides = list(args.set or [])
+    if args.no_progress:
+        overrides.append("run.progress=false")
+    config = load_config(args.preset, overrides)
+    result = train_stage1(config, args.out, resume=args.resume)
+    print(_summary(result))
+    return 0
+
+
+def _stage2(args) -> int:
+    from darl.experiments.train_config import load_config
+    from darl.experiments.train_stage2 import train_stage2
+
+    overrides = list(args.set or [])
+    overrides.append(f'stage2.method="{args.method}"')
+    if args.no_progress:
+        overrides.append("run.progress=false")
+    config = load_config(args.preset, overrides)
+    if args.evader is None and not args.resume:
+        raise ValueError("darl train stage2 needs --evader DIR (a finished Stage I run)")
+    result = train_stage2(config, args.out, evader_dir=args.evader, resume=args.resume)
+    print(_summary(result))
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``darl train {stage1,stage2}`` to the top-level sub-parsers."""
+    t = subparsers.add_parser("train", help="train Stage I (obstacle avoidance) or Stage II")
+    tsub = t.add_subparsers(dest="stage", required=True)
+
+    def common(p):
+        p.add_argument(
+            "--preset", default="quick", help="paper, quick, smoke or a TOML file (default quick)"
+        )
+        p.add_argument("--out", type=Path, required=True, help="run directory")
+        p.add_argument(
+            "--set",
+            action="append",
+            metavar="SECTION.KEY=VALUE",
+            help="override a config value (TOML literal), repeatable",
+        )
+        p.add_argument("--resume", action="store_true", help="continue the run in --out")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    s1 = tsub.add_parser("stage1", help="Stage I: SAC evader with the obstacle curriculum")
+    common(s1)
+    s1.set_defaults(func=_stage1)
+
+    s2 = tsub.add_parser("stage2", help="Stage II: adversaries (SA, MA, DARL, NSA) then evader")
+    common(s2)
+    s2.add_argument("--method", required=True, type=str.lower, help="sa, ma, darl or nsa (SPEC §9)")
+    s2.add_argument("--evader", type=Path, default=None, help="finished Stage I run directory")
+    s2.set_defaults(func=_stage2)

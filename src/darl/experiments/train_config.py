@@ -1,0 +1,468 @@
+"""Typed configuration of a whole training run (Stage I and Stage II), presets and overrides.
+
+A run is described by one frozen :class:`TrainConfig` made of sections, each a frozen
+dataclass whose fields are validated on construction (errors name ``section.field`` and the
+allowed range):
+
+==================  =========================================================================
+section             contents
+==================  =========================================================================
+``run``             sizes shared by both stages: seed, vectorised envs, chunking, evaluation,
+                    checkpointing (:class:`RunConfig`)
+``sac``             the evader's SAC learner (:class:`darl.agents.sac.SACConfig`, SPEC §7)
+``adversary_sac``   each adversary policy's SAC learner (``output`` is set by the method)
+``stage1``          Stage I length and curriculum (:class:`Stage1Config`, SPEC §3)
+``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config`, §8, §9)
+``env``             world fields applied to BOTH stages (:class:`darl.world.common.WorldParams`)
+``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`)
+``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`)
+==================  =========================================================================
+
+Presets are TOML files in ``darl/presets`` (``paper``, ``quick``, ``smoke``); see
+:func:`load_config`. Overrides are ``section.key=value`` strings whose value is a TOML literal
+(``sac.hidden=[128, 128]``, ``stage2.method="darl"``, ``run.seed=3``); a bare word that is not
+a TOML literal is taken as a string (``stage2.method=darl``).
+
+All step counts are environment steps: one step of one environment (so ``num_envs`` parallel
+environments advance ``num_envs`` steps per iteration), the counting of SPEC §8.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from darl.agents.sac import SACConfig
+from darl.config import check_float, check_int
+from darl.world.common import WorldParams
+from darl.world.stage1 import ObstacleAvoidanceParams
+from darl.world.stage2 import CatMouseParams
+
+PRESETS = ("paper", "quick", "smoke")
+
+
+# --------------------------------------------------------------------------------------
+# Methods (SPEC §9)
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A Stage II method: number of adversary policies, divergent loss on/off, actor output."""
+
+    name: str
+    n_policies: int
+    divergent: bool
+    output: str
+    description: str
+
+
+METHODS: dict[str, MethodSpec] = {
+    "sa": MethodSpec("sa", 1, False, "linear", "single adversary policy, no divergent loss"),
+    "ma": MethodSpec("ma", 2, False, "linear", "two adversary policies, no divergent loss"),
+    "darl": MethodSpec("darl", 2, True, "sine", "two policies, divergent loss, sine output"),
+    "nsa": MethodSpec("nsa", 2, True, "linear", "two policies, divergent loss, linear output"),
+}
+
+
+def method_spec(name: str) -> MethodSpec:
+    """The :class:`MethodSpec` of a method id (case-insensitive: SA, MA, DARL, NSA).
+
+    Raises ``ValueError`` listing the allowed ids for an unknown name.
+    """
+    key = str(name).lower()
+    if key not in METHODS:
+        raise ValueError(
+            f"stage2.method must be one of {sorted(m.upper() for m in METHODS)} "
+            f"(case-insensitive), got {name!r}"
+        )
+    return METHODS[key]
+
+
+# --------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Run sizes shared by both stages.
+
+    Attributes:
+        seed: the one seed of the run (everything is derived from it), integer >= 0.
+        num_envs: parallel (vmapped, auto-reset) environments, >= 1.
+        chunk_iterations: iterations per compiled chunk (one iteration = one step of every
+            env, so a chunk is ``num_envs * chunk_iterations`` env steps); Python only runs
+            between chunks (logs, evaluation, checkpoints, curriculum).
+        update_every: iterations per update group (>= 1): the update credit accumulates every
+            iteration but the due gradient steps run together every ``update_every``
+            iterations, from ONE replay sampling pass (whose cost is O(capacity)); the update
+            count is unchanged (still exactly intensity / batch per inserted transition), only
+            interleaving coarsens (like SB3's train_freq / gradient_steps).
+        eval_interval: env steps between evaluations (rounded up to whole chunks), >= 1.
+        eval_episodes: episodes per evaluation (fixed seeds), >= 1.
+        eval_stochastic: also evaluate the stochastic (sampling) policy, logged as
+            ``eval_stochastic/*`` beside the deterministic ``eval/*`` (tanh of the mean).
+            Early in training the sampling policy often succeeds long before its mean does.
+        checkpoint_interval: env steps between checkpoints (rounded up to whole chunks).
+        checkpoint_buffers: also save the replay buffers (needed for an exact resume; large).
+        progress: show a rich progress bar.
+    """
+
+    seed: int = 0
+    num_envs: int = 16
+    chunk_iterations: int = 1000
+    update_every: int = 1
+    eval_interval: int = 500_000
+    eval_episodes: int = 100
+    eval_stochastic: bool = False
+    checkpoint_interval: int = 1_000_000
+    checkpoint_buffers: bool = True
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_int("run.seed", self.seed, low=0, high=2**31 - 1)
+        check_int("run.num_envs", self.num_envs, low=1, high=65536)
+        check_int("run.chunk_iterations", self.chunk_iterations, low=1)
+        check_int("run.update_every", self.update_every, low=1)
+        check_int("run.eval_interval", self.eval_interval, low=1)
+        check_int("run.eval_episodes", self.eval_episodes, low=1)
+        check_int("run.checkpoint_interval", self.checkpoint_interval, low=1)
+        _check_bool("run.eval_stochastic", self.eval_stochastic)
+        _check_bool("run.checkpoint_buffers", self.checkpoint_buffers)
+        _check_bool("run.progress", self.progress)
+
+
+@dataclass(frozen=True)
+class Stage1Config:
+    """Stage I (SPEC §3): length and obstacle curriculum.
+
+    Attributes:
+        total_steps: env steps of Stage I training (paper 30M).
+        o_max: final obstacle count of the curriculum (and of evaluation), >= 0.
+        o_min: initial obstacle count, in [0, o_max].
+        curriculum_start, curriculum_end: training fractions where the count starts rising and
+            reaches ``o_max`` (paper/ref 0.10 and 0.85), 0 <= start <= end <= 1.
+    """
+
+    total_steps: int = 30_000_000
+    o_max: int = 5
+    o_min: int = 1
+    curriculum_start: float = 0.10
+    curriculum_end: float = 0.85
+
+    def __post_init__(self) -> None:
+        check_int("stage1.total_steps", self.total_steps, low=1)
+        check_int("stage1.o_max", self.o_max, low=0, high=1000)
+        check_int("stage1.o_min", self.o_min, low=0, high=self.o_max)
+        check_float("stage1.curriculum_start", self.curriculum_start, low=0.0, high=1.0)
+        check_float(
+            "stage1.curriculum_end", self.curriculum_end, low=self.curriculum_start, high=1.0
+        )
+
+
+@dataclass(frozen=True)
+class Stage2Config:
+    """Stage II (SPEC §8, §9).
+
+    Attributes:
+        method: ``SA``, ``MA``, ``DARL`` or ``NSA`` (case-insensitive, stored lower case).
+        n_policies: adversary policies; 0 = the method's (SA 1, others 2).
+        total_steps: t_train, env steps of Stage II (paper 30M).
+        t_update: env step at which the adversaries freeze and the evader starts learning
+            (paper 12M); must be <= total_steps.
+        kl_alpha: alpha of the divergent-loss weight w(t) = alpha * schedule(t) (paper 100).
+        kl_c: c_KL, target KL in nats per action dimension (1.0).
+        kl_t_start, kl_t_stop: linear decay window of schedule(t), env steps (0, 10M).
+    """
+
+    method: str = "darl"
+    n_policies: int = 0
+    total_steps: int = 30_000_000
+    t_update: int = 12_000_000
+    kl_alpha: float = 100.0
+    kl_c: float = 1.0
+    kl_t_start: float = 0.0
+    kl_t_stop: float = 10_000_000.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.method, str):
+            raise ValueError(f"stage2.method must be a string, got {self.method!r}")
+        object.__setattr__(self, "method", method_spec(self.method).name)
+        check_int("stage2.n_policies", self.n_policies, low=0, high=64)
+        check_int("stage2.total_steps", self.total_steps, low=1)
+        check_int("stage2.t_update", self.t_update, low=0, high=self.total_steps)
+        check_float("stage2.kl_alpha", self.kl_alpha, low=0.0)
+        check_float("stage2.kl_c", self.kl_c)
+        check_float("stage2.kl_t_start", self.kl_t_start, low=0.0)
+        check_float("stage2.kl_t_stop", self.kl_t_stop, low=self.kl_t_start)
+        spec = method_spec(self.method)
+        if self.n_policies and spec.divergent and self.n_policies < 2:
+            raise ValueError(
+                f"stage2.n_policies must be >= 2 for method {spec.name.upper()} (divergent "
+                f"loss), got {self.n_policies}"
+            )
+
+    @property
+    def spec(self) -> MethodSpec:
+        return method_spec(self.method)
+
+    @property
+    def num_policies(self) -> int:
+        """Resolved number of adversary policies."""
+        return self.n_policies or self.spec.n_policies
+
+
+def _check_bool(name: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be a boolean (true/false), got {value!r}")
+
+
+_WORLD_FIELDS = {f.name for f in dataclasses.fields(WorldParams)}
+_ENV1_FIELDS = {f.name for f in dataclasses.fields(ObstacleAvoidanceParams)} - _WORLD_FIELDS
+_ENV2_FIELDS = {f.name for f in dataclasses.fields(CatMouseParams)} - _WORLD_FIELDS
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A whole run. Env sections are stored as override dicts (sorted ``(key, value)``
+    tuples, so the config stays hashable); :meth:`stage1_env` / :meth:`stage2_env` build the
+    validated environment parameters."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    adversary_sac: SACConfig = field(default_factory=SACConfig)
+    stage1: Stage1Config = field(default_factory=Stage1Config)
+    stage2: Stage2Config = field(default_factory=Stage2Config)
+    env: tuple[tuple[str, Any], ...] = ()
+    env1: tuple[tuple[str, Any], ...] = ()
+    env2: tuple[tuple[str, Any], ...] = ()
+    preset: str = "custom"
+
+    def __post_init__(self) -> None:
+        for name, allowed in (
+            ("env", _WORLD_FIELDS),
+            ("env1", _ENV1_FIELDS),
+            ("env2", _ENV2_FIELDS),
+        ):
+            items = getattr(self, name)
+            if isinstance(items, dict):
+                items = tuple(sorted((k, _freeze(v)) for k, v in items.items()))
+                object.__setattr__(self, name, items)
+            unknown = sorted(k for k, _ in items if k not in allowed)
+            if unknown:
+                raise ValueError(
+                    f"unknown key(s) {[f'{name}.{k}' for k in unknown]}; allowed in "
+                    f"[{name}]: {sorted(allowed)}"
+                )
+        # build both envs once so that bad values fail at load time, naming the key
+        self.stage1_env()
+        self.stage2_env()
+        if self.stage1.o_max > self.stage1_env().max_obstacles:
+            raise ValueError(
+                f"stage1.o_max ({self.stage1.o_max}) must be <= env1.max_obstacles "
+                f"({self.stage1_env().max_obstacles})"
+            )
+
+    def stage1_env(self) -> ObstacleAvoidanceParams:
+        """Stage I environment parameters (``env`` then ``env1`` overrides)."""
+        kw = dict(self.env) | dict(self.env1)
+        kw.setdefault("max_obstacles", max(self.stage1.o_max, 1))
+        kw.setdefault("num_obstacles", self.stage1.o_max)
+        return _build_env(ObstacleAvoidanceParams, kw, "env1")
+
+    def stage2_env(self) -> CatMouseParams:
+        """Stage II training environment parameters (``env`` then ``env2`` overrides)."""
+        return _build_env(CatMouseParams, dict(self.env) | dict(self.env2), "env2")
+
+    def stage2_test_env(self) -> CatMouseParams:
+        """The test protocol (SPEC §5) on this run's world: 1 m collision, 3 m goal, no 60 m
+        cut-off, no leash; sensing (histogram size) and episode length from :meth:`stage2_env`
+        so that the trained evader's observation size matches."""
+        return self.stage2_env().replace(
+            collision_radius=1.0, goal_radius=3.0, out_of_bounds=None, leash_distance=None
+        )
+
+    def adversary_sac_resolved(self) -> SACConfig:
+        """``adversary_sac`` with the actor output of the Stage II method (SPEC §9)."""
+        return dataclasses.replace(self.adversary_sac, output=self.stage2.spec.output)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (the TOML layout)."""
+        out: dict[str, Any] = {"preset": self.preset}
+        for name in ("run", "sac", "adversary_sac", "stage1", "stage2"):
+            d = dataclasses.asdict(getattr(self, name))
+            out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        for name in ("env", "env1", "env2"):
+            out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in getattr(self, name)}
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _freeze(v: Any) -> Any:
+    """Lists become tuples (hashable); the string ``"none"`` becomes ``None`` (TOML has no
+    null: ``env.out_of_bounds="none"`` turns the 60 m cut-off off)."""
+    if isinstance(v, str) and v.lower() == "none":
+        return None
+    return tuple(v) if isinstance(v, list) else v
+
+
+def _build_env(cls, kw: dict[str, Any], section: str):
+    try:
+        return cls(**kw)
+    except ValueError as e:
+        raise ValueError(f"[env/{section}] {e}") from None
+    except TypeError as e:
+        raise ValueError(f"[env/{section}] {e}") from None
+
+
+# --------------------------------------------------------------------------------------
+# Building from dicts, presets, overrides
+# --------------------------------------------------------------------------------------
+
+_SECTIONS = {
+    "run": RunConfig,
+    "sac": SACConfig,
+    "adversary_sac": SACConfig,
+    "stage1": Stage1Config,
+    "stage2": Stage2Config,
+}
+_ENV_SECTIONS = {"env": _WORLD_FIELDS, "env1": _ENV1_FIELDS, "env2": _ENV2_FIELDS}
+_ALL_SECTIONS = sorted([*_SECTIONS, *_ENV_SECTIONS])
+
+
+def _coerce(section: str, cls, key: str, value: Any) -> Any:
+    """Type-check one value against the dataclass field annotation (ints accepted for floats)."""
+    f = {f.name: f for f in dataclasses.fields(cls)}[key]
+    default = f.default if f.default is not dataclasses.MISSING else None
+    name = f"{section}.{key}"
+    if isinstance(default, bool):
+        _check_bool(name, value)
+    elif isinstance(default, float):
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, float):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+    elif isinstance(default, int):
+        if isinstance(value, float) and value.is_integer() and math.isfinite(value):
+            value = int(value)  # 3e7 written as a float literal
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
+    elif isinstance(default, tuple):
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{name} must be a list, got {value!r}")
+        value = tuple(value)
+    return value
+
+
+def config_from_dict(data: dict[str, Any], preset: str = "custom") -> TrainConfig:
+    """Build and validate a :class:`TrainConfig` from a TOML-layout dict (missing keys take the
+    dataclass defaults). Raises ``ValueError`` naming unknown sections/keys and bad values."""
+    data = dict(data)
+    data.pop("preset", None)
+    unknown = sorted(set(data) - set(_ALL_SECTIONS))
+    if unknown:
+        raise ValueError(f"unknown section(s) {unknown}; allowed: {_ALL_SECTIONS}")
+    kwargs: dict[str, Any] = {}
+    for section, cls in _SECTIONS.items():
+        values = data.get(section, {})
+        if not isinstance(values, dict):
+            raise ValueError(f"[{section}] must be a table, got {values!r}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(values) - names)
+        if bad:
+            raise ValueError(
+                f"unknown key(s) {[f'{section}.{k}' for k in bad]}; allowed in [{section}]: "
+                f"{sorted(names)}"
+            )
+        typed = {k: _coerce(section, cls, k, v) for k, v in values.items()}
+        try:
+            kwargs[section] = cls(**typed)
+        except ValueError as e:
+            msg = str(e)
+            if section == "adversary_sac" and msg.startswith("sac."):
+                msg = "adversary_" + msg
+            raise ValueError(msg) from None
+    for section in _ENV_SECTIONS:
+        values = data.get(section, {})
+        if not isinstance(values, dict):
+            raise ValueError(f"[{section}] must be a table, got {values!r}")
+        kwargs[section] = values
+    return TrainConfig(**kwargs, preset=preset)
+
+
+def preset_path(name: str) -> Path:
+    """Path of a packaged preset (``paper``, ``quick``, ``smoke``)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; allowed: {list(PRESETS)} or a .toml path")
+    return Path(str(resources.files("darl") / "presets" / f"{name}.toml"))
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"invalid TOML in {path}: {e}") from None
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """``"section.key=value"`` -> ``(section, key, value)``, value parsed as a TOML literal
+    (a bare word that is not valid TOML is taken as a string)."""
+    if "=" not in text:
+        raise ValueError(f"override must look like section.key=value, got {text!r}")
+    lhs, rhs = text.split("=", 1)
+    lhs, rhs = lhs.strip(), rhs.strip()
+    if lhs.count(".") != 1 or not all(lhs.split(".")):
+        raise ValueError(f"override key must look like section.key, got {lhs!r} in {text!r}")
+    section, key = lhs.split(".")
+    if section not in _ALL_SECTIONS:
+        raise ValueError(
+            f"unknown section {section!r} in override {text!r}; allowed: {_ALL_SECTIONS}"
+        )
+    try:
+        value = tomllib.loads(f"v = {rhs}")["v"]
+    except tomllib.TOMLDecodeError:
+        if rhs and all(c.isalnum() or c in "_-" for c in rhs):
+            value = rhs
+        else:
+            raise ValueError(f"override value of {lhs} is not a TOML literal: {rhs!r}") from None
+    return section, key, value
+
+
+def load_config(preset: str | Path = "quick", overrides: list[str] | tuple[str, ...] = ()):
+    """Load a preset by name (``paper``, ``quick``, ``smoke``) or a TOML file path, apply
+    ``section.key=value`` overrides in order, validate, and return a :class:`TrainConfig`."""
+    text = str(preset)
+    if text in PRESETS:
+        path, name = preset_path(text), text
+    else:
+        path, name = Path(text), Path(text).stem
+        if path.suffix != ".toml" and not path.exists():
+            raise ValueError(f"unknown preset {text!r}; allowed: {list(PRESETS)} or a .toml path")
+    data = _read_toml(path)
+    for ov in overrides:
+        section, key, value = parse_override(ov)
+        data.setdefault(section, {})
+        if not isinstance(data[section], dict):
+            raise ValueError(f"[{section}] must be a table")
+        data[section][key] = value
+    return config_from_dict(data, preset=name)
+
+
+def config_from_json(text: str) -> TrainConfig:
+    """Inverse of :meth:`TrainConfig.to_json`."""
+    data = json.loads(text)
+    return config_from_dict(data, preset=data.get("preset", "custom"))

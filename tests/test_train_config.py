@@ -1,0 +1,132 @@
+"""Run configuration: presets, overrides, validation messages, methods (SPEC §7-§10)."""
+
+import pytest
+
+from darl.experiments.train_config import (
+    METHODS,
+    PRESETS,
+    config_from_json,
+    load_config,
+    method_spec,
+    parse_override,
+)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_presets_load_and_roundtrip(name):
+    cfg = load_config(name)
+    assert cfg.preset == name
+    assert config_from_json(cfg.to_json()) == cfg
+    # both environments build, with matching evader observation sizes across stages
+    assert cfg.stage1_env().evader_obs_dim == cfg.stage2_env().evader_obs_dim
+
+
+def test_paper_preset_is_the_spec():
+    cfg = load_config("paper")
+    assert cfg.stage1.total_steps == 30_000_000
+    assert cfg.stage2.total_steps == 30_000_000
+    assert cfg.stage2.kl_t_stop == 10_000_000 and cfg.stage2.kl_t_start == 0
+    assert cfg.stage2.t_update == 12_000_000
+    assert cfg.stage2.kl_alpha == 100.0 and cfg.stage2.kl_c == 1.0
+    for sac in (cfg.sac, cfg.adversary_sac):
+        assert sac.hidden == (512, 512)
+        assert sac.batch_size == 256
+        assert sac.training_intensity == 3.0
+        assert sac.buffer_capacity == 10_000_000
+        assert sac.target_entropy == 0.3
+        assert sac.gamma == 0.99 and sac.grad_clip == 10.0
+    assert cfg.stage1.o_max == 5
+    assert cfg.stage1_env().histogram_bins == 30
+    test = cfg.stage2_test_env()
+    assert test.collision_radius == 1.0 and test.out_of_bounds is None
+
+
+def test_overrides_are_toml_literals():
+    cfg = load_config(
+        "smoke",
+        [
+            "sac.batch_size=512",
+            "sac.hidden=[64, 64]",
+            "stage2.method=NSA",
+            "run.seed=7",
+            "stage2.kl_alpha=5",  # int accepted for a float field
+            "stage1.total_steps=3e4",  # integral float accepted for an int field
+            "env.histogram_bins=4",
+            'env2.leash_distance="none"',
+        ],
+    )
+    assert cfg.sac.batch_size == 512
+    assert cfg.sac.hidden == (64, 64)
+    assert cfg.stage2.method == "nsa"
+    assert cfg.run.seed == 7
+    assert cfg.stage2.kl_alpha == 5.0 and isinstance(cfg.stage2.kl_alpha, float)
+    assert cfg.stage1.total_steps == 30_000
+    assert cfg.stage1_env().histogram_bins == 4 and cfg.stage2_env().histogram_bins == 4
+    assert cfg.stage2_env().leash_distance is None
+    assert parse_override("stage2.method=darl") == ("stage2", "method", "darl")
+
+
+@pytest.mark.parametrize(
+    "override, fragment",
+    [
+        ("sac.batchsize=3", "sac.batchsize"),
+        ("nosuch.key=3", "nosuch"),
+        ("sac.batch_size=0", "sac.batch_size"),
+        ("sac.batch_size=2.5", "sac.batch_size"),
+        ('sac.gamma="x"', "sac.gamma"),
+        ("sac.gamma=1.5", "sac.gamma"),
+        ("adversary_sac.tau=0", "adversary_sac.tau"),
+        ("run.num_envs=0", "run.num_envs"),
+        ("run.checkpoint_buffers=1", "run.checkpoint_buffers"),
+        ("stage2.t_update=99999999999", "stage2.t_update"),
+        ("stage1.o_min=9", "stage1.o_min"),
+        ("env.histogram_bins=0", "histogram_bins"),
+        ("env.nosuch=1", "env.nosuch"),
+        ("env1.num_adversaries=1", "env1.num_adversaries"),
+        ("sac.batch_size", "section.key=value"),
+        ("batch_size=3", "section.key"),
+    ],
+)
+def test_validation_names_the_key(override, fragment):
+    with pytest.raises(ValueError, match=fragment.replace(".", r"\.")):
+        load_config("smoke", [override])
+
+
+def test_unknown_method_lists_allowed():
+    with pytest.raises(ValueError) as e:
+        load_config("smoke", ["stage2.method=foo"])
+    for m in ("SA", "MA", "DARL", "NSA"):
+        assert m in str(e.value)
+
+
+def test_unknown_preset_and_missing_file(tmp_path):
+    with pytest.raises(ValueError, match="unknown preset"):
+        load_config("nosuch")
+    with pytest.raises(FileNotFoundError):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sac\n")
+    with pytest.raises(ValueError, match="invalid TOML"):
+        load_config(bad)
+
+
+def test_methods_spec9():
+    assert (METHODS["sa"].n_policies, METHODS["sa"].divergent, METHODS["sa"].output) == (
+        1,
+        False,
+        "linear",
+    )
+    assert (METHODS["ma"].n_policies, METHODS["ma"].divergent) == (2, False)
+    assert (METHODS["darl"].n_policies, METHODS["darl"].divergent, METHODS["darl"].output) == (
+        2,
+        True,
+        "sine",
+    )
+    assert (METHODS["nsa"].divergent, METHODS["nsa"].output) == (True, "linear")
+    assert method_spec("DARL").name == "darl"
+    cfg = load_config("smoke", ["stage2.method=darl"])
+    assert cfg.adversary_sac_resolved().output == "sine"
+    assert cfg.stage2.num_policies == 2
+    assert load_config("smoke", ["stage2.method=sa"]).stage2.num_policies == 1
+    with pytest.raises(ValueError, match="n_policies"):
+        load_config("smoke", ["stage2.method=darl", "stage2.n_policies=1"])

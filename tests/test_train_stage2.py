@@ -1,0 +1,201 @@
+"""Stage II trainer at smoke size: KL schedule, phase freezing, draws, routing, resume."""
+
+import jax
+import numpy as np
+import pytest
+
+from darl import cli
+from darl.agents.sac import kl_schedule
+from darl.experiments import checkpoint as ckpt
+from darl.experiments.logger import read_jsonl
+from darl.experiments.train_config import load_config
+from darl.experiments.train_stage2 import make_stage2_trainer, train_stage2
+
+#: One iteration per chunk (exact per-step checks), 64 envs and 3-step episodes (many
+#: per-episode draws), smoke networks; shared by every test of this module.
+OVERRIDES = [
+    "stage2.method=darl",
+    "run.num_envs=64",
+    "run.chunk_iterations=1",
+    "env.max_steps=3",
+    "stage2.total_steps=4096",
+    "stage2.t_update=2048",
+    "stage2.kl_t_stop=1536",
+    "run.eval_interval=1024",
+    "run.checkpoint_interval=1024",
+    "sac.buffer_capacity=4096",
+    "adversary_sac.buffer_capacity=4096",
+]
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config("smoke", OVERRIDES)
+
+
+@pytest.fixture(scope="module")
+def trainer(config):
+    return make_stage2_trainer(config)
+
+
+@pytest.fixture(scope="module")
+def evader(trainer):
+    return trainer.evader_sac.init(jax.random.PRNGKey(42))
+
+
+def _same(a, b):
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+@pytest.fixture(scope="module")
+def phases(trainer, evader, config):
+    """Run the whole smoke Stage II chunk by chunk, keeping parameter snapshots."""
+    state = trainer.init(jax.random.PRNGKey(0), evader)
+    snaps, accs = [], []
+    chunk_steps = config.run.num_envs * config.run.chunk_iterations
+    for _ in range(config.stage2.total_steps // chunk_steps):
+        state, acc = trainer.chunk(state)
+        snaps.append(
+            (
+                int(state.iteration) * config.run.num_envs,
+                jax.device_get(state.evader.actor_params),
+                jax.device_get(state.evader.critic_params),
+                jax.device_get(state.adversaries.actor_params),
+            )
+        )
+        accs.append(jax.device_get(acc))
+    return snaps, accs
+
+
+def test_kl_schedule_values(trainer, config):
+    s2 = config.stage2
+    assert float(trainer.kl_weight(0)) == pytest.approx(100.0)
+    assert float(trainer.kl_weight(s2.kl_t_stop / 2)) == pytest.approx(50.0)
+    assert float(trainer.kl_weight(s2.kl_t_stop)) == pytest.approx(0.0)
+    assert float(trainer.kl_weight(10 * s2.kl_t_stop)) == 0.0
+    for method in ("ma", "sa"):
+        other = make_stage2_trainer(load_config("smoke", [f"stage2.method={method}"]))
+        assert float(other.kl_weight(0)) == 0.0
+    nsa = make_stage2_trainer(load_config("smoke", ["stage2.method=nsa"]))
+    assert float(nsa.kl_weight(0)) == pytest.approx(100.0)
+    assert nsa.adversary_sac.config.output == "linear"
+    assert trainer.adversary_sac.config.output == "sine"
+
+
+def test_kl_weight_used_in_updates(phases, config):
+    _, accs = phases
+    n = config.run.num_envs
+    it = config.run.chunk_iterations
+    s2 = config.stage2
+    assert it == 1
+    seen = 0
+    for c, acc in enumerate(accs):
+        want = float(kl_schedule(c * n, s2.kl_alpha, s2.kl_t_start, s2.kl_t_stop))
+        assert float(acc["kl_weight"]) == pytest.approx(want, abs=1e-4)
+        upd = acc["adversary_updates"]
+        for i in range(2):
+            if upd[i]:
+                seen += 1
+                mean_w = acc["adversary_metric_sums"]["kl_weight"][i] / upd[i]
+                assert mean_w == pytest.approx(want, abs=1e-3)
+                assert np.isfinite(acc["adversary_metric_sums"]["kl_0"][i])
+    assert seen > 20
+
+
+def test_phases_freeze_the_right_learner(phases, evader, config):
+    snaps, accs = phases
+    t_update = config.stage2.t_update
+    before = [s for s in snaps if s[0] <= t_update]
+    after = [s for s in snaps if s[0] > t_update]
+    assert before and after
+    for _, ev_actor, ev_critic, _ in before:
+        assert _same(ev_actor, evader.actor_params)
+        assert _same(ev_critic, evader.critic_params)
+    assert not _same(before[-1][3], before[0][3])  # adversaries learned
+    for _, _, _, adv in after:
+        assert _same(adv, before[-1][3])  # frozen from t_update
+    assert not _same(after[-1][1], evader.actor_params)  # the evader learned
+    adv_upd = sum(int(a["adversary_updates"].sum()) for a in accs)
+    ev_upd = sum(int(a["evader_updates"]) for a in accs)
+    assert adv_upd > 0 and ev_upd > 0
+    # evader: exactly intensity / batch updates per inserted transition after t_update
+    p, q = 3, 16
+    assert ev_upd == (config.stage2.total_steps - t_update) * p // q
+    # draws: one per finished episode, about uniform over the two policies
+    draws = np.sum([a["draws"] for a in accs], axis=0)
+    assert draws.sum() > 1000
+    assert abs(draws[0] / draws.sum() - 0.5) < 0.05
+
+
+def test_routing(trainer, evader):
+    tr = trainer
+    state = tr.init(jax.random.PRNGKey(3), evader)
+    n_envs, k = 64, tr.env_params.num_adversaries
+    cols = np.arange(n_envs * k)
+    for _ in range(40):
+        draw, active, obs_a, ptr0, eptr0 = jax.device_get(
+            (
+                state.draw,
+                state.env_state.adv_active,
+                state.obs["adversary"],
+                state.adversary_buffers.ptr,  # [n, N*K]
+                state.evader_buffer.ptr,
+            )
+        )
+        state, acc = tr.chunk(state)
+        ptr1, stored, eptr1 = jax.device_get(
+            (
+                state.adversary_buffers.ptr,
+                state.adversary_buffers.obs_float,
+                state.evader_buffer.ptr,
+            )
+        )
+        rows = stored.shape[1]
+        for pol in range(2):
+            wrote = (ptr1[pol] - ptr0[pol]) % rows == 1
+            expect = ((draw[:, None] == pol) & active).reshape(-1)
+            np.testing.assert_array_equal(wrote, expect)
+            got = stored[pol, ptr0[pol], cols][expect]
+            np.testing.assert_allclose(got, obs_a.reshape(n_envs * k, -1)[expect])
+        assert np.all((eptr1 - eptr0) % state.evader_buffer.rows == 1)
+
+
+def test_resume_and_method_mismatch(trainer, config, evader, tmp_path):
+    full = tmp_path / "full"
+    part = tmp_path / "part"
+    r_full = train_stage2(config, full, evader_learner=evader, trainer=trainer)
+    train_stage2(config, part, evader_learner=evader, trainer=trainer, stop_after_chunks=37)
+    r_res = train_stage2(config, part, resume=True, trainer=trainer)
+    assert r_res["env_steps"] == r_full["env_steps"]
+    assert _same(r_res["final_state"], r_full["final_state"])
+    rows = read_jsonl(full / "metrics.jsonl")
+    assert any("adversary_0/kl_to_1" in r and "adversary_1/kl_to_0" in r for r in rows)
+    assert rows[0]["step"] == 0 and "eval/success_rate" in rows[0]  # Stage I evader
+    assert "eval/success_rate" in rows[-1] and "train/kl_weight" in rows[1]
+    assert ckpt.read_metadata(full)["method"] == "darl"
+    with pytest.raises(ValueError, match="method 'darl'"):
+        ckpt.load_checkpoint(full, r_full["final_state"], kind="stage2", method="nsa")
+
+
+def test_stage2_from_stage1_dir_errors(tmp_path, capsys):
+    rc = cli.main(
+        ["train", "stage2", "--method", "darl", "--preset", "smoke", "--out", str(tmp_path / "o")]
+    )
+    assert rc == 2 and "--evader" in capsys.readouterr().err
+    rc = cli.main(
+        [
+            "train", "stage2", "--method", "foo", "--preset", "smoke",
+            "--evader", str(tmp_path), "--out", str(tmp_path / "o"),
+        ]
+    )  # fmt: skip
+    assert rc == 2 and "DARL" in capsys.readouterr().err
+    rc = cli.main(
+        [
+            "train", "stage2", "--method", "sa", "--preset", "smoke",
+            "--evader", str(tmp_path / "none"), "--out", str(tmp_path / "o2"),
+        ]
+    )  # fmt: skip
+    assert rc == 2 and "Stage I" in capsys.readouterr().err
