@@ -182,7 +182,7 @@ def test_checkpoint_paths(tmp_path):
 
 
 def test_checkpoint_hook_delegates(tmp_path, monkeypatch):
-    import importlib
+    from darl.experiments import loaders
 
     calls = []
 
@@ -190,17 +190,12 @@ def test_checkpoint_hook_delegates(tmp_path, monkeypatch):
         calls.append(path)
         return players.resolve_evader("scripted", params)
 
-    try:
-        ckpt = importlib.import_module("darl.experiments.checkpoint")
-    except ModuleNotFoundError:
-        with pytest.raises(ValueError, match="checkpoint"):
-            players.resolve_evader(str(tmp_path), PARAMS)
-        return
-    monkeypatch.setattr(ckpt, "load_evader_policy", fake_loader, raising=False)
+    monkeypatch.setattr(loaders, "load_evader_policy", fake_loader)
     pol = players.resolve_evader(str(tmp_path), PARAMS)
     assert calls == [tmp_path] and isinstance(pol, Policy)
-    monkeypatch.delattr(ckpt, "load_evader_policy")
-    with pytest.raises(ValueError, match="load_evader_policy"):
+    # an empty directory is not a run: the real loader names what is missing
+    monkeypatch.undo()
+    with pytest.raises((ValueError, FileNotFoundError), match=str(tmp_path.name)):
         players.resolve_evader(str(tmp_path), PARAMS)
 
 

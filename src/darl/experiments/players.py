@@ -193,27 +193,16 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
 
 
 def load_evader_checkpoint(path: str | os.PathLike, params: CatMouseParams) -> Policy:
-    """The evader Policy stored in a training checkpoint directory.
+    """The deterministic evader Policy of a finished training run directory (Stage I or II).
 
-    Delegates to ``darl.experiments.checkpoint.load_evader_policy(path, params)``; raises a
-    ValueError while that module (or function) is not available.
+    Delegates to :func:`darl.experiments.loaders.load_evader_policy`: the networks are rebuilt
+    from the run's ``config.json`` and the weights read from its final ``evader.*``. Raises
+    ``FileNotFoundError`` for a missing checkpoint and ``ValueError`` for a corrupt or
+    unfinished one, or one trained for another observation shape than ``params`` implies.
     """
-    try:
-        ckpt = importlib.import_module("darl.experiments.checkpoint")
-    except ModuleNotFoundError as e:
-        if e.name != "darl.experiments.checkpoint":
-            raise
-        raise ValueError(
-            f"cannot load the evader checkpoint {str(path)!r}: checkpoint support "
-            "(module darl.experiments.checkpoint) is not available in this installation"
-        ) from None
-    loader = getattr(ckpt, "load_evader_policy", None)
-    if loader is None:
-        raise ValueError(
-            f"cannot load the evader checkpoint {str(path)!r}: "
-            "darl.experiments.checkpoint has no load_evader_policy(path, params)"
-        )
-    return loader(Path(path), params)
+    from darl.experiments.loaders import load_evader_policy
+
+    return load_evader_policy(Path(path), params)
 
 
 # --------------------------------------------------------------------------------------------

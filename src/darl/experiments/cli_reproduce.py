@@ -1,0 +1,113 @@
+"""``darl reproduce``: the whole comparison (Stage I, Stage II x 4, evaluations, cross-play,
+report) as resumable jobs (:mod:`darl.experiments.reproduce`).
+
+Usage::
+
+    darl reproduce --preset quick --seeds 1 --out runs/repro
+    darl reproduce --preset smoke --seeds 1 --out runs/smoke --episodes 8 --set run.num_envs=4
+    darl reproduce --preset paper --seeds 3 --out runs/paper --list        # print the jobs
+    darl reproduce --preset paper --seeds 3 --out runs/paper --job stage1/seed0  # one job
+
+Rerunning the same command skips finished jobs and resumes killed training runs. The exit
+status is 0 when every job is done, 1 when a job failed (the summary names it, why, and its
+traceback file) or was skipped because a dependency failed, 2 for a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from darl.cli import positive_int as _positive
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add ``darl reproduce`` to the top-level sub-parsers."""
+    r = subparsers.add_parser(
+        "reproduce",
+        help="the paper's comparison: Stage I, Stage II (SA, MA, DARL, NSA), evaluation, "
+        "cross-play and report, as resumable jobs",
+    )
+    r.add_argument(
+        "--preset", default="quick", help="smoke, quick, paper or a TOML file (default quick)"
+    )
+    r.add_argument("--seeds", type=_positive("--seeds"), default=1, help="training seeds")
+    r.add_argument("--out", type=Path, required=True, help="reproduction root directory")
+    r.add_argument(
+        "--set",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (TOML literal) for every run, repeatable",
+    )
+    r.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated subset of EVADE,BE,SA,MA,DARL,NSA (default: all six)",
+    )
+    r.add_argument(
+        "--episodes",
+        type=_positive("--episodes"),
+        default=None,
+        help="test episodes per method and seed (default: smoke 8, quick/paper 1000)",
+    )
+    r.add_argument(
+        "--evade-episodes",
+        type=_positive("--evade-episodes"),
+        default=None,
+        help="test episodes for EVADE (slow planner; default: smoke 4, quick 200, paper 1000)",
+    )
+    r.add_argument(
+        "--crossplay-episodes",
+        type=_positive("--crossplay-episodes"),
+        default=None,
+        help="episodes per cross-play pair and seed (default: smoke 4, quick 200, paper 1000)",
+    )
+    r.add_argument(
+        "--batch", type=_positive("--batch"), default=None, help="episodes per compiled call"
+    )
+    r.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
+    r.add_argument(
+        "--job",
+        action="append",
+        metavar="ID",
+        help="run only this job id (repeatable; its dependencies must be done); no report",
+    )
+    r.add_argument("--no-report", action="store_true", help="do not write the report")
+    r.add_argument("--progress", action="store_true", help="keep the trainers' progress bars")
+    r.set_defaults(func=run)
+    return r
+
+
+def run(args) -> int:
+    from darl.experiments import reproduce as rp
+
+    overrides = list(args.set or [])
+    if args.list:
+        sizes = rp.eval_sizes(
+            args.preset, args.episodes, args.evade_episodes, args.crossplay_episodes, args.batch
+        )
+        jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
+        print(json.dumps([j.to_dict() for j in jobs], indent=1))
+        return 0
+    result = rp.reproduce(
+        args.out,
+        preset=args.preset,
+        seeds=args.seeds,
+        overrides=overrides,
+        methods=args.methods,
+        episodes=args.episodes,
+        evade_episodes=args.evade_episodes,
+        crossplay_episodes=args.crossplay_episodes,
+        batch=args.batch,
+        only=args.job,
+        report=not (args.no_report or args.job),
+        progress=args.progress,
+    )
+    print(rp.summary_text(result.status))
+    if result.report_error:
+        print(f"report FAILED: {result.report_error}")
+    elif result.report_dir is not None:
+        print(f"report: {result.report_dir / 'report.md'}")
+    print(f"wall time {result.wall_s:.1f} s; exit status {result.exit_code}")
+    return result.exit_code

@@ -1,0 +1,263 @@
+"""``darl reproduce`` end to end at smoke size (1 seed, tiny episode counts).
+
+The module runs ONE full reproduction, in three passes over the same root:
+
+1. with the NSA Stage II trainer made to fail: every other job finishes, NSA's dependents are
+   skipped, the failure is reported (message + traceback file) and the exit status is 1;
+2. again without the fault: only the failed job and its dependents run (Stage I and the other
+   Stage II runs are not retrained), exit status 0, every report file;
+3. again: nothing runs.
+
+Cost: dominated by XLA compilation (the smoke runs themselves take < 1 s each): about 40 s for
+Stage I and 60-75 s per Stage II method on the shared 2-core CPU, ~6 min for the module.
+"""
+
+import json
+import re
+import time
+
+import pytest
+
+from darl.experiments import reproduce as rp
+from darl.experiments.logger import read_jsonl
+
+EPISODES = dict(episodes=4, evade_episodes=2, crossplay_episodes=2, batch=4)
+REPORT_FILES = (
+    "report.md",
+    "results.json",
+    "table1.md",
+    "fig4_training.png",
+    "fig5_test_success.png",
+    "outcomes.png",
+    "crossplay.png",
+    "trajectories/DARL/episode.png",
+    "trajectories/DARL/episode.html",
+    "trajectories/BE/episode.png",
+)
+
+
+class Calls:
+    def __init__(self):
+        self.stage1, self.stage2 = [], []
+
+
+@pytest.fixture(scope="module")
+def passes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("repro")
+    mp = pytest.MonkeyPatch()
+    real1, real2 = rp.train_stage1, rp.train_stage2
+    calls = Calls()
+
+    def s1(config, out, resume=False):
+        calls.stage1.append(str(out))
+        return real1(config, out, resume=resume)
+
+    def s2_failing(config, out, evader_dir=None, resume=False):
+        calls.stage2.append(config.stage2.method)
+        if config.stage2.method == "nsa":
+            raise RuntimeError("injected NSA failure")
+        return real2(config, out, evader_dir=evader_dir, resume=resume)
+
+    def s2(config, out, evader_dir=None, resume=False):
+        calls.stage2.append(config.stage2.method)
+        return real2(config, out, evader_dir=evader_dir, resume=resume)
+
+    out = {"root": root, "calls": []}
+    logs = []
+    try:
+        mp.setattr(rp, "train_stage1", s1)
+        mp.setattr(rp, "train_stage2", s2_failing)
+        t = time.perf_counter()
+        out["first"] = rp.reproduce(root, "smoke", 1, log=logs.append, **EPISODES)
+        out["first_s"] = time.perf_counter() - t
+        out["first_md"] = (out["first"].report_dir / "report.md").read_text()
+        out["first_status"] = json.loads((root / "status.json").read_text())
+        out["calls"].append(calls)
+        calls = Calls()
+        mp.setattr(rp, "train_stage2", s2)
+        t = time.perf_counter()
+        out["second"] = rp.reproduce(root, "smoke", 1, log=logs.append, **EPISODES)
+        out["second_s"] = time.perf_counter() - t
+        out["calls"].append(calls)
+        calls = Calls()
+        t = time.perf_counter()
+        out["third"] = rp.reproduce(root, "smoke", 1, log=logs.append, **EPISODES)
+        out["third_s"] = time.perf_counter() - t
+        out["calls"].append(calls)
+    finally:
+        mp.undo()
+    out["logs"] = logs
+    return out
+
+
+def test_failure_keeps_other_results_and_is_reported(passes):
+    first = passes["first"]
+    st = first.status
+    assert first.exit_code == 1
+    assert st["stage2/nsa/seed0"]["state"] == "failed"
+    assert "injected NSA failure" in st["stage2/nsa/seed0"]["error"]
+    tb = passes["root"] / st["stage2/nsa/seed0"]["traceback"]
+    assert "injected NSA failure" in tb.read_text() and "Traceback" in tb.read_text()
+    dependents = (
+        {"eval/NSA/seed0"}
+        | {f"crossplay/{e}-vs-NSA/seed0" for e in rp.TRAINED_EVADERS}
+        | {f"crossplay/NSA-vs-{a}/seed0" for a in rp.STAGE2_METHODS}
+    )
+    for j in dependents:
+        assert st[j]["state"] == "skipped", j
+        assert "stage2/nsa/seed0" in st[j]["reason"]
+    others = set(st) - dependents - {"stage2/nsa/seed0"}
+    assert others and all(st[j]["state"] == "ran" for j in others)
+    text = rp.summary_text(st)
+    assert "FAILED  stage2/nsa/seed0: RuntimeError: injected NSA failure" in text
+    assert "logs/stage2__nsa__seed0.traceback.txt" in text
+    # the report exists anyway and names the failure
+    md = passes["first_md"]
+    assert "stage2/nsa/seed0" in md and "injected NSA failure" in md
+    saved = passes["first_status"]  # status.json as the first pass left it
+    assert saved["stage2/nsa/seed0"]["state"] == "failed"
+    assert saved["eval/NSA/seed0"]["state"] == "skipped"
+
+
+def test_rerun_runs_only_the_failed_job_and_dependents(passes):
+    second = passes["second"]
+    assert second.exit_code == 0, rp.summary_text(second.status)
+    calls = passes["calls"][1]
+    assert calls.stage1 == [] and calls.stage2 == ["nsa"]
+    ran = {k for k, v in second.status.items() if v["state"] == "ran"}
+    skipped_before = {k for k, v in passes["first"].status.items() if v["state"] != "ran"}
+    assert ran == skipped_before
+    assert all(v["state"] in ("done", "ran") for v in second.status.values())
+
+
+def test_third_run_is_fast_and_runs_nothing(passes):
+    third = passes["third"]
+    assert third.exit_code == 0
+    assert passes["calls"][2].stage1 == [] and passes["calls"][2].stage2 == []
+    assert {v["state"] for v in third.status.values()} == {"done"}
+    assert passes["third_s"] < passes["first_s"] / 2
+
+
+def test_every_report_file(passes):
+    rep = passes["second"].report_dir
+    for f in REPORT_FILES:
+        assert (rep / f).is_file() and (rep / f).stat().st_size > 0, f
+    md = (rep / "report.md").read_text()
+    for link in re.findall(r"\]\(([^)]+)\)", md):
+        assert (rep / link).is_file(), link
+    res = json.loads((rep / "results.json").read_text())
+    assert list(res["methods"]) == list(rp.METHODS)
+    for m, e in res["methods"].items():
+        assert e["available"], m
+        n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
+        assert e["episodes"] == n
+        assert sum(e[o]["count"] for o in ("failure", "partial", "success")) == n
+        assert 0.0 <= e["success"]["ci95"][0] <= e["success"]["rate"] <= e["success"]["ci95"][1]
+        assert "paper" in e
+    cp = res["crossplay"]
+    assert cp["rows"] == list(rp.TRAINED_EVADERS)
+    assert cp["columns"] == [
+        "experts",
+        "SA/0",
+        "MA/0",
+        "MA/1",
+        "DARL/0",
+        "DARL/1",
+        "NSA/0",
+        "NSA/1",
+    ]
+    assert all(v is not None for row in cp["success_rate"] for v in row)
+    table = (rep / "table1.md").read_text()
+    for m in rp.METHODS:
+        assert f"| {m} |" in table
+    assert "48.5" in table  # the paper's DARL success
+
+
+def test_job_outputs_and_stage2_curves(passes):
+    root = passes["root"]
+    rows = read_jsonl(root / "seed0/stage2_darl/metrics.jsonl")
+    assert any("eval/success_rate" in r for r in rows)
+    steps = [r["step"] for r in rows]
+    assert steps == sorted(set(steps))
+    plan = json.loads((root / "plan.json").read_text())
+    assert {j["kind"] for j in plan["jobs"]} == set(rp.KINDS)
+    for j in plan["jobs"]:
+        assert (root / j["out"] / "done.json").is_file()
+        assert json.loads((root / j["out"] / "job.json").read_text())["id"] == j["id"]
+
+
+def test_other_inputs_in_same_root_are_refused(passes):
+    with pytest.raises(ValueError, match="made from other inputs"):
+        rp.reproduce(passes["root"], "smoke", 1, episodes=5, log=lambda s: None)
+
+
+def test_single_job_mode(passes):
+    """``only`` (``darl reproduce --job ID``) runs just that job; status.json is left alone."""
+    root = passes["root"]
+    (root / "seed0/eval/BE/done.json").unlink()
+    before = (root / "status.json").read_text()
+    r = rp.reproduce(
+        root, "smoke", 1, only=["eval/BE/seed0"], report=False, log=lambda s: None, **EPISODES
+    )
+    assert r.exit_code == 0 and r.report_dir is None
+    assert r.status["eval/BE/seed0"]["state"] == "ran"
+    assert {v["state"] for k, v in r.status.items() if k != "eval/BE/seed0"} == {"done"}
+    assert (root / "seed0/eval/BE/done.json").is_file()
+    assert (root / "status.json").read_text() == before
+    with pytest.raises(ValueError, match="unknown job id"):
+        rp.reproduce(root, "smoke", 1, only=["eval/XX/seed0"], **EPISODES)
+
+
+def test_killed_training_job_resumes(tmp_path):
+    """A Stage I job killed after 2 of 8 chunks resumes from its checkpoint."""
+    from darl.experiments.train_config import load_config
+    from darl.experiments.train_stage1 import train_stage1
+
+    jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=rp.eval_sizes("smoke", 4, batch=4))
+    s1 = next(j for j in jobs if j.kind == "stage1")
+    cfg = load_config(s1.inputs["preset"], s1.inputs["overrides"])
+    train_stage1(cfg, tmp_path / s1.out, stop_after_chunks=2)
+    status = rp.run_jobs(jobs, tmp_path, log=lambda s: None)
+    assert {v["state"] for v in status.values()} == {"ran"}
+    done = json.loads((tmp_path / s1.out / "done.json").read_text())
+    assert done["summary"]["resumed"] is True
+    assert done["summary"]["env_steps"] == cfg.stage1.total_steps
+    steps = [r["step"] for r in read_jsonl(tmp_path / s1.out / "metrics.jsonl")]
+    assert steps == sorted(set(steps))
+
+
+def test_unknown_method_and_preset_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown method 'XYZ'.*EVADE, BE, SA, MA, DARL, NSA"):
+        rp.reproduce(tmp_path, "smoke", methods="DARL,XYZ")
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        rp.reproduce(tmp_path, "huge")
+    with pytest.raises(ValueError, match="seeds must be"):
+        rp.plan_jobs("smoke", 0)
+    assert not (tmp_path / "status.json").exists()
+
+
+def test_cli(tmp_path, capsys):
+    import argparse
+
+    from darl import cli
+    from darl.experiments import cli_reproduce
+
+    parser = argparse.ArgumentParser(prog="darl")
+    cli_reproduce.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["reproduce", "--preset", "smoke", "--seeds", "2", "--out", str(tmp_path), "--list"]
+    )
+    assert args.func(args) == 0
+    jobs = json.loads(capsys.readouterr().out)
+    assert len(jobs) == 2 * (1 + 4 + 6 + 5 * 4)
+    assert {j["inputs"]["seed"] for j in jobs} == {0, 1}
+    by_id = {j["id"]: j for j in jobs}
+    assert by_id["eval/DARL/seed1"]["deps"] == ["stage2/darl/seed1"]
+    assert by_id["stage2/ma/seed0"]["deps"] == ["stage1/seed0"]
+    assert by_id["eval/EVADE/seed0"]["deps"] == []
+    rc = cli.main(["reproduce", "--preset", "smoke", "--out", str(tmp_path), "--methods", "FOO"])
+    assert rc == 2
+    assert "unknown method 'FOO'" in capsys.readouterr().err
+    rc = cli.main(["reproduce", "--preset", "nope", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "unknown preset" in capsys.readouterr().err
