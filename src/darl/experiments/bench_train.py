@@ -1,0 +1,312 @@
+"""``darl bench train``: end-to-end Stage II training throughput (JSON), not a timed test.
+
+What is timed: the compiled Stage II ``chunk`` of :func:`make_stage2_trainer` (acting of the
+evader and of every adversary policy, env steps, replay insertion, replay sampling and SAC
+updates, for ``chunk_iterations`` iterations of ``num_envs`` envs), at the ``paper`` preset's
+learner and world (512 x 512, batch 256, training intensity 3, 30 x 30 histogram) by default,
+with a small replay capacity (``--capacity``, 2e5) so that it fits and warms quickly.
+
+All measurements use ONE compiled chunk: the phase and the warm-up are traced tests on the
+state's ``iteration`` counter (env steps ``t = iteration * num_envs``), so the bench moves that
+counter between measurements. The adversaries' random-action warm-up is set to
+``W = 2^28`` env steps, ``stage2.t_update`` to ``2^29`` (``total_steps`` ``2^30``) and the
+KL decay window is shifted by ``W`` (``[W, W + paper window]``), so that:
+
+* no updates (``t < W``, the state from ``init``): the adversaries act at random (their
+  policies' actions are still computed) and no learner is due an update (the evader learns
+  only from ``t_update``, the adversaries only after their warm-up), so the chunk runs the
+  acting, env steps, replay insertion and bookkeeping but no replay sampling or gradient
+  update; it also fills the replay buffers;
+* adversary phase (``W <= t < t_update``): the adversaries learn (divergent loss on, at the
+  start of its decay window), as in the paper before ``t_update``;
+* evader phase (``t >= t_update``): the evader learns, the adversaries are frozen.
+
+Each measurement: one warm-up chunk (the first one compiles), then the best of ``repeats``
+chunks. ``share_outside_updates = best time without updates / best time with updates`` of a
+phase: the share of the chunk's wall time spent outside replay sampling + gradient updates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from darl.agents import replay
+from darl.experiments.bench import machine_info
+from darl.experiments.train_config import TrainConfig, load_config
+from darl.experiments.train_stage1 import N_FLOAT_OBS, update_ratio
+from darl.experiments.train_stage2 import make_stage2_trainer
+
+#: RLlib 2.61 SAC, 16 vectorised envs, 2-core machine (env steps/s).
+RLLIB_ENV_STEPS_PER_S = 265.0
+TARGET_SPEEDUP = 10.0
+TARGET_SHARE_OUTSIDE = 0.15
+DEFAULT_CAPACITY = 200_000
+T_UPDATE = 2**29
+WARMUP = 2**28
+
+METHOD = (
+    "one compiled Stage II chunk (acting, env steps, replay insertion, replay sampling, SAC "
+    "updates), timed at three values of the state's iteration counter: t < W (adversary "
+    "random-action warm-up W=2^28 env steps, no learner due an update: time_no_updates), "
+    "W <= t < t_update (adversary phase) and t >= t_update (evader phase); one warm-up chunk "
+    "(compile) then best of repeats each; updates/s counts every learner's gradient updates "
+    "(the adversary policies' vmapped updates summed); share_outside_updates = "
+    "time_no_updates / time_with_updates of the phase (best times), i.e. sampling counts as "
+    "update time"
+)
+
+
+def bench_config(
+    preset: str,
+    num_envs: int,
+    iterations: int,
+    capacity: int | None = None,
+    update_every: int | None = None,
+    method: str | None = None,
+) -> TrainConfig:
+    """The benchmarked config: ``preset`` with the bench's overrides (module docstring)."""
+    base = load_config(preset)
+    window = base.stage2.kl_t_stop - base.stage2.kl_t_start
+    ov = [
+        f"run.num_envs={num_envs}",
+        f"run.chunk_iterations={iterations}",
+        "run.progress=false",
+        f"stage2.total_steps={2 * T_UPDATE}",
+        f"stage2.t_update={T_UPDATE}",
+        f"stage2.kl_t_start={float(WARMUP)}",
+        f"stage2.kl_t_stop={float(WARMUP + window)}",
+        f"adversary_sac.warmup_steps={WARMUP}",
+    ]
+    if update_every is not None:
+        ov.append(f"run.update_every={update_every}")
+    if method is not None:
+        ov.append(f"stage2.method={method}")
+    for sec in ("sac", "adversary_sac"):
+        c = (
+            capacity
+            if capacity is not None
+            else min(DEFAULT_CAPACITY, getattr(base, sec).buffer_capacity)
+        )
+        ov.append(f"{sec}.buffer_capacity={c}")
+    return load_config(preset, ov)
+
+
+def _updates(state) -> int:
+    return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
+
+
+def _timed(trainer, state, repeats: int):
+    """One warm-up chunk, then ``repeats`` timed chunks.
+    Returns ``(state, times, updates_per_chunk, warmup_s)``."""
+    t0 = time.perf_counter()
+    state, acc = trainer.chunk(state)
+    jax.block_until_ready((state, acc))
+    warm_s = time.perf_counter() - t0
+    times, upds = [], []
+    for _ in range(repeats):
+        u0 = _updates(state)
+        t = time.perf_counter()
+        state, acc = trainer.chunk(state)
+        jax.block_until_ready((state, acc))
+        times.append(time.perf_counter() - t)
+        upds.append(_updates(state) - u0)
+    return state, times, upds, warm_s
+
+
+def _at(state, env_steps: int, n_envs: int):
+    """``state`` with its iteration counter moved to the first iteration at ``env_steps``."""
+    return state.replace(iteration=jnp.asarray(-(-env_steps // n_envs), jnp.int32))
+
+
+def _measure(config: TrainConfig, repeats: int, seed: int) -> dict[str, Any]:
+    """No-update, adversary-phase and evader-phase timings of one config."""
+    tr = make_stage2_trainer(config)
+    n_envs = config.run.num_envs
+    if (repeats + 1) * n_envs * config.run.chunk_iterations >= WARMUP:
+        raise ValueError("bench train: (repeats + 1) * num_envs * iterations must be < 2^28")
+    key = jax.random.PRNGKey(seed)
+    state = tr.init(key, jax.jit(tr.evader_sac.init)(jax.random.fold_in(key, 1)))
+    out: dict[str, Any] = {}
+    for name, start in (
+        ("no_updates", None),
+        ("adversary", WARMUP),
+        ("evader", config.stage2.t_update),
+    ):
+        if start is not None:
+            state = _at(state, start, n_envs)
+        state, times, upds, warm_s = _timed(tr, state, repeats)
+        out[name] = {"times_s": times, "updates": upds, "warmup_s": warm_s}
+    if min(out["no_updates"]["updates"]) != 0:  # pragma: no cover - a trainer change
+        raise RuntimeError("bench train: updates ran during the adversary warm-up")
+    return out
+
+
+def bench_train(
+    preset: str = "paper",
+    num_envs: int = 16,
+    iterations: int = 200,
+    repeats: int = 3,
+    capacity: int | None = None,
+    update_every: int | None = None,
+    method: str | None = None,
+    seed: int = 0,
+    out: Path | None = None,
+) -> dict[str, Any]:
+    """Run the benchmark, print the JSON and (atomically) write it to ``out``."""
+    load_before = list(os.getloadavg())
+    t_start = time.perf_counter()
+    cfg = bench_config(preset, num_envs, iterations, capacity, update_every, method)
+    m = _measure(cfg, repeats, seed)
+    chunk_steps = num_envs * iterations
+    env2 = cfg.stage2_env()
+    eb = jax.eval_shape(
+        lambda: replay.init_buffer(
+            cfg.sac.buffer_capacity, num_envs, N_FLOAT_OBS, env2.evader_obs_dim - N_FLOAT_OBS, 3
+        )
+    )
+    n = m["no_updates"]
+    best_n = min(n["times_s"])
+    target = RLLIB_ENV_STEPS_PER_S * TARGET_SPEEDUP
+    phases: dict[str, Any] = {}
+    for ph in ("adversary", "evader"):
+        w = m[ph]
+        best_w = min(w["times_s"])
+        i_best = w["times_s"].index(best_w)
+        eps = chunk_steps / best_w
+        share = best_n / best_w
+        phases[ph] = {
+            "env_steps_per_s": eps,
+            "updates_per_s": w["updates"][i_best] / best_w,
+            "updates_per_chunk": w["updates"],
+            "chunk_s": w["times_s"],
+            "warmup_chunk_s": w["warmup_s"],
+            "share_outside_updates": share,
+            "targets": {
+                "env_steps_per_s": target,
+                "env_steps_per_s_met": eps >= target,
+                "speedup_vs_rllib": eps / RLLIB_ENV_STEPS_PER_S,
+                "share_outside_updates_max": TARGET_SHARE_OUTSIDE,
+                "share_outside_updates_met": share <= TARGET_SHARE_OUTSIDE,
+            },
+        }
+    phases["no_updates"] = {
+        "env_steps_per_s": chunk_steps / best_n,
+        "chunk_s": n["times_s"],
+        "warmup_chunk_s_compile": n["warmup_s"],
+    }
+    pe, qe = update_ratio(cfg.sac)
+    pa, qa = update_ratio(cfg.adversary_sac_resolved())
+    result = {
+        "machine": machine_info(),
+        "load_avg_before": load_before,
+        "load_avg_after": list(os.getloadavg()),
+        "method": METHOD,
+        "config": {
+            "preset": preset,
+            "num_envs": num_envs,
+            "chunk_iterations": iterations,
+            "env_steps_per_chunk": chunk_steps,
+            "repeats": repeats,
+            "update_every": cfg.run.update_every,
+            "stage2_method": cfg.stage2.method,
+            "n_policies": cfg.stage2.num_policies,
+            "num_adversaries": env2.num_adversaries,
+            "histogram_bins": env2.histogram_bins,
+            "evader_hidden": list(cfg.sac.hidden),
+            "adversary_hidden": list(cfg.adversary_sac.hidden),
+            "batch_size": cfg.sac.batch_size,
+            "training_intensity": cfg.sac.training_intensity,
+            "adversary_training_intensity": cfg.adversary_sac.training_intensity,
+            "evader_updates_per_transition": pe / qe,
+            "adversary_updates_per_transition": pa / qa,
+            "evader_buffer_capacity": cfg.sac.buffer_capacity,
+            "adversary_buffer_capacity": cfg.adversary_sac.buffer_capacity,
+            "t_update": cfg.stage2.t_update,
+            "adversary_warmup_steps": WARMUP,
+            "kl_window": [cfg.stage2.kl_t_start, cfg.stage2.kl_t_stop],
+            "evader_bytes_per_transition": replay.bytes_per_transition(eb),
+        },
+        "reference": {
+            "rllib_2.61_sac_env_steps_per_s": RLLIB_ENV_STEPS_PER_S,
+            "note": "RLlib 2.61 SAC, 2-core machine, 16 vectorised envs",
+        },
+        "phases": phases,
+        "targets_met": all(
+            phases[p]["targets"]["env_steps_per_s_met"]
+            and phases[p]["targets"]["share_outside_updates_met"]
+            for p in ("adversary", "evader")
+        ),
+        "total_wall_s": time.perf_counter() - t_start,
+    }
+    text = json.dumps(result, indent=2)
+    print(text)
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    return result
+
+
+def _handler(args) -> int:
+    bench_train(
+        preset=args.preset,
+        num_envs=args.num_envs,
+        iterations=args.iterations,
+        repeats=args.repeats,
+        capacity=args.capacity,
+        update_every=args.update_every,
+        method=args.method,
+        seed=args.seed,
+        out=args.out,
+    )
+    return 0
+
+
+def register_bench(subparsers) -> argparse.ArgumentParser:
+    """Add ``darl bench train`` to the ``darl bench`` sub-parsers."""
+    from darl.cli import positive_int
+
+    p = subparsers.add_parser(
+        "train", help="end-to-end Stage II training env steps/s and updates/s, both phases (JSON)"
+    )
+    p.add_argument("--preset", choices=("paper", "quick", "smoke"), default="paper")
+    p.add_argument("--num-envs", type=positive_int("--num-envs"), default=16)
+    p.add_argument(
+        "--iterations",
+        type=positive_int("--iterations"),
+        default=200,
+        help="iterations per timed chunk (each steps every env once)",
+    )
+    p.add_argument("--repeats", type=positive_int("--repeats"), default=3, help="best of")
+    p.add_argument(
+        "--capacity",
+        type=positive_int("--capacity"),
+        default=None,
+        help=f"replay capacity of every buffer (default: min({DEFAULT_CAPACITY}, preset's))",
+    )
+    p.add_argument(
+        "--update-every",
+        type=positive_int("--update-every"),
+        default=None,
+        help="run.update_every (default: the preset's)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("sa", "ma", "darl", "nsa"),
+        default=None,
+        help="Stage II method (default: the preset's, darl)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.set_defaults(func=_handler)
+    return p

@@ -1,0 +1,51 @@
+"""``darl bench train`` at smoke size: valid JSON with the expected keys (no timing asserts)."""
+
+import json
+
+from darl.cli import main
+
+
+def test_bench_train_smoke(tmp_path, capsys):
+    out = tmp_path / "bench" / "train.json"
+    rc = main(
+        [
+            "bench",
+            "train",
+            "--preset",
+            "smoke",
+            "--method",
+            "sa",  # one adversary policy: the shortest compile
+            "--num-envs",
+            "4",
+            "--iterations",
+            "8",
+            "--repeats",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    printed = json.loads(capsys.readouterr().out)
+    written = json.loads(out.read_text())
+    assert printed == written
+    assert not list(out.parent.glob("*.tmp"))
+    for key in ("machine", "load_avg_before", "load_avg_after", "method", "config", "phases"):
+        assert key in written
+    assert len(written["load_avg_before"]) == 3
+    assert isinstance(written["targets_met"], bool)
+    cfg = written["config"]
+    assert cfg["stage2_method"] == "sa" and cfg["n_policies"] == 1
+    assert cfg["preset"] == "smoke" and cfg["num_envs"] == 4 and cfg["env_steps_per_chunk"] == 32
+    assert cfg["evader_bytes_per_transition"] > 0
+    for ph in ("adversary", "evader"):
+        p = written["phases"][ph]
+        assert p["env_steps_per_s"] > 0
+        assert p["updates_per_s"] > 0
+        assert all(u > 0 for u in p["updates_per_chunk"])
+        assert 0 < p["share_outside_updates"]
+        t = p["targets"]
+        assert t["env_steps_per_s"] == 2650.0 and t["share_outside_updates_max"] == 0.15
+        assert isinstance(t["env_steps_per_s_met"], bool)
+        assert isinstance(t["share_outside_updates_met"], bool)
+    assert written["phases"]["no_updates"]["env_steps_per_s"] > 0
