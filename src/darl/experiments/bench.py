@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from darl.experiments.files import atomic_write_text
 from darl.world import stage1, stage2
 from darl.world.rollout import auto_reset
 
@@ -117,8 +118,5 @@ def bench_envs(batch_sizes, steps, repeats, adapter_steps, out: Path | None = No
     text = json.dumps(result, indent=2)
     print(text)
     if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out)
+        atomic_write_text(out, text)
     return result

@@ -48,6 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from darl.experiments.files import atomic_write_text
+
 #: Evader observation layout (SPEC): 6 float features + 900-bin point-cloud histogram.
 EVADER_N_FLOAT = 6
 EVADER_N_HIST = 900
@@ -435,11 +437,7 @@ def bench_learner(
     text = json.dumps(result, indent=2)
     print(text)
     if out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out)
+        atomic_write_text(out, text)
     return result
 
 

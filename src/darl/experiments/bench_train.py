@@ -40,6 +40,7 @@ import jax.numpy as jnp
 
 from darl.agents import replay
 from darl.experiments.bench import machine_info
+from darl.experiments.files import atomic_write_text
 from darl.experiments.train_config import TrainConfig, load_config
 from darl.experiments.train_stage1 import N_FLOAT_OBS, update_ratio
 from darl.experiments.train_stage2 import make_stage2_trainer
@@ -249,11 +250,7 @@ def bench_train(
     text = json.dumps(result, indent=2)
     print(text)
     if out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out)
+        atomic_write_text(out, text)
     return result
 
 

@@ -9,13 +9,13 @@ approach and Δv used per agent. ``write_report`` writes the result as JSON and 
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from darl.experiments.files import atomic_write_text
 from darl.experiments.stats import wilson_interval
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
@@ -57,6 +57,17 @@ def evaluate(
         n = min(batch, episodes - i * batch)
         s = jit_rollout_catmouse(k, params, evader, adversary, n, False)
         parts.append(jax.tree.map(np.asarray, s._replace(trajectory=None)))
+    out = summarize_episodes(parts, params, episodes, seed, name)
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def summarize_episodes(
+    parts: list, params: stage2.CatMouseParams, episodes: int, seed: int, name: str = ""
+) -> dict:
+    """The JSON-ready statistics of batches of :class:`~darl.world.rollout.EpisodeSummary`
+    (NumPy arrays; trajectories ignored): outcome rates with 95% Wilson intervals, end causes,
+    mean length (steps), closest approach (m), mean Δv per agent (m/s), mean evader return."""
     cat = {
         f: np.concatenate([getattr(p, f) for p in parts])
         for f in parts[0]._fields
@@ -86,7 +97,6 @@ def evaluate(
         },
     }
     out["mean_evader_return"] = float(np.mean(cat["evader_return"]))
-    out["wall_s"] = time.perf_counter() - t0
     return out
 
 
@@ -122,17 +132,6 @@ def markdown_table(results: list[dict]) -> str:
             f"{r['delta_v_m_s']['evader']:.3f} |"
         )
     return head + "\n".join(rows) + "\n"
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename (never half-written)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_report(results: list[dict], out_dir: Path, stem: str = "evaluation") -> tuple[Path, Path]:

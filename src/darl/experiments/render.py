@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ import numpy as np
 
 from darl.agents.policy import Policy
 from darl.experiments import players
+from darl.experiments.files import atomic_write_text
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse
@@ -502,23 +502,8 @@ def episode_html(
         .replace("__DATA__", as_json.replace("<", "\\u003c"))
         .replace("__PLOT__", plot)
     )
-    _write_text_atomic(path, page)
+    atomic_write_text(path, page)
     return path
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` (UTF-8) to a temporary file beside ``path``, fsync, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def render_episode(

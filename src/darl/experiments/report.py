@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from darl.experiments.evaluate import PAPER_TABLE1, atomic_write_text
+from darl.experiments.evaluate import PAPER_TABLE1
+from darl.experiments.files import atomic_write_text
 from darl.experiments.stats import wilson_interval
 
 OUTCOMES = ("failure", "partial", "success")

@@ -54,8 +54,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from darl.experiments.evaluate import atomic_write_text
-from darl.experiments.stats import wilson_interval
+from darl.experiments.files import atomic_write_text
 
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
 """The six methods of SPEC §9 / paper Table 1, in table order."""
@@ -325,9 +324,7 @@ def evaluate_players(
     95% Wilson interval, ``count``), ``causes``, ``mean_length`` (steps),
     ``closest_approach_m``, ``delta_v_m_s`` (m/s per agent), ``mean_evader_return``, ``wall_s``.
     """
-    from darl.experiments.evaluate import _protocol
-    from darl.world import stage2
-    from darl.world.common import CAUSE_NAMES
+    from darl.experiments.evaluate import summarize_episodes
 
     if episodes < 1 or batch < 1:
         raise ValueError(f"episodes and batch must be >= 1, got {episodes}, {batch}")
@@ -339,37 +336,7 @@ def evaluate_players(
         n = min(batch, episodes - i * batch)
         s = _rollout_players(k, params, ev_s, evader.params, adv_s, adversary.params, n)
         parts.append(jax.tree.map(np.asarray, s))
-    cat = {
-        f: np.concatenate([getattr(p, f) for p in parts])
-        for f in parts[0]._fields
-        if f != "trajectory"
-    }
-    res = cat["result"]
-    out: dict[str, Any] = {
-        "name": name,
-        "episodes": episodes,
-        "seed": seed,
-        "protocol": _protocol(params),
-    }
-    for code, label in enumerate(stage2.RESULT_NAMES):
-        k = int(np.sum(res == code))
-        lo, hi = wilson_interval(k, episodes)
-        out[label] = {"rate": k / episodes, "ci95": [lo, hi], "count": k}
-    out["causes"] = {
-        CAUSE_NAMES[c]: int(np.sum(cat["cause"] == c)) for c in range(len(CAUSE_NAMES))
-    }
-    out["mean_length"] = float(np.mean(cat["length"]))
-    closest = cat["closest_approach"]
-    finite = np.isfinite(closest)
-    out["closest_approach_m"] = {
-        "mean": float(np.mean(closest[finite])) if finite.any() else None,
-        "min": float(np.min(closest[finite])) if finite.any() else None,
-    }
-    out["delta_v_m_s"] = {"evader": float(np.mean(cat["evader_delta_v"]))} | {
-        f"adversary_{j}": float(np.mean(cat["adversary_delta_v"][:, j]))
-        for j in range(cat["adversary_delta_v"].shape[1])
-    }
-    out["mean_evader_return"] = float(np.mean(cat["evader_return"]))
+    out = summarize_episodes(parts, params, episodes, seed, name)
     out["wall_s"] = time.perf_counter() - t0
     return out
 
