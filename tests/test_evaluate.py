@@ -64,8 +64,21 @@ def test_evaluate_command(tmp_path, capsys):
         "        return -jnp.clip(obs[:, 0:3] * 10, -1, 1)\n"  # thrust away from the evader
         "    return act\n"
     )
-    rc = cli.main(["evaluate", "--evader", "scripted", "--adversaries", "experts",
-                   "--adversaries", f"{plugin}:make", "--episodes", "6", "--out", str(tmp_path)])
+    rc = cli.main(
+        [
+            "evaluate",
+            "--evader",
+            "scripted",
+            "--adversaries",
+            "experts",
+            "--adversaries",
+            f"{plugin}:make",
+            "--episodes",
+            "6",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     data = json.loads((tmp_path / "evaluation.json").read_text())
     assert [d["adversaries"] for d in data] == ["experts", f"{plugin}:make"]
