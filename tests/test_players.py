@@ -208,3 +208,41 @@ def test_evade_spec():
         return
     pol = players.resolve_evader("evade", PARAMS)
     assert _act_shape(pol, "evader") == (3,)
+
+
+def test_slower_expert_variant_cruises_slower():
+    """``experts@F``: the same roles with the controller's cruise speed at F × v_max."""
+    import numpy as np
+
+    from darl.world import stage2
+
+    slow = players.resolve_adversaries("experts@0.3", PARAMS)
+    assert slow.name == "experts@0.3"
+    assert players.resolve_adversaries("experts@0.3", PARAMS) is slow
+    assert players.adversary_labels("experts@0.3", PARAMS) == ("blocker", "collider")
+    assert players.resolve_adversaries("collider@0.5", PARAMS).name == "collider@0.5"
+    fast = players.resolve_adversaries("experts", PARAMS)
+
+    def top_speed(pol):  # fly 40 steps from rest; the adversaries start >= 4 m from targets
+        state, obs = stage2.reset(jax.random.key(3), PARAMS)
+        carry = pol.init(jax.random.key(0), state)
+        zero = jnp.zeros(3)
+        speeds = []
+        for t in range(40):
+            a, carry = pol.act(jax.random.key(t), obs["adversary"], state, carry)
+            state, obs, *_ = stage2.step(
+                jax.random.key(t), state, {"evader": zero, "adversary": a}, PARAMS
+            )
+            speeds.append(np.linalg.norm(np.asarray(state.adv_vel), axis=-1))
+        return np.max(speeds, axis=0)
+
+    v_fast, v_slow = top_speed(fast), top_speed(slow)
+    v_max = PARAMS.max_speed
+    assert np.all(v_slow <= 0.3 * v_max * 1.05 + 1e-6)
+    assert np.all(v_fast > 0.5 * v_max)
+
+
+@pytest.mark.parametrize("spec", ["experts@0", "experts@1.5", "blocker@x", "collider@"])
+def test_expert_variant_bad_fraction(spec):
+    with pytest.raises(ValueError, match=r"cruise fraction .* \(0, 1\]"):
+        players.resolve_adversaries(spec, PARAMS)

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from darl.agents import experts
+from darl.agents.control import TrackerConfig
 from darl.world.stage2 import CatMouseParams
 
 
@@ -43,8 +44,15 @@ def scripted_evader(params: CatMouseParams) -> Policy:
     return Policy(_no_carry, act, "scripted")
 
 
-def expert_adversaries(params: CatMouseParams, roles=None) -> Policy:
-    """The expert heuristics; ``roles`` per slot (default: blocker, collider, blocker, ...)."""
+def expert_adversaries(
+    params: CatMouseParams, roles=None, tracker: TrackerConfig = TrackerConfig()
+) -> Policy:
+    """The expert heuristics; ``roles`` per slot (default: blocker, collider, blocker, ...).
+
+    ``tracker`` configures their controller c() (e.g. ``TrackerConfig(cruise_fraction=0.5)``
+    for experts that cruise at half the speed limit); the default is the test protocol's."""
+    if not isinstance(tracker, TrackerConfig):
+        raise ValueError(f"tracker must be a TrackerConfig, got {tracker!r}")
     if roles is None:
         roles = tuple(i % 2 for i in range(params.num_adversaries))
     roles = tuple(int(r) for r in roles)
@@ -58,9 +66,10 @@ def expert_adversaries(params: CatMouseParams, roles=None) -> Policy:
         return experts.expert_init(state, roles)
 
     def act(key, obs, state, carry):
-        return experts.expert_actions(state, carry, params, roles)
+        return experts.expert_actions(state, carry, params, roles, tracker=tracker)
 
-    return Policy(init, act, "experts")
+    name = "experts" if tracker == TrackerConfig() else f"experts@{tracker.cruise_fraction:g}"
+    return Policy(init, act, name)
 
 
 def zero_policy(shape: tuple[int, ...]) -> Policy:

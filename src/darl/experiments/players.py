@@ -14,6 +14,9 @@ Adversary specs (:func:`resolve_adversaries`):
 
 * ``experts``: the expert heuristics, slots alternating blocker, collider (the test protocol);
 * ``blocker`` / ``collider``: every slot plays that expert role;
+* ``experts@F`` / ``blocker@F`` / ``collider@F``: the same with their controller's cruise speed
+  at the fraction F in (0, 1] of the speed limit (the default is 0.9, so ``experts@0.9`` is
+  ``experts``): slower, weaker experts, for a sensitivity study of the test protocol;
 * ``zero``: no thrust; ``random``: uniform random thrust in [-1, 1] per axis and step;
 * ``module:callable``: a user plugin (below).
 
@@ -69,6 +72,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from darl.agents.control import TrackerConfig
 from darl.agents.policy import (
     Policy,
     expert_adversaries,
@@ -95,7 +99,10 @@ def _allowed(role: str) -> str:
     if role == "evader":
         names = ", ".join(EVADER_SPECS)
         return f"{names}, a checkpoint directory, or module:callable (a plugin)"
-    return f"{', '.join(ADVERSARY_SPECS)}, or module:callable (a plugin)"
+    return (
+        f"{', '.join(ADVERSARY_SPECS)}, experts@F / blocker@F / collider@F (cruise fraction F "
+        "in (0, 1]), or module:callable (a plugin)"
+    )
 
 
 def _check_spec(spec: Any, role: str) -> str:
@@ -153,18 +160,43 @@ def resolve_adversaries(spec: str, params: CatMouseParams) -> Policy:
     spec = _check_spec(spec, "adversaries")
     if spec in ADVERSARY_SPECS:
         return _named_adversaries(spec, params)
+    if _is_expert_variant(spec):
+        base, fraction = _parse_expert_variant(spec)
+        return _named_adversaries(base, params, fraction)
     if _is_plugin(spec):
         return load_plugin(spec, params, "adversaries")
     raise ValueError(f"unknown adversaries {spec!r}; allowed: {_allowed('adversaries')}")
 
 
+def _is_expert_variant(spec: str) -> bool:
+    return "@" in spec and spec.split("@", 1)[0].strip() in ("experts", *_EXPERT_ROLES)
+
+
+def _parse_expert_variant(spec: str) -> tuple[str, float]:
+    """``"experts@0.5"`` -> ``("experts", 0.5)``; ValueError naming the spec and the range."""
+    base, _, frac = spec.partition("@")
+    try:
+        fraction = float(frac)
+    except ValueError:
+        fraction = float("nan")
+    if not (0.0 < fraction <= 1.0):
+        raise ValueError(
+            f"adversaries {spec!r}: the cruise fraction after '@' must be a number in (0, 1], "
+            f"got {frac.strip()!r}"
+        )
+    return base.strip(), fraction
+
+
 @functools.lru_cache(maxsize=64)
-def _named_adversaries(spec: str, params: CatMouseParams) -> Policy:
+def _named_adversaries(spec: str, params: CatMouseParams, cruise: float | None = None) -> Policy:
     k = params.num_adversaries
+    tracker = TrackerConfig() if cruise is None else TrackerConfig(cruise_fraction=cruise)
+    suffix = "" if cruise is None else f"@{cruise:g}"
     if spec == "experts":
-        return expert_adversaries(params)
+        return expert_adversaries(params, tracker=tracker)
     if spec in _EXPERT_ROLES:
-        return expert_adversaries(params, (_EXPERT_ROLES[spec],) * k)._replace(name=spec)
+        roles = (_EXPERT_ROLES[spec],) * k
+        return expert_adversaries(params, roles, tracker)._replace(name=spec + suffix)
     if spec == "zero":
         return zero_policy((k, 3))
     return random_policy((k, 3))
@@ -178,6 +210,8 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
     """
     k = params.num_adversaries
     spec = spec.strip() if isinstance(spec, str) else ""
+    if "@" in spec:
+        spec = spec.split("@", 1)[0].strip()
     if spec == "experts":
         names = [("blocker", "collider")[i % 2] for i in range(k)]
         counts = {n: names.count(n) for n in names}
