@@ -261,3 +261,26 @@ def test_cli(tmp_path, capsys):
     rc = cli.main(["reproduce", "--preset", "nope", "--out", str(tmp_path)])
     assert rc == 2
     assert "unknown preset" in capsys.readouterr().err
+
+
+def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
+    """``config_sha`` + ``upstream``: a Stage II edit leaves Stage I (and its BE/EVADE
+    evaluations) valid; a Stage I edit changes every job that depends on it."""
+    from darl.experiments.train_config import preset_path
+
+    src = preset_path("smoke").read_text()
+    preset = tmp_path / "mine.toml"
+    preset.write_text(src)
+
+    def plan():
+        return {j.id: j.inputs_sha for j in rp.plan_jobs(str(preset), 1)}
+
+    base = plan()
+    assert plan() == base  # deterministic
+    preset.write_text(src.replace("[stage2]", "[stage2]\nkl_alpha = 50.0", 1))
+    edited = plan()
+    same = {k for k in base if base[k] == edited[k]}
+    assert same == {"stage1/seed0", "eval/EVADE/seed0", "eval/BE/seed0"}
+    preset.write_text(src.replace("o_max = 2", "o_max = 3", 1))
+    edited = plan()
+    assert {k for k in base if base[k] == edited[k]} == {"eval/EVADE/seed0"}

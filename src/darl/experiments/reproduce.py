@@ -29,7 +29,9 @@ seed ``EVAL_SEED_BASE + s``: every method of seed ``s`` meets the same episode s
 scheme of :func:`darl.experiments.evaluate.evaluate`, so numbers agree with ``darl evaluate``).
 
 Resume and failures: a finished job writes ``done.json`` into its directory (with a hash of its
-inputs) and is skipped afterwards; a killed training job resumes from its checkpoint through the
+inputs) and is skipped afterwards. The inputs hold ``config_sha``, a hash of the resolved config
+sections the job reads (:data:`CONFIG_SECTIONS`), and ``upstream``, the input hashes of its dependencies, so editing a preset file in
+place, or re-running a dependency with other inputs, makes the affected jobs (and only those) stale; a killed training job resumes from its checkpoint through the
 trainers' ``resume``; a directory holding a job made from other inputs is refused. A job that
 raises is recorded as failed (message, and the traceback in ``logs/<id>.traceback.txt``); its
 dependents are skipped; every other job still runs and every finished result is kept.
@@ -174,6 +176,43 @@ def eval_sizes(
     return EvalSizes(e, ev, cp, batch or base.batch)
 
 
+CONFIG_SECTIONS = {
+    "stage1": ("run", "sac", "stage1", "env", "env1"),
+    "eval": ("env", "env2"),
+    "crossplay": ("env", "env2"),
+}
+"""The config sections each job kind reads (``config_sha`` covers only these; Stage II: all).
+Evaluations read only the test world; the players they load are covered by ``upstream``."""
+
+
+def config_sha(config, kind: str) -> str:
+    """sha256 of the resolved config a job of ``kind`` runs with (see the module docstring)."""
+    d = config.to_dict()
+    d.pop("preset", None)
+    if kind in CONFIG_SECTIONS:
+        d = {k: d[k] for k in CONFIG_SECTIONS[kind]}
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _seal(jobs: list[Job]) -> list[Job]:
+    """Add ``config_sha`` and ``upstream`` to every job's inputs (jobs in dependency order)."""
+    from darl.experiments.train_config import load_config
+
+    done: dict[str, Job] = {}
+    configs: dict[str, Any] = {}
+    for j in jobs:
+        key = json.dumps([j.inputs["preset"], j.inputs["overrides"]])
+        if key not in configs:
+            configs[key] = load_config(j.inputs["preset"], j.inputs["overrides"])
+        inputs = dict(
+            j.inputs,
+            config_sha=config_sha(configs[key], j.kind),
+            upstream={d: done[d].inputs_sha for d in j.deps},
+        )
+        done[j.id] = dataclasses.replace(j, inputs=inputs)
+    return list(done.values())
+
+
 def _seed_overrides(overrides: Sequence[str], seed: int, progress: bool) -> list[str]:
     out = list(overrides) + [f"run.seed={seed}"]
     if not progress:
@@ -265,7 +304,7 @@ def plan_jobs(
                         ),
                     )
                 )
-    return jobs
+    return _seal(jobs)
 
 
 # --------------------------------------------------------------------------------------
