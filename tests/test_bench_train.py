@@ -48,4 +48,8 @@ def test_bench_train_smoke(tmp_path, capsys):
         assert t["env_steps_per_s"] == 2650.0 and t["share_outside_updates_max"] == 0.15
         assert isinstance(t["env_steps_per_s_met"], bool)
         assert isinstance(t["share_outside_updates_met"], bool)
+    adv = written["phases"]["adversary"]
+    assert 0 < adv["adversary_slot_activity"] <= 1
+    proj = adv["projected_share_outside_updates_all_slots_active"]
+    assert 0 < proj <= adv["share_outside_updates"] + 1e-12
     assert written["phases"]["no_updates"]["env_steps_per_s"] > 0

@@ -61,7 +61,9 @@ METHOD = (
     "(compile) then best of repeats each; updates/s counts every learner's gradient updates "
     "(the adversary policies' vmapped updates summed); share_outside_updates = "
     "time_no_updates / time_with_updates of the phase (best times), i.e. sampling counts as "
-    "update time"
+    "update time; adversary_slot_activity = adversary transitions stored / (env steps x K) "
+    "in the best chunk; projected_share_outside_updates_all_slots_active (a projection, not "
+    "a measurement) scales the adversary phase's update time by 1 / activity"
 )
 
 
@@ -104,22 +106,28 @@ def _updates(state) -> int:
     return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
 
 
+def _adversary_rows(state) -> int:
+    """Adversary transitions stored so far (all policies; exact while no buffer has wrapped)."""
+    return int(jnp.sum(state.adversary_buffers.count))
+
+
 def _timed(trainer, state, repeats: int):
     """One warm-up chunk, then ``repeats`` timed chunks.
-    Returns ``(state, times, updates_per_chunk, warmup_s)``."""
+    Returns ``(state, times, updates_per_chunk, adversary_transitions_per_chunk, warmup_s)``."""
     t0 = time.perf_counter()
     state, acc = trainer.chunk(state)
     jax.block_until_ready((state, acc))
     warm_s = time.perf_counter() - t0
-    times, upds = [], []
+    times, upds, rows = [], [], []
     for _ in range(repeats):
-        u0 = _updates(state)
+        u0, r0 = _updates(state), _adversary_rows(state)
         t = time.perf_counter()
         state, acc = trainer.chunk(state)
         jax.block_until_ready((state, acc))
         times.append(time.perf_counter() - t)
         upds.append(_updates(state) - u0)
-    return state, times, upds, warm_s
+        rows.append(_adversary_rows(state) - r0)
+    return state, times, upds, rows, warm_s
 
 
 def _at(state, env_steps: int, n_envs: int):
@@ -143,8 +151,8 @@ def _measure(config: TrainConfig, repeats: int, seed: int) -> dict[str, Any]:
     ):
         if start is not None:
             state = _at(state, start, n_envs)
-        state, times, upds, warm_s = _timed(tr, state, repeats)
-        out[name] = {"times_s": times, "updates": upds, "warmup_s": warm_s}
+        state, times, upds, rows, warm_s = _timed(tr, state, repeats)
+        out[name] = {"times_s": times, "updates": upds, "rows": rows, "warmup_s": warm_s}
     if min(out["no_updates"]["updates"]) != 0:  # pragma: no cover - a trainer change
         raise RuntimeError("bench train: updates ran during the adversary warm-up")
     return out
@@ -168,6 +176,7 @@ def bench_train(
     m = _measure(cfg, repeats, seed)
     chunk_steps = num_envs * iterations
     env2 = cfg.stage2_env()
+    k_adv = env2.num_adversaries
     eb = jax.eval_shape(
         lambda: replay.init_buffer(
             cfg.sac.buffer_capacity, num_envs, N_FLOAT_OBS, env2.evader_obs_dim - N_FLOAT_OBS, 3
@@ -183,6 +192,7 @@ def bench_train(
         i_best = w["times_s"].index(best_w)
         eps = chunk_steps / best_w
         share = best_n / best_w
+        activity = w["rows"][i_best] / (chunk_steps * k_adv)
         phases[ph] = {
             "env_steps_per_s": eps,
             "updates_per_s": w["updates"][i_best] / best_w,
@@ -190,6 +200,7 @@ def bench_train(
             "chunk_s": w["times_s"],
             "warmup_chunk_s": w["warmup_s"],
             "share_outside_updates": share,
+            "adversary_slot_activity": activity,
             "targets": {
                 "env_steps_per_s": target,
                 "env_steps_per_s_met": eps >= target,
@@ -198,6 +209,14 @@ def bench_train(
                 "share_outside_updates_met": share <= TARGET_SHARE_OUTSIDE,
             },
         }
+    # The adversary phase's update load is proportional to the stored adversary transitions:
+    # with the bench's untrained players many adversaries leave the game (30 m leash) early,
+    # so the share is also projected to every slot active (a model, labelled as such).
+    adv = phases["adversary"]
+    if adv["adversary_slot_activity"] > 0:
+        upd_s = min(m["adversary"]["times_s"]) - best_n
+        full = best_n + max(upd_s, 0.0) / adv["adversary_slot_activity"]
+        adv["projected_share_outside_updates_all_slots_active"] = best_n / full
     phases["no_updates"] = {
         "env_steps_per_s": chunk_steps / best_n,
         "chunk_s": n["times_s"],
