@@ -172,3 +172,44 @@ def test_observation_shape_mismatch_names_both(runs, params):
         loaders.load_adversary_policies(runs["stage2"], three)
     with pytest.raises(ValueError, match="observations of shape"):
         players.resolve_evader(str(runs["stage1"]), other)
+
+
+def test_world_follows_the_evader_run(runs, params, tmp_path):
+    """``darl evaluate`` / ``darl render`` play a run's evader in that run's world (smoke:
+    6 x 6 histogram), not the paper's 30 x 30 one; --preset picks a config's world."""
+    from darl import cli
+    from darl.world import stage2
+
+    assert players.world_params([str(runs["stage1"])]) == params
+    assert players.world_params(["scripted", str(runs["stage2"])], "train") == (
+        runs["config"].stage2_env()
+    )
+    assert players.world_params(["scripted"]) == stage2.TEST_PROTOCOL
+    assert players.world_params([], preset="smoke") == load_config("smoke").stage2_test_env()
+    with pytest.raises(ValueError, match="--set needs --preset"):
+        players.world_params([], overrides=["env.histogram_bins=8"])
+    other = tmp_path / "other"
+    shutil.copytree(runs["stage1"], other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["env"]["histogram_bins"] = 8
+    (other / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="different worlds"):
+        players.world_params([str(runs["stage1"]), str(other)])
+    rc = cli.main(
+        [
+            "evaluate",
+            "--evader",
+            str(runs["stage1"]),
+            "--adversaries",
+            "experts@0.5",
+            "--episodes",
+            "3",
+            "--batch",
+            "3",
+            "--out",
+            str(tmp_path / "ev"),
+        ]
+    )
+    assert rc == 0
+    (r,) = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
+    assert r["adversaries"] == "experts@0.5" and r["episodes"] == 3

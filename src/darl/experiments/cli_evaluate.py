@@ -5,7 +5,9 @@ Usage::
     darl evaluate --evader scripted --evader evade --evader runs/stage2_darl \\
                   --adversaries experts --episodes 1000 --seed 0 --out runs/eval
 
-Every evader meets every adversary set on the same fixed episode starts. Writes
+Every evader meets every adversary set on the same fixed episode starts, in the test world of
+``--preset`` if given, else of the evader run directories given (a ``quick`` run's 16 x 16
+histogram), else the paper's (:data:`darl.world.stage2.TEST_PROTOCOL`). Writes
 ``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
 :mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
 ``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
@@ -34,8 +36,22 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--adversaries",
         action="append",
         metavar="SPEC",
-        help="experts | blocker | collider | zero | random | module:callable "
-        "(repeatable; default: experts)",
+        help="experts | blocker | collider | zero | random | experts@F (cruise fraction F) | "
+        "module:callable (repeatable; default: experts)",
+    )
+    e.add_argument(
+        "--preset",
+        default=None,
+        help="play in this config's test world (smoke, quick, paper or a TOML file); default: "
+        "the world of the evader run directories given, else the paper's test protocol",
+    )
+    e.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a --preset value (e.g. env.histogram_bins=16), repeatable",
     )
     e.add_argument("--episodes", type=positive_int("--episodes"), default=1000)
     e.add_argument("--seed", type=int, default=0)
@@ -51,12 +67,11 @@ def run(args) -> int:
     from rich.console import Console
 
     from darl.experiments.evaluate import evaluate, markdown_table, write_report
-    from darl.experiments.players import resolve_adversaries, resolve_evader
-    from darl.world.stage2 import TEST_PROTOCOL
+    from darl.experiments.players import resolve_adversaries, resolve_evader, world_params
 
     evaders = args.evader or ["scripted"]
     adversaries = args.adversaries or ["experts"]
-    params = TEST_PROTOCOL
+    params = world_params(evaders, "test", args.preset, args.overrides)
     # resolve everything first, so a bad spec fails before any long run
     ev = {s: resolve_evader(s, params) for s in evaders}
     ad = {s: resolve_adversaries(s, params) for s in adversaries}

@@ -3,7 +3,7 @@
 Usage::
 
     darl render [--evader SPEC] [--adversaries SPEC] [--seed S] [--out DIR]
-                [--protocol test|train] [--stride N]
+                [--protocol test|train] [--preset P] [--stride N]
 
 See :mod:`darl.experiments.players` for the specs (including ``module:callable`` plugins) and
 :mod:`darl.experiments.render` for what is drawn.
@@ -64,6 +64,12 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="test: 1 m collision, no cut-off (default); train: 3 m collision, 60 m cut-off",
     )
     r.add_argument(
+        "--preset",
+        default=None,
+        help="play in this config's world (smoke, quick, paper or a TOML file); default: the "
+        "evader run's world if --evader is a run directory, else the paper's",
+    )
+    r.add_argument(
         "--stride",
         type=_positive_int,
         default=None,
@@ -85,6 +91,7 @@ def _render(args) -> int:
         out_dir=args.out,
         protocol=args.protocol,
         stride=args.stride,
+        preset=args.preset,
     )
     if args.json:
         print(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in out.items()}))

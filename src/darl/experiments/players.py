@@ -111,6 +111,50 @@ def _check_spec(spec: Any, role: str) -> str:
     return spec.strip()
 
 
+def world_params(
+    evader_specs=(), protocol: str = "test", preset: str | None = None, overrides=()
+) -> CatMouseParams:
+    """The Stage II world an evaluation or a rendering plays in.
+
+    * ``preset`` (a preset name or TOML path, with ``overrides``): that config's test world
+      (:meth:`~darl.experiments.train_config.TrainConfig.stage2_test_env`) for
+      ``protocol="test"``, its training world for ``"train"``;
+    * otherwise, when an evader spec is a training run directory, the world of that run (so a
+      ``quick`` evader with a 16 x 16 histogram plays in its own world); every run directory
+      given must share one world, else a ``ValueError`` names the two that differ;
+    * otherwise :data:`~darl.world.stage2.TEST_PROTOCOL` / ``CatMouseParams()``.
+    """
+    from darl.experiments import loaders
+    from darl.experiments.train_config import load_config
+
+    if protocol not in ("test", "train"):
+        raise ValueError(f"unknown protocol {protocol!r}; allowed: test, train")
+
+    def of(config):
+        return config.stage2_test_env() if protocol == "test" else config.stage2_env()
+
+    if preset is not None:
+        return of(load_config(preset, list(overrides)))
+    if overrides:
+        raise ValueError("--set needs --preset (the config the overrides apply to)")
+    found: tuple[str, CatMouseParams] | None = None
+    for spec in evader_specs:
+        spec = spec.strip() if isinstance(spec, str) else spec
+        if not isinstance(spec, str) or spec in EVADER_SPECS or not Path(spec).is_dir():
+            continue
+        world = of(loaders.read_run_config(spec))
+        if found is None:
+            found = (spec, world)
+        elif world != found[1]:
+            raise ValueError(
+                f"evader runs {found[0]!r} and {spec!r} were trained in different worlds "
+                "(e.g. histogram size); evaluate them separately or pass --preset"
+            )
+    if found is not None:
+        return found[1]
+    return stage2.TEST_PROTOCOL if protocol == "test" else CatMouseParams()
+
+
 def resolve_evader(spec: str, params: CatMouseParams) -> Policy:
     """The evader policy named by ``spec`` (see the module docstring), bound to ``params``.
 

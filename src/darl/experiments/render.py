@@ -514,6 +514,7 @@ def render_episode(
     protocol: str = "test",
     stride: int | None = None,
     params: stage2.CatMouseParams | None = None,
+    preset: str | None = None,
 ) -> dict[str, Any]:
     """Play one episode and write ``episode.png`` and ``episode.html`` into ``out_dir``.
 
@@ -522,6 +523,9 @@ def render_episode(
       seed: the episode's PRNG seed (reset and stochastic policies).
       protocol: ``"test"`` (default) or ``"train"`` (:func:`protocol_params`); ignored when
         ``params`` is given.
+      preset: play in this config's world (name or TOML path); default: the world of the
+        evader's run directory if it is one, else :func:`protocol_params`
+        (:func:`darl.experiments.players.world_params`).
       stride: steps per replay frame (default: the smallest giving <= 300 frames).
 
     Returns a dict: ``png`` and ``html`` (Paths), ``result`` (``success`` / ``partial`` /
@@ -532,7 +536,8 @@ def render_episode(
     from darl.experiments.plots import trajectory_png
 
     if params is None:
-        params = protocol_params(protocol)
+        protocol_params(protocol)  # validates the name
+        params = players.world_params([evader_spec], protocol, preset)
     if stride is not None and (isinstance(stride, bool) or int(stride) != stride or stride < 1):
         raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
     evader = players.resolve_evader(evader_spec, params)
