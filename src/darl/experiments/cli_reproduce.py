@@ -55,7 +55,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--evade-episodes",
         type=_positive("--evade-episodes"),
         default=None,
-        help="test episodes for EVADE (slow planner; default: smoke 4, quick 200, paper 1000)",
+        help="test episodes for EVADE (default: smoke 4, quick and paper 1000)",
     )
     r.add_argument(
         "--crossplay-episodes",

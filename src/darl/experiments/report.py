@@ -342,7 +342,14 @@ def outcomes_png(collected: dict, path: Path) -> None:
         if o == "success" and len(ms):
             lo = np.array([100 * collected["methods"][m][o]["ci95"][0] for m in ms])
             hi = np.array([100 * collected["methods"][m][o]["ci95"][1] for m in ms])
-            ax.errorbar(ms, bottom + v, yerr=[v - lo, hi - v], fmt="none", ecolor="k", capsize=3)
+            ax.errorbar(
+                ms,
+                bottom + v,
+                yerr=[np.maximum(v - lo, 0), np.maximum(hi - v, 0)],
+                fmt="none",
+                ecolor="k",
+                capsize=3,
+            )
         bottom += v
     for i, m in enumerate(ms):
         paper = collected["methods"][m].get("paper")

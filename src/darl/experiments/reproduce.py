@@ -73,8 +73,8 @@ class EvalSizes:
 
     Attributes:
         episodes: test-protocol episodes per learned method and seed against the experts.
-        evade_episodes: the same for EVADE (its planner costs ~1-2 s per batched episode on a
-            CPU, so small presets play fewer).
+        evade_episodes: the same for EVADE (its planner runs every step: ~0.2 s per episode on
+            a 2-core CPU, ~3.5 min for 1000).
         crossplay_episodes: episodes per (evader, learned adversary policy) pair and seed.
         batch: episodes per compiled rollout call.
     """
@@ -87,7 +87,7 @@ class EvalSizes:
 
 EVAL_DEFAULTS = {
     "smoke": EvalSizes(8, 4, 4, 8),
-    "quick": EvalSizes(1000, 200, 200, 500),
+    "quick": EvalSizes(1000, 1000, 200, 500),
     "paper": EvalSizes(1000, 1000, 1000, 500),
 }
 """Default episode counts per preset (a TOML file path gets the ``quick`` ones)."""
