@@ -486,8 +486,13 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         f"`{' '.join(plan.get('overrides') or []) or 'none'}`.",
         "",
         "Evaluation: test protocol (SPEC §5: 1 m collision, 3 m goal, no 60 m cut-off) against "
-        f"the expert blocker + collider, {sizes.get('episodes')} episodes per method and seed "
-        f"(EVADE: {sizes.get('evade_episodes')}; its planner is slow on a CPU), fixed "
+        f"the expert blocker + collider, {sizes.get('episodes')} episodes per method and seed"
+        + (
+            f" (EVADE: {sizes.get('evade_episodes')})"
+            if sizes.get("evade_episodes") != sizes.get("episodes")
+            else ""
+        )
+        + ", fixed "
         f"evaluation seeds {plan.get('eval_seed_base')} + training seed. Intervals: 95% Wilson "
         "on the episodes pooled across seeds.",
         "",
