@@ -99,7 +99,7 @@ def test_failure_keeps_other_results_and_is_reported(passes):
     tb = passes["root"] / st["stage2/nsa/seed0"]["traceback"]
     assert "injected NSA failure" in tb.read_text() and "Traceback" in tb.read_text()
     dependents = (
-        {"eval/NSA/seed0"}
+        {"eval/NSA/seed0", "sensitivity/NSA@0.5/seed0"}
         | {f"crossplay/{e}-vs-NSA/seed0" for e in rp.TRAINED_EVADERS}
         | {f"crossplay/NSA-vs-{a}/seed0" for a in rp.STAGE2_METHODS}
     )
@@ -171,6 +171,15 @@ def test_every_report_file(passes):
     for m in rp.METHODS:
         assert f"| {m} |" in table
     assert "48.5" in table  # the paper's DARL success
+    sens = res["sensitivity"]
+    assert list(sens) == ["experts@0.5"] and set(sens["experts@0.5"]) == set(rp.METHODS)
+    for m, e in sens["experts@0.5"].items():
+        n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
+        assert e["episodes"] == n
+    r = json.loads((passes["root"] / "seed0/sensitivity/experts@0.5/BE/result.json").read_text())
+    assert r["adversaries"] == "experts@0.5" and r["name"] == "BE vs experts@0.5"
+    assert "| DARL |" in (rep / "sensitivity.md").read_text()
+    assert "Sensitivity to the experts' speed" in md
 
 
 def test_job_outputs_and_stage2_curves(passes):
@@ -249,7 +258,7 @@ def test_cli(tmp_path, capsys):
     )
     assert args.func(args) == 0
     jobs = json.loads(capsys.readouterr().out)
-    assert len(jobs) == 2 * (1 + 4 + 6 + 5 * 4)
+    assert len(jobs) == 2 * (1 + 4 + 6 + 5 * 4 + 6)  # smoke: one slower-expert variant
     assert {j["inputs"]["seed"] for j in jobs} == {0, 1}
     by_id = {j["id"]: j for j in jobs}
     assert by_id["eval/DARL/seed1"]["deps"] == ["stage2/darl/seed1"]
@@ -273,14 +282,57 @@ def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
     preset.write_text(src)
 
     def plan():
-        return {j.id: j.inputs_sha for j in rp.plan_jobs(str(preset), 1)}
+        sizes = rp.eval_sizes("smoke")  # a TOML path gets quick's counts by default
+        return {j.id: j.inputs_sha for j in rp.plan_jobs(str(preset), 1, sizes=sizes)}
 
     base = plan()
     assert plan() == base  # deterministic
     preset.write_text(src.replace("[stage2]", "[stage2]\nkl_alpha = 50.0", 1))
     edited = plan()
     same = {k for k in base if base[k] == edited[k]}
-    assert same == {"stage1/seed0", "eval/EVADE/seed0", "eval/BE/seed0"}
+    assert same == {
+        "stage1/seed0",
+        "eval/EVADE/seed0",
+        "eval/BE/seed0",
+        "sensitivity/EVADE@0.5/seed0",
+        "sensitivity/BE@0.5/seed0",
+    }
     preset.write_text(src.replace("o_max = 2", "o_max = 3", 1))
     edited = plan()
-    assert {k for k in base if base[k] == edited[k]} == {"eval/EVADE/seed0"}
+    assert {k for k in base if base[k] == edited[k]} == {
+        "eval/EVADE/seed0",
+        "sensitivity/EVADE@0.5/seed0",
+    }
+
+
+def test_expert_speeds_option(capsys):
+    from darl import cli
+
+    assert rp.eval_sizes("quick").expert_speeds == (0.6, 0.3)
+    assert rp.eval_sizes("quick", expert_speeds=()).expert_speeds == ()
+    assert rp.eval_sizes("smoke", expert_speeds=[0.25, 0.25, 1]).expert_speeds == (0.25, 1.0)
+    for bad in (0.0, 1.5, "x", True):
+        with pytest.raises(ValueError, match=r"expert_speeds must be numbers in \(0, 1\]"):
+            rp.eval_sizes("smoke", expert_speeds=[bad])
+    jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=rp.eval_sizes("smoke", expert_speeds=()))
+    assert {j.kind for j in jobs} == {"stage1", "eval"}
+    rc = cli.main(
+        [
+            "reproduce",
+            "--preset",
+            "smoke",
+            "--out",
+            "x",
+            "--list",
+            "--expert-speeds",
+            "0.7,0.2",
+            "--methods",
+            "EVADE",
+        ]
+    )
+    assert rc == 0
+    ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
+    assert ids == ["eval/EVADE/seed0", "sensitivity/EVADE@0.7/seed0", "sensitivity/EVADE@0.2/seed0"]
+    with pytest.raises(SystemExit):
+        cli.main(["reproduce", "--out", "x", "--expert-speeds", "0.5,2"])
+    assert "--expert-speeds takes cruise fractions in (0, 1]" in capsys.readouterr().err

@@ -66,6 +66,14 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument(
         "--batch", type=_positive("--batch"), default=None, help="episodes per compiled call"
     )
+    r.add_argument(
+        "--expert-speeds",
+        type=_speeds,
+        default=None,
+        metavar="F,F,...",
+        help="cruise fractions in (0, 1] of slower expert variants every method also meets "
+        "(sensitivity table; default: smoke 0.5, quick/paper 0.6,0.3; 'none': no such jobs)",
+    )
     r.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
     r.add_argument(
         "--job",
@@ -79,13 +87,36 @@ def register(subparsers) -> argparse.ArgumentParser:
     return r
 
 
+def _speeds(text: str) -> tuple[float, ...]:
+    if text.strip().lower() == "none":
+        return ()
+    out = []
+    for part in text.split(","):
+        try:
+            f = float(part)
+        except ValueError:
+            f = float("nan")
+        if not 0.0 < f <= 1.0:
+            raise argparse.ArgumentTypeError(
+                f"--expert-speeds takes cruise fractions in (0, 1] separated by commas, or "
+                f"'none'; got {part.strip()!r}"
+            )
+        out.append(f)
+    return tuple(out)
+
+
 def run(args) -> int:
     from darl.experiments import reproduce as rp
 
     overrides = list(args.set or [])
     if args.list:
         sizes = rp.eval_sizes(
-            args.preset, args.episodes, args.evade_episodes, args.crossplay_episodes, args.batch
+            args.preset,
+            args.episodes,
+            args.evade_episodes,
+            args.crossplay_episodes,
+            args.batch,
+            args.expert_speeds,
         )
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
         print(json.dumps([j.to_dict() for j in jobs], indent=1))
@@ -100,6 +131,7 @@ def run(args) -> int:
         evade_episodes=args.evade_episodes,
         crossplay_episodes=args.crossplay_episodes,
         batch=args.batch,
+        expert_speeds=args.expert_speeds,
         only=args.job,
         report=not (args.no_report or args.job),
         progress=args.progress,

@@ -547,8 +547,12 @@ def render_episode(
     episode = play_episode(evader, adversaries, params, int(seed))
     n = len(episode["evader_pos"])
     stride = default_stride(n) if stride is None else int(stride)
+    # a run directory is named by its last two path parts (e.g. seed0/stage2_darl)
+    shown = evader_spec
+    if Path(evader_spec).is_dir():
+        shown = "/".join(Path(evader_spec).resolve().parts[-2:])
     title = (
-        f"{evader_spec} vs {adversary_spec} · seed {seed} · {protocol} protocol: "
+        f"{shown} vs {adversary_spec} · seed {seed} · {protocol} protocol: "
         f"{episode['result']} ({episode['cause']}, {episode['length']} steps)"
     )
     png = trajectory_png(

@@ -169,7 +169,30 @@ def collect(root: Path, plan: dict) -> dict:
                 success[i][k] = p["success"]["rate"]
                 episodes[i][k] = p["episodes"]
     crossplay = {"rows": rows, "columns": cols, "success_rate": success, "episodes": episodes}
-    return {"methods": methods, "crossplay": crossplay}
+    return {"methods": methods, "crossplay": crossplay, "sensitivity": _sensitivity(root, plan)}
+
+
+def _sensitivity(root: Path, plan: dict) -> dict:
+    """``{adversaries spec (experts@F): {method: pooled results}}`` of the sensitivity jobs."""
+    out: dict[str, dict] = {}
+    for j in _jobs(plan, "sensitivity"):
+        if not _done(root, j):
+            continue
+        r = _read_json(root / j["out"] / "result.json")
+        if r is not None:
+            spec = j["inputs"]["adversaries"]
+            out.setdefault(spec, {}).setdefault(j["inputs"]["method"], []).append(r)
+    return {
+        spec: {m: pool(rs) for m, rs in by_m.items()}
+        for spec, by_m in sorted(out.items(), key=lambda kv: -_speed(kv[0]))
+    }
+
+
+def _speed(spec: str) -> float:
+    try:
+        return float(spec.partition("@")[2])
+    except ValueError:
+        return 0.0
 
 
 def _col_order(c: str) -> tuple[int, str]:
@@ -205,6 +228,25 @@ def table1_markdown(collected: dict) -> str:
             f"{paper.get('success_pct', '—')} |"
         )
     return head + "\n".join(rows) + "\n"
+
+
+def sensitivity_markdown(collected: dict) -> str:
+    """Success and failure (%) per method against the experts and each slower variant."""
+    specs = list(collected.get("sensitivity", {}))
+    if not specs:
+        return ""
+    head = "| method | experts (0.9) success % | " + " | ".join(
+        f"{s} success % [95% CI] | {s} failure %" for s in specs
+    )
+    head += " |\n" + "|---" * (2 + 2 * len(specs)) + "|\n"
+    lines = []
+    for m, e in collected["methods"].items():
+        cells = [_pct(e.get("success")) if e.get("available") else "—"]
+        for spec in specs:
+            r = collected["sensitivity"][spec].get(m)
+            cells += [_pct(r["success"]), f"{100 * r['failure']['rate']:.1f}"] if r else ["—"] * 2
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines) + "\n"
 
 
 def crossplay_markdown(cp: dict) -> str:
@@ -452,6 +494,9 @@ def write_report(
     notes: list[str] = []
     table = table1_markdown(collected)
     atomic_write_text(out / "table1.md", "# Table 1 (test protocol vs the experts)\n\n" + table)
+    sens = sensitivity_markdown(collected)
+    if sens:
+        atomic_write_text(out / "sensitivity.md", "# Sensitivity to the experts' speed\n\n" + sens)
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
     outcomes_png(collected, out / "outcomes.png")
@@ -519,6 +564,20 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         "![cross-play](crossplay.png)",
         "",
         crossplay_markdown(collected["crossplay"]),
+    ]
+    sens = sensitivity_markdown(collected)
+    if sens:
+        lines += [
+            "## Sensitivity to the experts' speed",
+            "",
+            "The same episode starts against slower experts: `experts@F` cruise at F × v_max "
+            "(the test protocol's experts at 0.9). Our experts track with an LQR; the paper's "
+            "used a learned controller (SPEC §5), so their strength is a free parameter of the "
+            "comparison.",
+            "",
+            sens,
+        ]
+    lines += [
         "## Example trajectories (vs the experts)",
         "",
     ]

@@ -21,6 +21,10 @@ id                         kind               what
                                               expert blocker + collider, test protocol
 ``crossplay/<E>-vs-<A>/    ``crossplay``      trained evader E (BE, SA, ...) against every
 seed<s>``                                     learned adversary policy of Stage II run A
+``sensitivity/<M>@<F>/     ``sensitivity``    M against slower experts ``experts@F`` (their
+seed<s>``                                     controller cruising at F x v_max; the test
+                                              protocol's experts cruise at 0.9), for each F
+                                              in ``EvalSizes.expert_speeds``
 =========================  =================  ==============================================
 
 Every evaluation uses the test protocol (SPEC §5) on the run's world
@@ -62,7 +66,7 @@ METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
 """The six methods of SPEC §9 / paper Table 1, in table order."""
 STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
 TRAINED_EVADERS = ("BE", "SA", "MA", "DARL", "NSA")
-KINDS = ("stage1", "stage2", "eval", "crossplay")
+KINDS = ("stage1", "stage2", "eval", "crossplay", "sensitivity")
 EVAL_SEED_BASE = 10_000
 """Evaluation seed of training seed s: ``EVAL_SEED_BASE + s`` (fixed episode starts)."""
 
@@ -77,18 +81,21 @@ class EvalSizes:
             a 2-core CPU, ~3.5 min for 1000).
         crossplay_episodes: episodes per (evader, learned adversary policy) pair and seed.
         batch: episodes per compiled rollout call.
+        expert_speeds: cruise fractions F of the slower expert variants every method also
+            meets (``sensitivity`` jobs; same episode counts as the Table 1 evaluations).
     """
 
     episodes: int
     evade_episodes: int
     crossplay_episodes: int
     batch: int = 500
+    expert_speeds: tuple[float, ...] = ()
 
 
 EVAL_DEFAULTS = {
-    "smoke": EvalSizes(8, 4, 4, 8),
-    "quick": EvalSizes(1000, 1000, 200, 500),
-    "paper": EvalSizes(1000, 1000, 1000, 500),
+    "smoke": EvalSizes(8, 4, 4, 8, (0.5,)),
+    "quick": EvalSizes(1000, 1000, 200, 500, (0.6, 0.3)),
+    "paper": EvalSizes(1000, 1000, 1000, 500, (0.6, 0.3)),
 }
 """Default episode counts per preset (a TOML file path gets the ``quick`` ones)."""
 
@@ -154,11 +161,13 @@ def eval_sizes(
     evade_episodes: int | None = None,
     crossplay_episodes: int | None = None,
     batch: int | None = None,
+    expert_speeds: Sequence[float] | None = None,
 ) -> EvalSizes:
     """The preset's :data:`EVAL_DEFAULTS` with the given counts replacing them (each >= 1).
 
     ``episodes`` alone also caps the EVADE and cross-play counts (a small ``--episodes`` makes
-    the whole evaluation small)."""
+    the whole evaluation small). ``expert_speeds``: cruise fractions in (0, 1] (``()``: no
+    sensitivity jobs)."""
     base = EVAL_DEFAULTS.get(str(preset), EVAL_DEFAULTS["quick"])
     for name, v in (
         ("episodes", episodes),
@@ -173,13 +182,23 @@ def eval_sizes(
     cp = crossplay_episodes or (
         min(base.crossplay_episodes, e) if episodes else base.crossplay_episodes
     )
-    return EvalSizes(e, ev, cp, batch or base.batch)
+    if expert_speeds is None:
+        speeds = base.expert_speeds
+    else:
+        speeds = []
+        for f in expert_speeds:
+            if isinstance(f, bool) or not isinstance(f, int | float) or not 0.0 < f <= 1.0:
+                raise ValueError(f"expert_speeds must be numbers in (0, 1], got {f!r}")
+            speeds.append(float(f))
+        speeds = tuple(dict.fromkeys(speeds))
+    return EvalSizes(e, ev, cp, batch or base.batch, tuple(speeds))
 
 
 CONFIG_SECTIONS = {
     "stage1": ("run", "sac", "stage1", "env", "env1"),
     "eval": ("env", "env2"),
     "crossplay": ("env", "env2"),
+    "sensitivity": ("env", "env2"),
 }
 """The config sections each job kind reads (``config_sha`` covers only these; Stage II: all).
 Evaluations read only the test world; the players they load are covered by ``upstream``."""
@@ -285,6 +304,22 @@ def plan_jobs(
                     dict(ev_common, method=m, evader=evader, adversaries="experts", episodes=n),
                 )
             )
+        for f in sizes.expert_speeds:
+            adv = f"experts@{f:g}"
+            for m in chosen:
+                if m == "EVADE":
+                    deps, evader, n = (), "evade", sizes.evade_episodes
+                else:
+                    deps, evader, n = (train_job[m],), run_dirs[m], sizes.episodes
+                jobs.append(
+                    Job(
+                        f"sensitivity/{m}@{f:g}/seed{seed}",
+                        "sensitivity",
+                        f"{root}/sensitivity/{adv}/{m}",
+                        deps,
+                        dict(ev_common, method=m, evader=evader, adversaries=adv, episodes=n),
+                    )
+                )
         for e in trained:
             for a in learned:
                 deps = tuple(dict.fromkeys((train_job[e], train_job[a])))
@@ -492,6 +527,7 @@ RUNNERS: dict[str, Callable[[Job, Path], dict]] = {
     "stage2": _train,
     "eval": _eval,
     "crossplay": _crossplay,
+    "sensitivity": _eval,
 }
 
 
@@ -688,6 +724,7 @@ def reproduce(
     evade_episodes: int | None = None,
     crossplay_episodes: int | None = None,
     batch: int | None = None,
+    expert_speeds: Sequence[float] | None = None,
     only: Sequence[str] | None = None,
     report: bool = True,
     progress: bool = False,
@@ -703,7 +740,7 @@ def reproduce(
     """
     t0 = time.perf_counter()
     root = Path(out)
-    sizes = eval_sizes(preset, episodes, evade_episodes, crossplay_episodes, batch)
+    sizes = eval_sizes(preset, episodes, evade_episodes, crossplay_episodes, batch, expert_speeds)
     jobs = plan_jobs(preset, seeds, overrides, methods, sizes, progress)
     root.mkdir(parents=True, exist_ok=True)
     plan = {
