@@ -191,7 +191,7 @@ def test_cli_passes_options(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(render, "render_episode", fake)
     argv = ["render", "--evader", "scripted", "--adversaries", "zero", "--seed", "7"]
-    argv += ["--out", str(tmp_path), "--protocol", "train", "--stride", "2"]
+    argv += ["--out", str(tmp_path), "--protocol", "train", "--stride", "2", "--preset", "smoke"]
     assert main(argv) == 0
     assert seen == dict(
         evader="scripted",
@@ -200,6 +200,28 @@ def test_cli_passes_options(tmp_path, capsys, monkeypatch):
         out_dir=tmp_path,
         protocol="train",
         stride=2,
+        preset="smoke",
     )
     out = capsys.readouterr().out
     assert "success (goal) after 10 steps" in out and "episode.html" in out
+
+
+def test_preset_world(tmp_path, monkeypatch):
+    """``preset`` picks that config's world (smoke: 6 x 6 histogram) for either protocol."""
+    from darl.experiments.train_config import load_config
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(evader, adversaries, params, seed):
+        seen.append(params)
+        raise Stop
+
+    monkeypatch.setattr(render, "play_episode", capture)
+    cfg = load_config("smoke")
+    for protocol, want in (("test", cfg.stage2_test_env()), ("train", cfg.stage2_env())):
+        with pytest.raises(Stop):
+            render.render_episode("scripted", out_dir=tmp_path, protocol=protocol, preset="smoke")
+        assert seen[-1] == want and seen[-1].histogram_bins == 6

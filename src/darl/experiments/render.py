@@ -47,17 +47,6 @@ _ADVERSARY_COLORS = ("#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f
 _GOAL_COLOR = "#2ca02c"
 
 
-def protocol_params(protocol: str) -> stage2.CatMouseParams:
-    """``"test"``: :data:`darl.world.stage2.TEST_PROTOCOL` (1 m collision, no cut-off, no
-    leash); ``"train"``: the training defaults ``CatMouseParams()`` (3 m collision, 60 m
-    cut-off, 30 m leash)."""
-    if protocol == "test":
-        return stage2.TEST_PROTOCOL
-    if protocol == "train":
-        return stage2.CatMouseParams()
-    raise ValueError(f"unknown protocol {protocol!r}; allowed: {', '.join(PROTOCOLS)}")
-
-
 def play_episode(
     evader: Policy, adversaries: Policy, params: stage2.CatMouseParams, seed: int
 ) -> dict[str, Any]:
@@ -521,10 +510,10 @@ def render_episode(
     Args:
       evader_spec, adversary_spec: player specs (:mod:`darl.experiments.players`).
       seed: the episode's PRNG seed (reset and stochastic policies).
-      protocol: ``"test"`` (default) or ``"train"`` (:func:`protocol_params`); ignored when
-        ``params`` is given.
+      protocol: ``"test"`` (default: 1 m collision, no cut-off, no leash) or ``"train"``
+        (3 m collision, 60 m cut-off, 30 m leash); ignored when ``params`` is given.
       preset: play in this config's world (name or TOML path); default: the world of the
-        evader's run directory if it is one, else :func:`protocol_params`
+        evader's run directory if it is one, else the paper's world
         (:func:`darl.experiments.players.world_params`).
       stride: steps per replay frame (default: the smallest giving <= 300 frames).
 
@@ -536,7 +525,6 @@ def render_episode(
     from darl.experiments.plots import trajectory_png
 
     if params is None:
-        protocol_params(protocol)  # validates the name
         params = players.world_params([evader_spec], protocol, preset)
     if stride is not None and (isinstance(stride, bool) or int(stride) != stride or stride < 1):
         raise ValueError(f"stride must be an integer >= 1, got {stride!r}")

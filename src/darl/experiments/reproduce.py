@@ -290,32 +290,22 @@ def plan_jobs(
             )
         train_job = {"BE": s1} | {m: f"stage2/{m.lower()}/seed{seed}" for m in learned}
         ev_common = dict(common, eval_seed=EVAL_SEED_BASE + seed, batch=sizes.batch)
-        for m in chosen:
-            if m == "EVADE":
-                deps, evader, n = (), "evade", sizes.evade_episodes
-            else:
-                deps, evader, n = (train_job[m],), run_dirs[m], sizes.episodes
-            jobs.append(
-                Job(
-                    f"eval/{m}/seed{seed}",
-                    "eval",
-                    f"{root}/eval/{m}",
-                    deps,
-                    dict(ev_common, method=m, evader=evader, adversaries="experts", episodes=n),
-                )
-            )
-        for f in sizes.expert_speeds:
-            adv = f"experts@{f:g}"
+        # Table 1 evaluations vs the experts, then the same against each slower variant
+        variants = [("eval", "experts", "")] + [
+            ("sensitivity", f"experts@{f:g}", f"@{f:g}") for f in sizes.expert_speeds
+        ]
+        for kind, adv, tag in variants:
             for m in chosen:
                 if m == "EVADE":
                     deps, evader, n = (), "evade", sizes.evade_episodes
                 else:
                     deps, evader, n = (train_job[m],), run_dirs[m], sizes.episodes
+                out_dir = f"{root}/eval/{m}" if kind == "eval" else f"{root}/{kind}/{adv}/{m}"
                 jobs.append(
                     Job(
-                        f"sensitivity/{m}@{f:g}/seed{seed}",
-                        "sensitivity",
-                        f"{root}/sensitivity/{adv}/{m}",
+                        f"{kind}/{m}{tag}/seed{seed}",
+                        kind,
+                        out_dir,
                         deps,
                         dict(ev_common, method=m, evader=evader, adversaries=adv, episodes=n),
                     )
