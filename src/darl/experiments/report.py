@@ -326,15 +326,15 @@ def fig4(root: Path, plan: dict, path: Path) -> list[str]:
         ylim=(-0.02, 1.02),
     )
     ax = axes[2]
-    t_upd = None
-    for m in CURVE_METHODS:
-        runs, tu = _stage_runs(root, plan, "stage2", m)
-        t_upd = tu if tu is not None else t_upd
-        if not _plot_seeds(ax, runs, "train/evader_return_mean", m, _COLORS[m]):
-            if m in plan["methods"]:
-                notes.append(f"Fig. 4: no Stage II metrics for {m}")
-    if t_upd is not None:
-        ax.axvline(t_upd, color="k", ls="--", lw=1, label="t_update (evader learns)")
+    _stage2_curves(
+        ax,
+        root,
+        plan,
+        "train/evader_return_mean",
+        "t_update (evader learns)",
+        notes,
+        "Fig. 4: no Stage II metrics for",
+    )
     ax.set(title="Stage II evader return (training)", xlabel="env steps", ylabel="episode return")
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -344,20 +344,33 @@ def fig4(root: Path, plan: dict, path: Path) -> list[str]:
     return notes
 
 
+def _stage2_curves(ax, root, plan, tag, t_update_label, notes, missing) -> None:
+    """One curve of ``tag`` per :data:`CURVE_METHODS` Stage II run and the t_update line;
+    ``missing + " <method>"`` goes to ``notes`` for a planned method without the metric."""
+    t_upd = None
+    for m in CURVE_METHODS:
+        runs, tu = _stage_runs(root, plan, "stage2", m)
+        t_upd = tu if tu is not None else t_upd
+        if not _plot_seeds(ax, runs, tag, m, _COLORS[m]) and m in plan["methods"]:
+            notes.append(f"{missing} {m}")
+    if t_upd is not None:
+        ax.axvline(t_upd, color="k", ls="--", lw=1, label=t_update_label)
+
+
 def fig5(root: Path, plan: dict, path: Path) -> list[str]:
     """Fig. 5: test success vs the experts against the Stage II step (DARL, MA, SA)."""
     plt = _plt()
     notes = []
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    t_upd = None
-    for m in CURVE_METHODS:
-        runs, tu = _stage_runs(root, plan, "stage2", m)
-        t_upd = tu if tu is not None else t_upd
-        if not _plot_seeds(ax, runs, "eval/success_rate", m, _COLORS[m]):
-            if m in plan["methods"]:
-                notes.append(f"Fig. 5: no Stage II evaluations for {m}")
-    if t_upd is not None:
-        ax.axvline(t_upd, color="k", ls="--", lw=1, label="t_update")
+    _stage2_curves(
+        ax,
+        root,
+        plan,
+        "eval/success_rate",
+        "t_update",
+        notes,
+        "Fig. 5: no Stage II evaluations for",
+    )
     ax.set(
         title="Test success against the experts during Stage II",
         xlabel="env steps",
