@@ -33,12 +33,13 @@ def test_bench_train_smoke(tmp_path, capsys):
     for key in ("machine", "load_avg_before", "load_avg_after", "method", "config", "phases"):
         assert key in written
     assert len(written["load_avg_before"]) == 3
-    assert isinstance(written["targets_met"], bool)
+    assert set(written["targets_met"]) == {"adversary", "adversary_all_in_game", "evader"}
+    assert all(isinstance(v, bool) for v in written["targets_met"].values())
     cfg = written["config"]
     assert cfg["stage2_method"] == "sa" and cfg["n_policies"] == 1
     assert cfg["preset"] == "smoke" and cfg["num_envs"] == 4 and cfg["env_steps_per_chunk"] == 32
     assert cfg["evader_bytes_per_transition"] > 0
-    for ph in ("adversary", "evader"):
+    for ph in ("adversary", "adversary_all_in_game", "evader"):
         p = written["phases"][ph]
         assert p["env_steps_per_s"] > 0
         assert p["updates_per_s"] > 0
@@ -50,6 +51,7 @@ def test_bench_train_smoke(tmp_path, capsys):
         assert isinstance(t["share_outside_updates_met"], bool)
     adv = written["phases"]["adversary"]
     assert 0 < adv["adversary_slot_activity"] <= 1
-    proj = adv["projected_share_outside_updates_all_slots_active"]
-    assert 0 < proj <= adv["share_outside_updates"] + 1e-12
+    # without the leash no adversary leaves: at least as many slots stay active
+    full = written["phases"]["adversary_all_in_game"]
+    assert adv["adversary_slot_activity"] <= full["adversary_slot_activity"] <= 1
     assert written["phases"]["no_updates"]["env_steps_per_s"] > 0

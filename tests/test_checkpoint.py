@@ -77,7 +77,7 @@ def test_missing_and_bad_sidecar(tmp_path):
 def test_logger_writes_tensorboard_jsonl_and_config(tmp_path):
     log = RunLogger(tmp_path)
     log.write_config(json.dumps({"x": 1}))
-    log.log(10, {"a": 1.5, "b": float("nan")})
+    log.log(10, {"a": 1.5, "b": float("nan"), "finite_tag": 1.0, "overflow_tag": float("inf")})
     log.log(20, {"a": 2.5})
     log.truncate(10)
     log.log(30, {"a": 3.0})
@@ -87,4 +87,8 @@ def test_logger_writes_tensorboard_jsonl_and_config(tmp_path):
     assert rows[0]["b"] is None
     assert json.loads((tmp_path / "config.json").read_text()) == {"x": 1}
     assert "jax" in json.loads((tmp_path / "versions.json").read_text())
-    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    events = list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    assert events
+    raw = b"".join(e.read_bytes() for e in events)
+    assert b"finite_tag" in raw and b"overflow_tag" not in raw  # non-finite: JSONL only
+    assert rows[0]["overflow_tag"] is None

@@ -27,6 +27,7 @@ def fns():
         "sample": jax.jit(partial(R.sample, batch_size=SAMPLE_B, return_valid=True)),
         "size": jax.jit(R.size),
         "break": jax.jit(R.break_streams),
+        "many": jax.jit(partial(R.sample_many, num_batches=2, batch_size=SAMPLE_B)),
     }
 
 
@@ -264,6 +265,7 @@ def test_sampling_never_returns_invalid_transition(fns, steps, seed):
     batch = fns["sample"](buf, jax.random.PRNGKey(seed))
     if not valid:
         assert float(batch["valid"].max()) == 0.0
+        assert not bool(fns["many"](buf, jax.random.PRNGKey(seed))["nonempty"])
         return
     assert float(batch["valid"].min()) == 1.0
     obs_tags, next_tags = _tags(batch["obs"]), _tags(batch["next_obs"])
@@ -272,3 +274,96 @@ def test_sampling_never_returns_invalid_transition(fns, steps, seed):
         assert batch["terminal"][i] == float(valid[(c, tt)])
         if not valid[(c, tt)]:
             assert next_tags[i] == (c, tt + 1)
+    # the rejection sampler (fast path, or its exact fallback on these small buffers)
+    many = fns["many"](buf, jax.random.PRNGKey(seed + 1))
+    assert bool(many["nonempty"])
+    flat = {
+        k: np.asarray(v).reshape((-1,) + np.shape(v)[2:])
+        for k, v in many.items()
+        if k != "nonempty"
+    }
+    for i, (c, tt) in enumerate(_tags(flat["obs"])):
+        assert (c, tt) in valid
+        assert flat["terminal"][i] == float(valid[(c, tt)])
+        if not valid[(c, tt)]:
+            assert _tags(flat["next_obs"][i : i + 1])[0] == (c, tt + 1)
+
+
+# ---------------------------------------------------------------- rejection sampler
+
+
+def _filled(cols, rows, steps, trunc_every, seed):
+    """A buffer of ``cols`` columns after ``steps`` steps (ring wrapped if steps > rows), with
+    a truncation every ``trunc_every`` steps in column-dependent phases and some terminals."""
+    rng = np.random.default_rng(seed)
+    buf = R.init_buffer(cols * rows, cols, N_FLOAT, N_HIST, ACT_DIM)
+    insert = jax.jit(R.insert)
+    for t in range(steps):
+        tt = np.full(cols, t)
+        trunc = (tt + np.arange(cols)) % trunc_every == 0
+        term = rng.random(cols) < 0.05
+        buf = insert(
+            buf,
+            _obs(cols, tt),
+            np.zeros((cols, 1)),
+            np.zeros(cols),
+            term,
+            trunc,
+            np.ones(cols, bool),
+        )
+    return buf
+
+
+def test_sample_many_is_uniform_over_sampleable_slots():
+    """Fast path on a well-filled, wrapped buffer: only sampleable slots, each about equally
+    often (chi-square), like the exact O(capacity) sampler."""
+    from scipy import stats
+
+    buf = _filled(cols=4, rows=25, steps=40, trunc_every=7, seed=0)
+    mask = np.asarray(R.valid_mask(buf))
+    n_valid = int(mask.sum())
+    assert 0 < n_valid < mask.size  # there are holes
+    nb, b = 40, 256
+    _, _, enough = R._candidate_slots(buf, jax.random.PRNGKey(0), (nb, b))
+    assert bool(enough)  # this test exercises the rejection path
+    out = jax.jit(partial(R.sample_many, num_batches=nb, batch_size=b))(buf, jax.random.PRNGKey(1))
+    obs = np.asarray(out["obs"]).reshape(-1, N_FLOAT + N_HIST)
+    valid_tags = {
+        (int(c), int(buf.obs_float[r, c, 1])) for r, c in zip(*np.nonzero(mask), strict=True)
+    }
+    tags = _tags(obs)
+    assert set(tags) <= valid_tags
+    counts = np.array([tags.count(v) for v in sorted(valid_tags)])
+    assert stats.chisquare(counts).pvalue > 1e-3
+
+
+def test_sample_many_stacked_falls_back_only_where_needed():
+    """Stacked buffers: a well-filled one, a nearly empty one (1 sampleable slot of 5 written:
+    the rejection path cannot find a batch, the exact pass must) and an empty one."""
+    dense = _filled(cols=4, rows=25, steps=30, trunc_every=9, seed=1)
+    sparse = R.init_buffer(100, 4, N_FLOAT, N_HIST, ACT_DIM)
+    insert = jax.jit(R.insert)
+    for t, m in enumerate(([1, 1, 1, 1], [1, 0, 0, 0])):
+        sparse = insert(
+            sparse,
+            _obs(4, np.full(4, t)),
+            np.zeros((4, 1)),
+            np.zeros(4),
+            np.zeros(4, bool),
+            np.zeros(4, bool),
+            np.asarray(m, bool),
+        )
+    assert int(R.size(sparse)) == 1  # only (column 0, t=0) has its successor
+    empty = R.init_buffer(100, 4, N_FLOAT, N_HIST, ACT_DIM)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), dense, sparse, empty)
+    out = jax.jit(partial(R.sample_many_stacked, num_batches=3, batch_size=32))(
+        stacked, jax.random.PRNGKey(2)
+    )
+    assert out["obs"].shape == (3, 3, 32, N_FLOAT + N_HIST)
+    assert np.asarray(out["nonempty"]).tolist() == [True, True, False]
+    dense_valid = {
+        (int(c), int(dense.obs_float[r, c, 1]))
+        for r, c in zip(*np.nonzero(R.valid_mask(dense)), strict=True)
+    }
+    assert set(_tags(np.asarray(out["obs"][0]).reshape(-1, 5))) <= dense_valid
+    assert set(_tags(np.asarray(out["obs"][1]).reshape(-1, 5))) == {(0, 0)}

@@ -153,9 +153,7 @@ def test_sample_many_draws_only_sampleable_rows():
         )
     out = jax.jit(replay.sample_many, static_argnums=(2, 3))(buf, jax.random.PRNGKey(0), 7, 32)
     assert out["obs"].shape == (7, 32, 1)
-    assert (
-        int(out["size"]) == int(jax.jit(replay.size)(buf)) == 7
-    )  # 4 + 4 rows minus the truncated one
+    assert bool(out["nonempty"]) and int(jax.jit(replay.size)(buf)) == 7  # 8 rows - truncated
     drawn = set(np.asarray(out["obs"]).ravel().tolist())
     assert drawn <= {0.0, 1.0, 3.0, 100.0, 101.0, 102.0, 103.0}
     assert len(drawn) == 7  # every sampleable row appears in 224 draws

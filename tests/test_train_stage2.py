@@ -199,3 +199,59 @@ def test_stage2_from_stage1_dir_errors(tmp_path, capsys):
         ]
     )  # fmt: skip
     assert rc == 2 and "Stage I" in capsys.readouterr().err
+
+
+def test_policy_updates_one_due_round_updates_that_policy_alone(trainer):
+    """Rounds where one policy is due update it alone (no wasted vmapped update); the result
+    equals the reference sequence of masked vmapped rounds."""
+    from darl.agents.sac import stack_others
+    from darl.experiments.train_stage2 import policy_updates
+
+    sac = trainer.adversary_sac
+    n, m, b, d = 2, 3, 8, sac.obs_dim
+    learners = jax.vmap(sac.init)(jax.random.split(jax.random.PRNGKey(5), n))
+    ks = jax.random.split(jax.random.PRNGKey(6), 3)
+    batches = {
+        "obs": jax.random.normal(ks[0], (n, m, b, d)),
+        "action": jax.random.uniform(ks[1], (n, m, b, 3), minval=-1.0, maxval=1.0),
+        "reward": jax.random.normal(ks[2], (n, m, b)),
+        "next_obs": jax.random.normal(ks[0], (n, m, b, d)) * 0.5,
+        "terminal": jax.numpy.zeros((n, m, b)),
+    }
+    key, w = jax.random.PRNGKey(7), 3.0
+    zeros = {k: jax.numpy.zeros((n,)) for k in ("critic_loss", "kl_loss")}
+    run = jax.jit(lambda ne: policy_updates(sac, learners, batches, key, ne, w, zeros))
+
+    @jax.jit
+    def both(st, u):
+        batch = jax.tree.map(lambda x: x[:, u], batches)
+        keys = jax.random.split(jax.random.fold_in(key, u), n)
+        return jax.vmap(sac.update, in_axes=(0, 0, 0, None, 0))(
+            st, batch, keys, w, stack_others(st.actor_params)
+        )
+
+    def reference(n_eff):
+        """Every round a vmapped update of both policies, masked by ``u < n_eff``."""
+        st, sums = learners, {k: np.zeros(n) for k in zeros}
+        for u in range(max(n_eff)):
+            new, met = both(st, u)
+            due = np.array([u < e for e in n_eff])
+            st = jax.tree.map(
+                lambda a, c, due=due: np.where(due.reshape((n,) + (1,) * (a.ndim - 1)), a, c),
+                new,
+                st,
+            )
+            sums = {k: sums[k] + np.where(due, met[k], 0.0) for k in sums}
+        return st, sums
+
+    for n_eff in ([1, 0], [0, 2], [3, 1], [2, 2]):
+        got, got_sums = run(np.array(n_eff, np.int32))
+        want, want_sums = reference(n_eff)
+        for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=2e-4, atol=2e-5)
+        for k in zeros:
+            np.testing.assert_allclose(got_sums[k], want_sums[k], rtol=2e-4, atol=1e-5)
+        for i, e in enumerate(n_eff):  # a policy with no due update is bit-for-bit unchanged
+            if e == 0:
+                pick = jax.tree.map(lambda x, i=i: np.asarray(x[i]), got)
+                assert _same(pick, jax.tree.map(lambda x, i=i: np.asarray(x[i]), learners))

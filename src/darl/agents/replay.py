@@ -44,6 +44,14 @@ that column before writing to it again (it clears ``next_valid`` of the column's
 Sampling cost: :func:`sample` and :func:`size` build the validity mask over all
 ``rows * columns`` slots and an int32 prefix sum (one O(capacity) pass), then draw with a
 binary search, giving exact uniform sampling over sampleable transitions (with replacement).
+That pass costs about 41 ms on the 2-core CPU at the paper's capacity of 1e7 (1.9 ms at 2e5),
+more than one 512 x 512 SAC update, so the trainers use :func:`sample_many` /
+:func:`sample_many_stacked`: rejection sampling in O(columns + batch). Candidates are drawn
+uniformly among the *written* slots (a prefix sum over the per-column counts, then an age in
+``[0, count_c)``); the sampleable ones among them are uniform over the sampleable slots, and
+the first ``B`` of ``2 B`` candidates are kept. Only if fewer than ``B`` candidates are
+sampleable (a nearly empty buffer) does it fall back to the exact O(capacity) pass. The
+distribution is exactly that of :func:`sample` in both cases.
 
 Empty buffer: if ``size(buffer) == 0`` :func:`sample` returns the (meaningless) contents of
 slot ``(0, 0)`` for every batch entry; the caller must check ``size(buffer) > 0`` (SAC's
@@ -249,63 +257,8 @@ def _decode_obs(buffer: ReplayBuffer, r: jax.Array, c: jax.Array) -> jax.Array:
     return jnp.concatenate([buffer.obs_float[r, c], decode_hist(buffer.obs_hist[r, c])], axis=-1)
 
 
-def sample(
-    buffer: ReplayBuffer, key: jax.Array, batch_size: int, return_valid: bool = False
-) -> dict[str, jax.Array]:
-    """Draw ``batch_size`` transitions uniformly (with replacement) among sampleable ones.
-
-    Returns float32 ``obs [B, n_float + n_hist]``, ``action [B, act_dim]``, ``reward [B]``,
-    ``next_obs [B, n_float + n_hist]`` (decoded from row ``r + 1`` of the same column;
-    equals ``obs`` for terminal transitions), ``terminal [B]`` (1.0 = no bootstrap); with
-    ``return_valid=True`` (static) also ``valid [B]`` (1.0 iff a sampleable transition was
-    drawn, i.e. 0.0 everywhere only for an empty buffer). Method: int32 prefix sum of the
-    validity mask and ``searchsorted`` of ``u ~ U{0, .., size - 1}``: exactly uniform.
-    """
-    valid = valid_mask(buffer).reshape(-1)
-    cum = jnp.cumsum(valid, dtype=jnp.int32)
-    total = cum[-1]
-    u = jax.random.randint(key, (batch_size,), 0, jnp.maximum(total, 1), dtype=jnp.int32)
-    flat = jnp.searchsorted(cum, u, side="right").astype(jnp.int32)
-    flat = jnp.minimum(flat, valid.shape[0] - 1)
-    r = flat // buffer.columns
-    c = flat % buffer.columns
-    terminal = buffer.terminal[r, c]
-    obs = _decode_obs(buffer, r, c)
-    next_obs = _decode_obs(buffer, (r + 1) % buffer.rows, c)
-    next_obs = jnp.where(terminal[:, None], obs, next_obs)
-    batch = {
-        "obs": obs,
-        "action": buffer.action[r, c],
-        "reward": buffer.reward[r, c],
-        "next_obs": next_obs,
-        "terminal": terminal.astype(jnp.float32),
-    }
-    if return_valid:
-        batch["valid"] = (valid[flat] & (total > 0)).astype(jnp.float32)
-    return batch
-
-
-def sample_many(
-    buffer: ReplayBuffer, key: jax.Array, num_batches: int, batch_size: int
-) -> dict[str, jax.Array]:
-    """Draw ``num_batches`` independent batches of ``batch_size`` with ONE validity-mask /
-    prefix-sum pass (the O(capacity) part of :func:`sample`), for several gradient steps on
-    the same buffer contents.
-
-    Same distribution per entry as :func:`sample` (uniform with replacement among sampleable
-    transitions). Returns the :func:`sample` keys with a leading ``[num_batches]`` axis
-    (``obs [N, B, obs_dim]``, ...), plus ``size`` (int32 scalar, number of sampleable
-    transitions; batches are meaningless when it is 0).
-    """
-    valid = valid_mask(buffer).reshape(-1)
-    cum = jnp.cumsum(valid, dtype=jnp.int32)
-    total = cum[-1]
-    shape = (num_batches, batch_size)
-    u = jax.random.randint(key, shape, 0, jnp.maximum(total, 1), dtype=jnp.int32)
-    flat = jnp.searchsorted(cum, u.reshape(-1), side="right").astype(jnp.int32)
-    flat = jnp.minimum(flat, valid.shape[0] - 1).reshape(shape)
-    r = flat // buffer.columns
-    c = flat % buffer.columns
+def _gather(buffer: ReplayBuffer, r: jax.Array, c: jax.Array) -> dict[str, jax.Array]:
+    """The transitions at rows ``r`` / columns ``c`` (any equal shapes) as a float32 batch."""
     terminal = buffer.terminal[r, c]
     obs = _decode_obs(buffer, r, c)
     next_obs = _decode_obs(buffer, (r + 1) % buffer.rows, c)
@@ -316,5 +269,111 @@ def sample_many(
         "reward": buffer.reward[r, c],
         "next_obs": next_obs,
         "terminal": terminal.astype(jnp.float32),
-        "size": total,
     }
+
+
+def _exact_slots(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]):
+    """O(capacity) exact draw: ``(r, c, flat, valid_flat, total)`` for ``shape`` draws."""
+    valid = valid_mask(buffer).reshape(-1)
+    cum = jnp.cumsum(valid, dtype=jnp.int32)
+    total = cum[-1]
+    u = jax.random.randint(key, shape, 0, jnp.maximum(total, 1), dtype=jnp.int32)
+    flat = jnp.searchsorted(cum, u.reshape(-1), side="right").astype(jnp.int32)
+    flat = jnp.minimum(flat, valid.shape[0] - 1).reshape(shape)
+    return flat // buffer.columns, flat % buffer.columns, flat, valid, total
+
+
+def _candidate_slots(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]):
+    """O(columns + draws) rejection draw (module docstring): ``(r, c, enough)``, where
+    ``enough`` says that at least ``prod(shape)`` of the ``2 prod(shape)`` candidates were
+    sampleable (otherwise ``r, c`` are not a valid draw)."""
+    k = math.prod(shape)
+    counts = buffer.count
+    ccum = jnp.cumsum(counts, dtype=jnp.int32)
+    written = ccum[-1]
+    u = jax.random.randint(key, (2 * k,), 0, jnp.maximum(written, 1), dtype=jnp.int32)
+    c = jnp.minimum(jnp.searchsorted(ccum, u, side="right"), buffer.columns - 1)
+    c = c.astype(jnp.int32)
+    age = u - (ccum[c] - counts[c])  # in [0, count_c): 0 = newest row of column c
+    r = (buffer.ptr[c] - 1 - age) % buffer.rows
+    ok = (written > 0) & (buffer.terminal[r, c] | (buffer.next_valid[r, c] & (age >= 1)))
+    (pos,) = jnp.nonzero(ok, size=k, fill_value=0)
+    enough = jnp.sum(ok, dtype=jnp.int32) >= k
+    return r[pos].reshape(shape), c[pos].reshape(shape), enough
+
+
+def sample(
+    buffer: ReplayBuffer, key: jax.Array, batch_size: int, return_valid: bool = False
+) -> dict[str, jax.Array]:
+    """Draw ``batch_size`` transitions uniformly (with replacement) among sampleable ones.
+
+    Returns float32 ``obs [B, n_float + n_hist]``, ``action [B, act_dim]``, ``reward [B]``,
+    ``next_obs [B, n_float + n_hist]`` (decoded from row ``r + 1`` of the same column;
+    equals ``obs`` for terminal transitions), ``terminal [B]`` (1.0 = no bootstrap); with
+    ``return_valid=True`` (static) also ``valid [B]`` (1.0 iff a sampleable transition was
+    drawn, i.e. 0.0 everywhere only for an empty buffer). Method: int32 prefix sum of the
+    validity mask and ``searchsorted`` of ``u ~ U{0, .., size - 1}``: exactly uniform, one
+    O(capacity) pass (the reference; the trainers use :func:`sample_many`).
+    """
+    r, c, flat, valid, total = _exact_slots(buffer, key, (batch_size,))
+    batch = _gather(buffer, r, c)
+    if return_valid:
+        batch["valid"] = (valid[flat] & (total > 0)).astype(jnp.float32)
+    return batch
+
+
+def _sample_many_parts(buffer, key, num_batches, batch_size):
+    k_fast, k_exact = jax.random.split(key)
+    r, c, enough = _candidate_slots(buffer, k_fast, (num_batches, batch_size))
+    return r, c, enough, k_exact
+
+
+def sample_many(
+    buffer: ReplayBuffer, key: jax.Array, num_batches: int, batch_size: int
+) -> dict[str, jax.Array]:
+    """Draw ``num_batches`` independent batches of ``batch_size`` for several gradient steps on
+    the same buffer contents, in O(columns + num_batches * batch_size) (rejection sampling,
+    module docstring) unless the buffer is nearly empty (then one exact O(capacity) pass).
+
+    Same distribution per entry as :func:`sample` (uniform with replacement among sampleable
+    transitions). Returns the :func:`sample` keys with a leading ``[num_batches]`` axis
+    (``obs [N, B, obs_dim]``, ...), plus ``nonempty`` (bool scalar: the buffer holds a
+    sampleable transition; the batches are meaningless otherwise).
+    """
+    shape = (num_batches, batch_size)
+    r, c, enough, k_exact = _sample_many_parts(buffer, key, num_batches, batch_size)
+
+    def exact(_):
+        r, c, _, _, total = _exact_slots(buffer, k_exact, shape)
+        return r, c, total > 0
+
+    r, c, nonempty = jax.lax.cond(enough, lambda _: (r, c, jnp.bool_(True)), exact, None)
+    return dict(_gather(buffer, r, c), nonempty=nonempty)
+
+
+def sample_many_stacked(
+    buffers: ReplayBuffer, key: jax.Array, num_batches: int, batch_size: int
+) -> dict[str, jax.Array]:
+    """:func:`sample_many` for ``n`` buffers stacked on a leading axis (one key split ``n``
+    ways): leaves ``[n, num_batches, batch_size, ...]``, ``nonempty [n]``. The exact fallback
+    runs (for every buffer) only when some buffer needs it, so that, unlike ``vmap`` of
+    :func:`sample_many` (which would compute both branches), the usual cost stays
+    O(columns + draws) per buffer."""
+    n = buffers.reward.shape[0]
+    shape = (num_batches, batch_size)
+    keys = jax.random.split(key, n)
+    r, c, enough, k_exact = jax.vmap(
+        lambda b, k: _sample_many_parts(b, k, num_batches, batch_size)
+    )(buffers, keys)
+
+    def exact(_):
+        def one(b, k, r0, c0, ok):
+            r1, c1, _, _, total = _exact_slots(b, k, shape)
+            return jnp.where(ok, r0, r1), jnp.where(ok, c0, c1), ok | (total > 0)
+
+        return jax.vmap(one)(buffers, k_exact, r, c, enough)
+
+    r, c, nonempty = jax.lax.cond(
+        jnp.all(enough), lambda _: (r, c, jnp.ones((n,), bool)), exact, None
+    )
+    return dict(jax.vmap(_gather)(buffers, r, c), nonempty=nonempty)

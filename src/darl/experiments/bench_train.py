@@ -24,6 +24,16 @@ KL decay window is shifted by ``W`` (``[W, W + paper window]``), so that:
 Each measurement: one warm-up chunk (the first one compiles), then the best of ``repeats``
 chunks. ``share_outside_updates = best time without updates / best time with updates`` of a
 phase: the share of the chunk's wall time spent outside replay sampling + gradient updates.
+
+The adversary phase's update load is proportional to the adversary transitions stored, i.e. to
+how long adversaries stay in the game. The bench's players are untrained and most of its
+adversaries soon leave through the 30 m leash (about a quarter of the slots active), while
+trained adversaries stay: in a ``quick`` DARL run 96-98 % of the slots were active once the
+adversaries had learned (``adversary_i/updates_in_chunk`` in its ``metrics.jsonl``). So the
+adversary phase is measured twice: ``adversary`` in the preset's world, and
+``adversary_all_in_game`` in the same world with ``env2.leash_distance = none`` (no adversary
+leaves; every computation of the chunk is the same, only more transitions are stored and so
+more updates are due), with its own no-update time.
 """
 
 from __future__ import annotations
@@ -62,8 +72,9 @@ METHOD = (
     "(the adversary policies' vmapped updates summed); share_outside_updates = "
     "time_no_updates / time_with_updates of the phase (best times), i.e. sampling counts as "
     "update time; adversary_slot_activity = adversary transitions stored / (env steps x K) "
-    "in the best chunk; projected_share_outside_updates_all_slots_active (a projection, not "
-    "a measurement) scales the adversary phase's update time by 1 / activity"
+    "in the best chunk; adversary_all_in_game: the adversary phase (and its no-update time) "
+    "measured again with env2.leash_distance=none, so that no adversary leaves the game (the "
+    "load of trained adversaries)"
 )
 
 
@@ -74,8 +85,10 @@ def bench_config(
     capacity: int | None = None,
     update_every: int | None = None,
     method: str | None = None,
+    all_in_game: bool = False,
 ) -> TrainConfig:
-    """The benchmarked config: ``preset`` with the bench's overrides (module docstring)."""
+    """The benchmarked config: ``preset`` with the bench's overrides (module docstring);
+    ``all_in_game`` also turns the adversaries' leash off."""
     base = load_config(preset)
     window = base.stage2.kl_t_stop - base.stage2.kl_t_start
     ov = [
@@ -92,6 +105,8 @@ def bench_config(
         ov.append(f"run.update_every={update_every}")
     if method is not None:
         ov.append(f"stage2.method={method}")
+    if all_in_game:
+        ov.append('env2.leash_distance="none"')
     for sec in ("sac", "adversary_sac"):
         c = (
             capacity
@@ -135,8 +150,10 @@ def _at(state, env_steps: int, n_envs: int):
     return state.replace(iteration=jnp.asarray(-(-env_steps // n_envs), jnp.int32))
 
 
-def _measure(config: TrainConfig, repeats: int, seed: int) -> dict[str, Any]:
-    """No-update, adversary-phase and evader-phase timings of one config."""
+def _measure(
+    config: TrainConfig, repeats: int, seed: int, evader_phase: bool = True
+) -> dict[str, Any]:
+    """No-update, adversary-phase and (``evader_phase``) evader-phase timings of one config."""
     tr = make_stage2_trainer(config)
     n_envs = config.run.num_envs
     if (repeats + 1) * n_envs * config.run.chunk_iterations >= WARMUP:
@@ -144,11 +161,10 @@ def _measure(config: TrainConfig, repeats: int, seed: int) -> dict[str, Any]:
     key = jax.random.PRNGKey(seed)
     state = tr.init(key, jax.jit(tr.evader_sac.init)(jax.random.fold_in(key, 1)))
     out: dict[str, Any] = {}
-    for name, start in (
-        ("no_updates", None),
-        ("adversary", WARMUP),
-        ("evader", config.stage2.t_update),
-    ):
+    plan = [("no_updates", None), ("adversary", WARMUP)]
+    if evader_phase:
+        plan.append(("evader", config.stage2.t_update))
+    for name, start in plan:
         if start is not None:
             state = _at(state, start, n_envs)
         state, times, upds, rows, warm_s = _timed(tr, state, repeats)
@@ -174,6 +190,8 @@ def bench_train(
     t_start = time.perf_counter()
     cfg = bench_config(preset, num_envs, iterations, capacity, update_every, method)
     m = _measure(cfg, repeats, seed)
+    cfg_in = bench_config(preset, num_envs, iterations, capacity, update_every, method, True)
+    m_in = _measure(cfg_in, repeats, seed, evader_phase=False)
     chunk_steps = num_envs * iterations
     env2 = cfg.stage2_env()
     k_adv = env2.num_adversaries
@@ -182,25 +200,23 @@ def bench_train(
             cfg.sac.buffer_capacity, num_envs, N_FLOAT_OBS, env2.evader_obs_dim - N_FLOAT_OBS, 3
         )
     )
-    n = m["no_updates"]
-    best_n = min(n["times_s"])
     target = RLLIB_ENV_STEPS_PER_S * TARGET_SPEEDUP
-    phases: dict[str, Any] = {}
-    for ph in ("adversary", "evader"):
-        w = m[ph]
+
+    def phase(w: dict, best_n: float, note: str) -> dict[str, Any]:
         best_w = min(w["times_s"])
         i_best = w["times_s"].index(best_w)
         eps = chunk_steps / best_w
         share = best_n / best_w
-        activity = w["rows"][i_best] / (chunk_steps * k_adv)
-        phases[ph] = {
+        return {
+            "note": note,
             "env_steps_per_s": eps,
             "updates_per_s": w["updates"][i_best] / best_w,
             "updates_per_chunk": w["updates"],
             "chunk_s": w["times_s"],
             "warmup_chunk_s": w["warmup_s"],
+            "time_no_updates_s": best_n,
             "share_outside_updates": share,
-            "adversary_slot_activity": activity,
+            "adversary_slot_activity": w["rows"][i_best] / (chunk_steps * k_adv),
             "targets": {
                 "env_steps_per_s": target,
                 "env_steps_per_s_met": eps >= target,
@@ -209,18 +225,24 @@ def bench_train(
                 "share_outside_updates_met": share <= TARGET_SHARE_OUTSIDE,
             },
         }
-    # The adversary phase's update load is proportional to the stored adversary transitions:
-    # with the bench's untrained players many adversaries leave the game (30 m leash) early,
-    # so the share is also projected to every slot active (a model, labelled as such).
-    adv = phases["adversary"]
-    if adv["adversary_slot_activity"] > 0:
-        upd_s = min(m["adversary"]["times_s"]) - best_n
-        full = best_n + max(upd_s, 0.0) / adv["adversary_slot_activity"]
-        adv["projected_share_outside_updates_all_slots_active"] = best_n / full
-    phases["no_updates"] = {
-        "env_steps_per_s": chunk_steps / best_n,
-        "chunk_s": n["times_s"],
-        "warmup_chunk_s_compile": n["warmup_s"],
+
+    best_n = min(m["no_updates"]["times_s"])
+    phases: dict[str, Any] = {
+        "adversary": phase(
+            m["adversary"], best_n, "adversaries learn; the preset's world (untrained players)"
+        ),
+        "adversary_all_in_game": phase(
+            m_in["adversary"],
+            min(m_in["no_updates"]["times_s"]),
+            "adversaries learn; env2.leash_distance=none: no adversary leaves the game "
+            "(the load of trained adversaries)",
+        ),
+        "evader": phase(m["evader"], best_n, "the evader learns, the adversaries are frozen"),
+        "no_updates": {
+            "env_steps_per_s": chunk_steps / best_n,
+            "chunk_s": m["no_updates"]["times_s"],
+            "warmup_chunk_s_compile": m["no_updates"]["warmup_s"],
+        },
     }
     pe, qe = update_ratio(cfg.sac)
     pa, qa = update_ratio(cfg.adversary_sac_resolved())
@@ -259,11 +281,11 @@ def bench_train(
             "note": "RLlib 2.61 SAC, 2-core machine, 16 vectorised envs",
         },
         "phases": phases,
-        "targets_met": all(
-            phases[p]["targets"]["env_steps_per_s_met"]
+        "targets_met": {
+            p: phases[p]["targets"]["env_steps_per_s_met"]
             and phases[p]["targets"]["share_outside_updates_met"]
-            for p in ("adversary", "evader")
-        ),
+            for p in ("adversary", "adversary_all_in_game", "evader")
+        },
         "total_wall_s": time.perf_counter() - t_start,
     }
     text = json.dumps(result, indent=2)

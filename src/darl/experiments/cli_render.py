@@ -23,19 +23,9 @@ PROTOCOLS = ("test", "train")
 MAX_FRAMES = 300
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--stride must be an integer >= 1, got {text!r}"
-        ) from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--stride must be an integer >= 1, got {v}")
-    return v
-
-
 def register(subparsers) -> argparse.ArgumentParser:
+    from darl.cli import positive_int
+
     """Add the ``render`` command to the ``darl`` sub-parsers."""
     r = subparsers.add_parser(
         "render",
@@ -71,7 +61,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--stride",
-        type=_positive_int,
+        type=positive_int("--stride"),
         default=None,
         metavar="N",
         help=f"steps per replay frame (default: smallest giving <= {MAX_FRAMES} frames)",

@@ -53,12 +53,17 @@ class RunLogger:
         self.jsonl_path.write_text("".join(f"{k}\n" for k in keep))
 
     def log(self, step: int, scalars: dict[str, Any]) -> None:
-        """Log scalars at env step ``step`` (values converted with ``float``)."""
+        """Log scalars at env step ``step`` (values converted with ``float``).
+
+        A non-finite value (an overflowed gradient norm, say) is written to the JSONL as
+        ``null`` and left out of the TensorBoard events (tensorboardX would warn on it).
+        """
         row: dict[str, Any] = {"step": int(step), "time": time.time()}
         for tag, v in scalars.items():
             x = float(v)
-            row[tag] = x if math.isfinite(x) else None
-            if self._writer is not None:
+            finite = math.isfinite(x)
+            row[tag] = x if finite else None
+            if self._writer is not None and finite:
                 self._writer.add_scalar(tag, x, int(step))
         with open(self.jsonl_path, "a") as f:
             f.write(json.dumps(row) + "\n")

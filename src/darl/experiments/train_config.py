@@ -102,7 +102,7 @@ class RunConfig:
             between chunks (logs, evaluation, checkpoints, curriculum).
         update_every: iterations per update group (>= 1): the update credit accumulates every
             iteration but the due gradient steps run together every ``update_every``
-            iterations, from ONE replay sampling pass (whose cost is O(capacity)); the update
+            iterations, from ONE replay sampling pass (O(columns + batch)); the update
             count is unchanged (still exactly intensity / batch per inserted transition), only
             interleaving coarsens (like SB3's train_freq / gradient_steps).
         eval_interval: env steps between evaluations (rounded up to whole chunks), >= 1.

@@ -16,7 +16,7 @@ config; :meth:`Stage1Trainer.chunk` runs ``run.chunk_iterations`` iterations ins
    exactly, deterministically, for fractional ratios too (e.g. 16 envs, intensity 3, batch
    256: 3 updates every 16 iterations). Updates start after the warm-up. The due updates run
    at the end of every ``run.update_every``-th iteration, all from one
-   :func:`darl.agents.replay.sample_many` call (one O(capacity) validity pass per group).
+   :func:`darl.agents.replay.sample_many` call (O(columns + batch) per group).
 
 Python runs only between chunks: the curriculum obstacle count of the chunk
 (:func:`darl.world.stage1.curriculum_obstacles` of the progress fraction at the chunk start,
@@ -123,8 +123,8 @@ def run_updates(
         learner, key = operand
         k_s, k_u = jax.random.split(key)
         batches = replay.sample_many(buffer, k_s, max_n, batch_size)
-        size = batches.pop("size")
-        n_eff = jnp.where(size > 0, n, 0).astype(jnp.int32)
+        nonempty = batches.pop("nonempty")
+        n_eff = jnp.where(nonempty, n, 0).astype(jnp.int32)
 
         def body(i, carry):
             learner, sums = carry

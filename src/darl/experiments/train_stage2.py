@@ -21,9 +21,12 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
 4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
    updates run every ``run.update_every`` iterations from one sampling pass):
    before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
-   updates per transition inserted into ITS buffer (SPEC §7); all policies update together
-   with ``vmap(sac.update)``, a policy with fewer due updates in an iteration being masked
-   (its state is kept); the divergent loss uses ``stack_others`` of the current actors and
+   updates per transition inserted into ITS buffer (SPEC §7); the due policies update
+   together with ``vmap(sac.update)``, a policy with fewer due updates in an iteration being
+   masked (its state is kept), and a round in which one policy alone is due updates only that
+   one (:func:`policy_updates`; before, such rounds computed every policy's update and
+   discarded all but one, which halved the adversary phase's useful update rate with two
+   policies); the divergent loss uses ``stack_others`` of the current actors and
    the weight ``w(t) = kl_alpha * schedule(t)`` (0 for SA/MA; for MA the KL pairs are still
    computed, with weight 0, for logging). From ``t_update`` the adversaries are frozen and
    the evader learns at ``p / q`` per inserted evader transition.
@@ -105,6 +108,65 @@ class Stage2Trainer(NamedTuple):
     kl_weight: Callable[[jax.Array], jax.Array]
 
 
+def policy_updates(
+    sac: SAC, learners: SACState, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
+) -> tuple[SACState, dict]:
+    """``n_eff[i]`` SAC updates of each of ``n`` stacked learners (the adversary policies).
+
+    ``batches`` leaves are ``[n, M, batch, ...]`` with ``M >= max(n_eff)``; update ``u`` of
+    policy ``i`` uses ``batches[i, u]``, the key ``split(fold_in(key, u), n)[i]`` and, for
+    ``n >= 2``, the other policies' actors as they are at the start of update round ``u``
+    (the divergent loss, weight ``kl_weight``). In round ``u`` every policy with
+    ``u < n_eff[i]`` updates (``vmap``; the others keep their state); a round in which a
+    single policy is due updates that policy alone, so its cost is one update, not ``n``
+    (the same values up to float rounding). Returns the learners and ``zeros`` (``{metric:
+    [n]}``) plus each policy's summed update metrics.
+    """
+    n_pol = jnp.shape(n_eff)[0]
+
+    def body(u, carry):
+        learners, sums = carry
+        batch = jax.tree.map(lambda x: x[:, u], batches)
+        keys = jax.random.split(jax.random.fold_in(key, u), n_pol)
+        apply = u < n_eff
+        if n_pol < 2:
+            new, m = jax.vmap(sac.update, in_axes=(0, 0, 0, None))(learners, batch, keys, kl_weight)
+            return _select(apply, new, learners), _add_where(sums, apply, m)
+        others = stack_others(learners.actor_params)
+
+        def all_due(operand):
+            learners, sums = operand
+            new, m = jax.vmap(sac.update, in_axes=(0, 0, 0, None, 0))(
+                learners, batch, keys, kl_weight, others
+            )
+            return _select(apply, new, learners), _add_where(sums, apply, m)
+
+        def one_due(operand):
+            learners, sums = operand
+            j = jnp.argmax(apply)
+            pick = functools.partial(jax.tree.map, lambda x: x[j])
+            new_j, m = sac.update(pick(learners), pick(batch), keys[j], kl_weight, pick(others))
+            learners = jax.tree.map(lambda x, y: x.at[j].set(y), learners, new_j)
+            return learners, {k: sums[k].at[j].add(m[k]) for k in sums}
+
+        return jax.lax.cond(jnp.sum(apply) == 1, one_due, all_due, (learners, sums))
+
+    return jax.lax.fori_loop(0, jnp.max(n_eff), body, (learners, zeros))
+
+
+def _select(mask, new, old):
+    """Per-policy ``where(mask[i], new[i], old[i])`` over stacked pytrees."""
+
+    def sel(a, b):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+    return jax.tree.map(sel, new, old)
+
+
+def _add_where(sums: dict, mask, metrics: dict) -> dict:
+    return {k: sums[k] + jnp.where(mask, metrics[k], 0.0) for k in sums}
+
+
 def _stack(tree, n: int):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)).copy(), tree)
 
@@ -184,37 +246,13 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         def do(operand):
             learners, key = operand
             k_s, k_u = jax.random.split(key)
-            batches = jax.vmap(lambda b, k: replay.sample_many(b, k, max_a, acfg.batch_size))(
-                buffers, jax.random.split(k_s, n_pol)
-            )
-            size = batches.pop("size")
-            n_eff = jnp.where(size > 0, n_k, 0).astype(jnp.int32)
+            batches = replay.sample_many_stacked(buffers, k_s, max_a, acfg.batch_size)
+            nonempty = batches.pop("nonempty")
+            n_eff = jnp.where(nonempty, n_k, 0).astype(jnp.int32)
             w = kl_weight(t)
 
-            def body(i, carry):
-                learners, sums = carry
-                batch = jax.tree.map(lambda x: x[:, i], batches)
-                keys = jax.random.split(jax.random.fold_in(k_u, i), n_pol)
-                if n_pol >= 2:
-                    others = stack_others(learners.actor_params)
-                    new, m = jax.vmap(sac_a.update, in_axes=(0, 0, 0, None, 0))(
-                        learners, batch, keys, w, others
-                    )
-                else:
-                    new, m = jax.vmap(sac_a.update, in_axes=(0, 0, 0, None))(
-                        learners, batch, keys, w
-                    )
-                apply = i < n_eff
-
-                def sel(a, b):
-                    return jnp.where(apply.reshape((n_pol,) + (1,) * (a.ndim - 1)), a, b)
-
-                learners = jax.tree.map(sel, new, learners)
-                sums = {k: sums[k] + jnp.where(apply, m[k], 0.0) for k in sums}
-                return learners, sums
-
             zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
-            learners, sums = jax.lax.fori_loop(0, jnp.max(n_eff), body, (learners, zeros))
+            learners, sums = policy_updates(sac_a, learners, batches, k_u, n_eff, w, zeros)
             return learners, sums, n_eff
 
         def skip(operand):
