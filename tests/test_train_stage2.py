@@ -64,6 +64,7 @@ def phases(trainer, evader, config):
                 jax.device_get(state.evader.actor_params),
                 jax.device_get(state.evader.critic_params),
                 jax.device_get(state.adversaries.actor_params),
+                np.asarray(state.adversary_credit),
             )
         )
         accs.append(jax.device_get(acc))
@@ -111,11 +112,11 @@ def test_phases_freeze_the_right_learner(phases, evader, config):
     before = [s for s in snaps if s[0] <= t_update]
     after = [s for s in snaps if s[0] > t_update]
     assert before and after
-    for _, ev_actor, ev_critic, _ in before:
+    for _, ev_actor, ev_critic, _, _ in before:
         assert _same(ev_actor, evader.actor_params)
         assert _same(ev_critic, evader.critic_params)
     assert not _same(before[-1][3], before[0][3])  # adversaries learned
-    for _, _, _, adv in after:
+    for _, _, _, adv, _ in after:
         assert _same(adv, before[-1][3])  # frozen from t_update
     assert not _same(after[-1][1], evader.actor_params)  # the evader learned
     adv_upd = sum(int(a["adversary_updates"].sum()) for a in accs)
@@ -128,6 +129,35 @@ def test_phases_freeze_the_right_learner(phases, evader, config):
     draws = np.sum([a["draws"] for a in accs], axis=0)
     assert draws.sum() > 1000
     assert abs(draws[0] / draws.sum() - 0.5) < 0.05
+
+
+def test_adversary_updates_pair_and_flush_at_t_update(evader):
+    """Deferred pairing, at a low update rate (about 1.4 due updates per policy and group):
+    at group ends a policy may keep due updates as credit (fewer than ADVERSARY_MAX_LAG)
+    until the other one has one too; the last adversary iteration runs every due update;
+    the adversaries do not update after t_update."""
+    from darl.experiments.train_stage1 import update_ratio
+    from darl.experiments.train_stage2 import ADVERSARY_MAX_LAG
+
+    config = load_config("smoke", [*OVERRIDES, "adversary_sac.training_intensity=0.2"])
+    tr = make_stage2_trainer(config)
+    _, q = update_ratio(config.adversary_sac_resolved())
+    n, every = config.run.num_envs, config.run.update_every
+    t_update = config.stage2.t_update
+    state = tr.init(jax.random.PRNGKey(1), evader)
+    deferred, updates = 0, []
+    while int(state.iteration) * n <= t_update + 2 * n * every:
+        state, acc = tr.chunk(state)
+        t, credit = int(state.iteration) * n, np.asarray(state.adversary_credit)
+        updates.append((t, np.asarray(acc["adversary_updates"])))
+        if t > t_update:
+            assert credit.max() < q  # flushed: no adversary update left owed
+        elif (t // n) % every == 0:  # just after a group end
+            assert credit.max() < ADVERSARY_MAX_LAG * q
+            deferred += int(credit.max() >= q)
+    assert deferred > 0  # some policy waited for the other one
+    assert sum(int(u.sum()) for t, u in updates if t > t_update + n) == 0
+    assert sum(int(u.sum()) for t, u in updates) > 0
 
 
 def test_routing(trainer, evader):

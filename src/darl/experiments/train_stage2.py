@@ -28,7 +28,14 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
    discarded all but one, which halved the adversary phase's useful update rate with two
    policies); the divergent loss uses ``stack_others`` of the current actors and
    the weight ``w(t) = kl_alpha * schedule(t)`` (0 for SA/MA; for MA the KL pairs are still
-   computed, with weight 0, for logging). From ``t_update`` the adversaries are frozen and
+   computed, with weight 0, for logging). Pairing **[decision]**: with ``n >= 2`` each group
+   runs ``min_k due_k`` rounds for every policy and keeps the rest as credit, except that a
+   policy with ``ADVERSARY_MAX_LAG`` (4) or more due updates runs them all, and the last
+   iteration before ``t_update`` runs every due update; so the update count per inserted
+   transition is still exact over the adversary phase, a policy's updates lag its data by
+   fewer than 4 updates (~340 of its transitions at the paper's ratio), and few rounds are
+   single-policy rounds (one vmapped round of two updates costs about as much as one update
+   alone, whose state gather / scatter costs ~1.5x; measured on the 2-core CPU, 512 x 512). From ``t_update`` the adversaries are frozen and
    the evader learns at ``p / q`` per inserted evader transition.
 
 Evaluation (the paper's validation curve): the deterministic evader against the expert
@@ -154,6 +161,12 @@ def policy_updates(
     return jax.lax.fori_loop(0, jnp.max(n_eff), body, (learners, zeros))
 
 
+#: Stage II with n >= 2 adversary policies: a policy's due updates wait (as credit) until
+#: every policy has one due, so that they run as one vmapped round, unless it has this many
+#: due (then it updates alone). See the module docstring.
+ADVERSARY_MAX_LAG = 4
+
+
 def _select(mask, new, old):
     """Per-policy ``where(mask[i], new[i], old[i])`` over stacked pytrees."""
 
@@ -201,7 +214,9 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     pa, qa = update_ratio(acfg)
     every = config.run.update_every
     max_e = max_updates_per_iteration(n_envs * every, pe, qe)
-    max_a = max_updates_per_iteration(n_envs * k_adv * every, pa, qa)
+    lag = ADVERSARY_MAX_LAG if n_pol >= 2 else 1
+    # due updates per group <= (credit + inserted * p) // q with credit <= lag * q - 1
+    max_a = max(1, (lag * qa - 1 + n_envs * k_adv * every * pa) // qa)
     zeros_e = metric_template(sac_e, obs_e, act_dim)
     with_others = n_pol - 1 if n_pol >= 2 else 0
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
@@ -311,9 +326,14 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             # adversary updates (before t_update, after their warm-up)
             a_learn = adv_phase & ~adv_warm
             group_end = (st.iteration + 1) % every == 0
+            # the last iteration of the adversary phase runs every due update (flush)
+            last_adv = adv_phase & ((st.iteration + 1) * n_envs >= s2.t_update)
             a_credit = st.adversary_credit + jnp.where(a_learn, inserted * pa, 0)
-            n_a = jnp.where(group_end, a_credit // qa, 0).astype(jnp.int32)
-            a_credit = jnp.where(group_end, a_credit % qa, a_credit)
+            due = jnp.where(group_end | last_adv, a_credit // qa, 0)
+            # pairing: the policies update together min(due) times; a policy runs ahead alone
+            # only once it is `lag` updates due, or at the flush (module docstring)
+            n_a = jnp.where(last_adv | (due >= lag), due, jnp.min(due)).astype(jnp.int32)
+            a_credit = a_credit - n_a * qa
             adversaries, a_sums, a_done = adversary_updates(st.adversaries, ab, k_ua, n_a, t)
             # evader updates (from t_update)
             e_credit = st.evader_credit + jnp.where(adv_phase, 0, n_envs * pe)
