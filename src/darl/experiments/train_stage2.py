@@ -136,17 +136,24 @@ def policy_updates(
         batch = jax.tree.map(lambda x: x[:, u], batches)
         keys = jax.random.split(jax.random.fold_in(key, u), n_pol)
         apply = u < n_eff
-        if n_pol < 2:
+        if n_pol < 2:  # u < max(n_eff) = n_eff: the one policy is due
             new, m = jax.vmap(sac.update, in_axes=(0, 0, 0, None))(learners, batch, keys, kl_weight)
-            return _select(apply, new, learners), _add_where(sums, apply, m)
+            return new, {k: sums[k] + m[k] for k in sums}
         others = stack_others(learners.actor_params)
 
-        def all_due(operand):
+        def vmapped(operand):
             learners, sums = operand
-            new, m = jax.vmap(sac.update, in_axes=(0, 0, 0, None, 0))(
+            return jax.vmap(sac.update, in_axes=(0, 0, 0, None, 0))(
                 learners, batch, keys, kl_weight, others
             )
-            return _select(apply, new, learners), _add_where(sums, apply, m)
+
+        def every_due(operand):  # no select: a where over the whole stacked state costs ~3 ms
+            new, m = vmapped(operand)
+            return new, {k: operand[1][k] + m[k] for k in operand[1]}
+
+        def some_due(operand):
+            new, m = vmapped(operand)
+            return _select(apply, new, operand[0]), _add_where(operand[1], apply, m)
 
         def one_due(operand):
             learners, sums = operand
@@ -156,7 +163,10 @@ def policy_updates(
             learners = jax.tree.map(lambda x, y: x.at[j].set(y), learners, new_j)
             return learners, {k: sums[k].at[j].add(m[k]) for k in sums}
 
-        return jax.lax.cond(jnp.sum(apply) == 1, one_due, all_due, (learners, sums))
+        n_due = jnp.sum(apply)
+        branch = jnp.where(n_due == 1, 0, jnp.where(n_due == n_pol, 1, 2))
+        branches = [one_due, every_due] + ([some_due] if n_pol > 2 else [])
+        return jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches, (learners, sums))
 
     return jax.lax.fori_loop(0, jnp.max(n_eff), body, (learners, zeros))
 
