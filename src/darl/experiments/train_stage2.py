@@ -35,8 +35,9 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
    transition is still exact over the adversary phase, a policy's updates lag its data by
    fewer than 4 updates (~340 of its transitions at the paper's ratio), and few rounds are
    single-policy rounds (one vmapped round of two updates costs about as much as one update
-   alone, whose state gather / scatter costs ~1.5x; measured on the 2-core CPU, 512 x 512). From ``t_update`` the adversaries are frozen and
-   the evader learns at ``p / q`` per inserted evader transition.
+   alone, whose state gather / scatter costs ~1.5x; measured on the 2-core CPU, 512 x 512).
+   From ``t_update`` the adversaries are frozen and the evader learns at ``p / q`` per
+   inserted evader transition.
 
 Evaluation (the paper's validation curve): the deterministic evader against the expert
 blocker + collider under the test protocol (:meth:`TrainConfig.stage2_test_env`), on a fixed
