@@ -148,7 +148,7 @@ def policy_updates(
                 learners, batch, keys, kl_weight, others
             )
 
-        def every_due(operand):  # no select: a where over the whole stacked state costs ~3 ms
+        def every_due(operand):  # no select over the whole stacked state (~24 MB at 512 x 512)
             new, m = vmapped(operand)
             return new, {k: operand[1][k] + m[k] for k in operand[1]}
 
