@@ -34,8 +34,9 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
    iteration before ``t_update`` runs every due update; so the update count per inserted
    transition is still exact over the adversary phase, a policy's updates lag its data by
    fewer than 4 updates (~340 of its transitions at the paper's ratio), and few rounds are
-   single-policy rounds (one vmapped round of two updates costs about as much as one update
-   alone, whose state gather / scatter costs ~1.5x; measured on the 2-core CPU, 512 x 512).
+   single-policy rounds (per update, a vmapped round of two costs 14.1 ms, about a plain
+   single update's 13.4 ms, while updating one policy of the stack alone, with its state
+   gather / scatter, costs 19.4 ms; measured on the 2-core CPU, 512 x 512, batch 256).
    From ``t_update`` the adversaries are frozen and the evader learns at ``p / q`` per
    inserted evader transition.
 
