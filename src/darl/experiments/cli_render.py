@@ -24,9 +24,9 @@ MAX_FRAMES = 300
 
 
 def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``render`` command to the ``darl`` sub-parsers."""
     from darl.cli import positive_int
 
-    """Add the ``render`` command to the ``darl`` sub-parsers."""
     r = subparsers.add_parser(
         "render",
         help="play one episode; write episode.png and an offline interactive episode.html",
