@@ -16,6 +16,9 @@
   learned adversary policy (columns), pooled across seeds;
 * ``trajectories/<method>/episode.png`` (+ ``episode.html``): one test episode of a couple of
   methods against the experts (:func:`darl.experiments.render.render_episode`);
+* ``seeds.md``: per method and adversary set (the experts, each ``experts@F``), success per
+  training seed, the mean over seeds with a Student-t 95% interval, and the difference from
+  BE paired by seed (:func:`seed_comparison`);
 * ``report.md`` tying them together (relative links) and ``results.json`` (every number).
 
 Missing inputs (a failed or skipped job) leave gaps that the report names; figures are written
@@ -34,7 +37,7 @@ import numpy as np
 
 from darl.experiments.evaluate import PAPER_TABLE1
 from darl.experiments.files import atomic_write_text
-from darl.experiments.stats import wilson_interval
+from darl.experiments.stats import key_order, paired_differences, t_interval, wilson_interval
 
 OUTCOMES = ("failure", "partial", "success")
 CURVE_METHODS = ("DARL", "MA", "SA")
@@ -107,21 +110,66 @@ def _done(root: Path, job: dict) -> bool:
 
 
 def pool(results: list[dict]) -> dict:
-    """Pool test-protocol results (one per seed): summed counts, rates, 95% Wilson intervals
-    on all episodes, and the across-seed mean and standard deviation of each rate."""
+    """Pool test-protocol results (one per training seed).
+
+    Per outcome: the summed ``count``, the pooled ``rate`` and its 95% Wilson interval
+    ``ci95`` over all episodes (episode noise only), and across the seeds: ``per_seed``
+    (``{seed: rate}``), ``seed_mean``, ``seed_std`` (sample standard deviation, ddof 1) and
+    ``seed_ci95``, the Student-t 95% interval of the mean over seeds
+    (:func:`~darl.experiments.stats.t_interval`, clipped to [0, 1]), which also covers the
+    training variance between seeds; ``seed_std`` and ``seed_ci95`` are ``None`` below two
+    seeds.
+    """
     n = sum(r["episodes"] for r in results)
-    out: dict[str, Any] = {"episodes": n, "seeds": [r.get("training_seed") for r in results]}
+    seeds = [r.get("training_seed") for r in results]
+    out: dict[str, Any] = {"episodes": n, "seeds": seeds}
     for o in OUTCOMES:
         k = sum(r[o]["count"] for r in results)
         lo, hi = wilson_interval(k, n) if n else (0.0, 1.0)
-        per_seed = [r[o]["rate"] for r in results]
+        per_seed = [float(r[o]["rate"]) for r in results]
+        ci = t_interval(per_seed)
         out[o] = {
             "rate": k / n if n else float("nan"),
             "ci95": [lo, hi],
             "count": k,
+            "per_seed": {str(s): v for s, v in zip(seeds, per_seed, strict=True)},
             "seed_mean": float(np.mean(per_seed)) if per_seed else None,
-            "seed_std": float(np.std(per_seed)) if per_seed else None,
+            "seed_std": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else None,
+            "seed_ci95": [max(0.0, ci[0]), min(1.0, ci[1])] if ci is not None else None,
         }
+    return out
+
+
+def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
+    """Each method's success rate across training seeds, and its difference from
+    ``baseline`` paired by seed, against the experts and every slower variant.
+
+    Seed ``s`` of every learned method starts from the same Stage I evader (seed ``s``'s BE)
+    and meets the same evaluation episodes, so the per-seed difference removes the Stage I
+    variance and the episode draw; its mean gets a Student-t 95% interval over the seeds
+    (:func:`~darl.experiments.stats.paired_differences`; ``None`` below two seeds). Returns
+    ``{adversaries: {method: {"seeds", "success_per_seed", "mean", "ci95",
+    "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each ``experts@F``; rates and
+    differences as fractions (not %)."""
+    sets = {"experts": {m: e for m, e in collected["methods"].items() if e.get("available")}}
+    sets |= collected.get("sensitivity", {})
+    out: dict[str, dict] = {}
+    for spec, by_m in sets.items():
+        base = by_m.get(baseline)
+        rows = {}
+        for m, e in by_m.items():
+            per = e["success"]["per_seed"]
+            vs = None
+            if base is not None and m != baseline:
+                vs = paired_differences(per, base["success"]["per_seed"])
+            rows[m] = {
+                "seeds": sorted(per, key=key_order),
+                "success_per_seed": per,
+                "mean": e["success"]["seed_mean"],
+                "ci95": e["success"]["seed_ci95"],
+                "vs_baseline": vs,
+            }
+        out[spec] = rows
     return out
 
 
@@ -169,7 +217,9 @@ def collect(root: Path, plan: dict) -> dict:
                 success[i][k] = p["success"]["rate"]
                 episodes[i][k] = p["episodes"]
     crossplay = {"rows": rows, "columns": cols, "success_rate": success, "episodes": episodes}
-    return {"methods": methods, "crossplay": crossplay, "sensitivity": _sensitivity(root, plan)}
+    out = {"methods": methods, "crossplay": crossplay, "sensitivity": _sensitivity(root, plan)}
+    out["seeds"] = seed_comparison(out)
+    return out
 
 
 def _sensitivity(root: Path, plan: dict) -> dict:
@@ -246,6 +296,40 @@ def sensitivity_markdown(collected: dict) -> str:
             r = collected["sensitivity"][spec].get(m)
             cells += [_pct(r["success"]), f"{100 * r['failure']['rate']:.1f}"] if r else ["—"] * 2
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
+def _pp(v: float | None) -> str:
+    return "—" if v is None else f"{100 * v:+.1f}"
+
+
+def _ci_pct(ci: list | None, signed: bool = False) -> str:
+    if ci is None:
+        return "—"
+    f = (lambda x: f"{100 * x:+.1f}") if signed else (lambda x: f"{100 * x:.1f}")
+    return f"[{f(ci[0])}, {f(ci[1])}]"
+
+
+def seeds_markdown(collected: dict, baseline: str = "BE") -> str:
+    """The across-seed table of :func:`seed_comparison`: success % per training seed, the
+    mean over seeds with its Student-t 95% interval (clipped to [0, 100] %), and the
+    difference from ``baseline`` paired by seed (percentage points, t interval)."""
+    comp = collected.get("seeds") or seed_comparison(collected, baseline)
+    head = (
+        "| adversaries | method | seeds | success % per seed | mean % [95% t CI] "
+        f"| − {baseline} (pp), mean [95% t CI] |\n|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for spec, rows in comp.items():
+        for m, r in rows.items():
+            per = ", ".join(f"{100 * r['success_per_seed'][s]:.1f}" for s in r["seeds"])
+            mean = "—" if r["mean"] is None else f"{100 * r['mean']:.1f}"
+            vs = r["vs_baseline"]
+            diff = "—" if vs is None else f"{_pp(vs['mean'])} {_ci_pct(vs['ci95'], True)}"
+            lines.append(
+                f"| {spec} | {m} | {len(r['seeds'])} | {per} | {mean} {_ci_pct(r['ci95'])} "
+                f"| {diff} |"
+            )
     return head + "\n".join(lines) + "\n"
 
 
@@ -510,6 +594,7 @@ def write_report(
     sens = sensitivity_markdown(collected)
     if sens:
         atomic_write_text(out / "sensitivity.md", "# Sensitivity to the experts' speed\n\n" + sens)
+    atomic_write_text(out / "seeds.md", "# Across training seeds\n\n" + seeds_markdown(collected))
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
     outcomes_png(collected, out / "outcomes.png")
@@ -552,7 +637,8 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         )
         + ", fixed "
         f"evaluation seeds {plan.get('eval_seed_base')} + training seed. Intervals: 95% Wilson "
-        "on the episodes pooled across seeds.",
+        "on the episodes pooled across seeds; they cover the episode draw only, not the "
+        "training variance between seeds (see *Across training seeds*).",
         "",
         "## Table 1",
         "",
@@ -591,6 +677,15 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
             sens,
         ]
     lines += [
+        "## Across training seeds",
+        "",
+        "Success per training seed, the mean over seeds with a Student-t 95% interval "
+        "(clipped to [0, 100] %), and the difference from BE paired by seed: seed s of every "
+        "learned method starts from seed s's Stage I evader (BE) and meets the same "
+        "evaluation episodes. With one seed there is no interval (run `--seeds K`, K ≥ 2); "
+        "a paired interval that excludes 0 says the method differs from BE beyond seed noise.",
+        "",
+        seeds_markdown(collected),
         "## Example trajectories (vs the experts)",
         "",
     ]

@@ -1,0 +1,104 @@
+"""The report across training seeds: per-seed rates, t intervals, differences paired by seed,
+from job outputs on disk (a synthetic reproduction root: three seeds, three methods, the
+experts and one slower variant; no training)."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from darl.experiments import report as R
+
+SEEDS = (0, 1, 2)
+# success counts out of N episodes, per (adversaries, method, seed)
+N = 200
+SUCCESS = {
+    ("experts", "BE"): (10, 30, 20),
+    ("experts", "DARL"): (40, 50, 60),
+    ("experts", "MA"): (10, 36, 14),
+    ("experts@0.3", "BE"): (100, 120, 110),
+    ("experts@0.3", "DARL"): (150, 130, 170),
+    ("experts@0.3", "MA"): (90, 130, 110),
+}
+
+
+def _result(method, adversaries, seed, k):
+    fail = (N - k) // 2
+    part = N - k - fail
+    out = {"episodes": N, "training_seed": seed, "method": method, "mean_length": 500.0}
+    for o, c in (("failure", fail), ("partial", part), ("success", k)):
+        out[o] = {"count": c, "rate": c / N}
+    out["adversaries"] = adversaries
+    return out
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("seeds")
+    jobs = []
+    for (spec, m), ks in SUCCESS.items():
+        for s, k in zip(SEEDS, ks, strict=True):
+            kind = "eval" if spec == "experts" else "sensitivity"
+            out = f"seed{s}/{kind}/{spec}/{m}"
+            jobs.append(
+                {
+                    "id": f"{kind}/{m}@{spec}/seed{s}",
+                    "kind": kind,
+                    "out": out,
+                    "deps": [f"missing/seed{s}"],
+                    "inputs": {"method": m, "adversaries": spec, "seed": s},
+                }
+            )
+            d = root / out
+            d.mkdir(parents=True)
+            (d / "result.json").write_text(json.dumps(_result(m, spec, s, k)))
+            (d / "done.json").write_text("{}")
+    plan = {"preset": "quick", "seeds": 3, "methods": ["BE", "MA", "DARL"], "jobs": jobs}
+    return root, plan
+
+
+def test_pool_per_seed_and_t_interval(root):
+    c = R.collect(*root)
+    darl = c["methods"]["DARL"]["success"]
+    rates = [k / N for k in SUCCESS[("experts", "DARL")]]
+    assert darl["per_seed"] == pytest.approx({"0": rates[0], "1": rates[1], "2": rates[2]})
+    assert darl["rate"] == pytest.approx(sum(SUCCESS[("experts", "DARL")]) / (3 * N))
+    assert darl["seed_std"] == pytest.approx(np.std(rates, ddof=1))
+    ref = stats.t.interval(0.95, 2, loc=np.mean(rates), scale=stats.sem(rates))
+    assert darl["seed_ci95"] == pytest.approx([max(0, ref[0]), min(1, ref[1])])
+    # the seed interval is wider than the pooled-episode Wilson interval here
+    assert darl["seed_ci95"][1] - darl["seed_ci95"][0] > darl["ci95"][1] - darl["ci95"][0]
+
+
+def test_paired_differences_vs_be(root):
+    c = R.collect(*root)
+    for spec in ("experts", "experts@0.3"):
+        for m in ("DARL", "MA"):
+            row = c["seeds"][spec][m]
+            d = np.subtract(SUCCESS[(spec, m)], SUCCESS[(spec, "BE")]) / N
+            assert row["seeds"] == ["0", "1", "2"]
+            assert row["vs_baseline"]["mean"] == pytest.approx(d.mean())
+            ref = stats.t.interval(0.95, 2, loc=d.mean(), scale=stats.sem(d))
+            assert row["vs_baseline"]["ci95"] == pytest.approx(list(ref))
+        assert c["seeds"][spec]["BE"]["vs_baseline"] is None
+    # DARL beats BE by 15 +- 5 pp per seed against the experts: the paired interval excludes 0,
+    # although the unpaired per-method intervals overlap
+    darl = c["seeds"]["experts"]["DARL"]
+    assert darl["vs_baseline"]["ci95"][0] > 0
+    be = c["seeds"]["experts"]["BE"]
+    assert be["ci95"][1] > darl["ci95"][0]
+    # MA's paired interval contains 0
+    ma = c["seeds"]["experts"]["MA"]["vs_baseline"]["ci95"]
+    assert ma[0] < 0 < ma[1]
+
+
+def test_report_files(root):
+    out = R.write_report(*root)
+    md = (out / "seeds.md").read_text()
+    assert "| experts | DARL | 3 | 20.0, 25.0, 30.0 | 25.0 [" in md
+    assert "| experts@0.3 | MA | 3 |" in md
+    assert "+15.0 [" in md  # DARL - BE vs the experts, in percentage points
+    assert "Across training seeds" in (out / "report.md").read_text()
+    res = json.loads((out / "results.json").read_text())
+    assert res["seeds"]["experts"]["DARL"]["vs_baseline"]["mean"] == pytest.approx(0.15)
