@@ -30,6 +30,7 @@ def _result(method, adversaries, seed, k):
     for o, c in (("failure", fail), ("partial", part), ("success", k)):
         out[o] = {"count": c, "rate": c / N}
     out["adversaries"] = adversaries
+    out["causes"] = {"goal": k, "collision": seed, "timeout": N - k - seed}
     return out
 
 
@@ -102,3 +103,12 @@ def test_report_files(root):
     assert "Across training seeds" in (out / "report.md").read_text()
     res = json.loads((out / "results.json").read_text())
     assert res["seeds"]["experts"]["DARL"]["vs_baseline"]["mean"] == pytest.approx(0.15)
+
+
+def test_table1_says_how_episodes_ended(root):
+    c = R.collect(*root)
+    darl = c["methods"]["DARL"]
+    assert darl["causes"] == {"goal": 150, "collision": 3, "timeout": 3 * N - 150 - 3}
+    row = next(r for r in R.table1_markdown(c).splitlines() if r.startswith("| DARL |"))
+    cells = [x.strip() for x in row.split("|")]
+    assert cells[6] == f"{100 * 3 / (3 * N):.1f}" and cells[7] == f"{100 * 447 / 600:.1f}"

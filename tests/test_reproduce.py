@@ -152,6 +152,7 @@ def test_every_report_file(passes):
         n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
         assert e["episodes"] == n
         assert sum(e[o]["count"] for o in ("failure", "partial", "success")) == n
+        assert sum(e["causes"].values()) == n and e["causes"]["goal"] == e["success"]["count"]
         assert 0.0 <= e["success"]["ci95"][0] <= e["success"]["rate"] <= e["success"]["ci95"][1]
         assert "paper" in e
     cp = res["crossplay"]

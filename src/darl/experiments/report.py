@@ -112,7 +112,9 @@ def _done(root: Path, job: dict) -> bool:
 def pool(results: list[dict]) -> dict:
     """Pool test-protocol results (one per training seed).
 
-    Per outcome: the summed ``count``, the pooled ``rate`` and its 95% Wilson interval
+    ``causes``: how the episodes ended, summed (``{"goal", "collision", "timeout", ...:
+    count}``, from the results' ``causes``; empty if they have none). Per outcome: the
+    summed ``count``, the pooled ``rate`` and its 95% Wilson interval
     ``ci95`` over all episodes (episode noise only), and across the seeds: ``per_seed``
     (``{seed: rate}``), ``seed_mean``, ``seed_std`` (sample standard deviation, ddof 1) and
     ``seed_ci95``, the Student-t 95% interval of the mean over seeds
@@ -123,6 +125,11 @@ def pool(results: list[dict]) -> dict:
     n = sum(r["episodes"] for r in results)
     seeds = [r.get("training_seed") for r in results]
     out: dict[str, Any] = {"episodes": n, "seeds": seeds}
+    causes: dict[str, int] = {}
+    for r in results:
+        for c, v in (r.get("causes") or {}).items():
+            causes[c] = causes.get(c, 0) + int(v)
+    out["causes"] = causes
     for o in OUTCOMES:
         k = sum(r[o]["count"] for r in results)
         lo, hi = wilson_interval(k, n) if n else (0.0, 1.0)
@@ -261,12 +268,19 @@ def _pct(v: dict | None) -> str:
     return f"{100 * v['rate']:.1f} [{100 * v['ci95'][0]:.1f}, {100 * v['ci95'][1]:.1f}]"
 
 
+def _cause_pct(e: dict, cause: str) -> str:
+    causes, n = e.get("causes") or {}, e.get("episodes") or 0
+    return f"{100 * causes.get(cause, 0) / n:.1f}" if causes and n else "—"
+
+
 def table1_markdown(collected: dict) -> str:
-    """Table 1 (ours beside the paper's) as Markdown."""
+    """Table 1 (ours beside the paper's) as Markdown, with how the episodes ended (a failure
+    or partial ends by collision or by the 1024-step timeout; a success by the goal)."""
     head = (
         "| method | episodes (seeds) | failure % [95% CI] | partial % [95% CI] "
-        "| success % [95% CI] | paper failure % | paper success % |\n"
-        "|---|---|---|---|---|---|---|\n"
+        "| success % [95% CI] | ended by collision % | ended by timeout % "
+        "| paper failure % | paper success % |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for m, e in collected["methods"].items():
@@ -274,7 +288,8 @@ def table1_markdown(collected: dict) -> str:
         eps = f"{e['episodes']} ({len(e['seeds'])})" if e["available"] else "— (job missing)"
         rows.append(
             f"| {m} | {eps} | {_pct(e.get('failure'))} | {_pct(e.get('partial'))} | "
-            f"{_pct(e.get('success'))} | {paper.get('failure_pct', '—')} | "
+            f"{_pct(e.get('success'))} | {_cause_pct(e, 'collision')} | "
+            f"{_cause_pct(e, 'timeout')} | {paper.get('failure_pct', '—')} | "
             f"{paper.get('success_pct', '—')} |"
         )
     return head + "\n".join(rows) + "\n"
