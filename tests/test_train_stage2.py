@@ -205,6 +205,14 @@ def test_resume_and_method_mismatch(trainer, config, evader, tmp_path):
     assert any("adversary_0/kl_to_1" in r and "adversary_1/kl_to_0" in r for r in rows)
     assert rows[0]["step"] == 0 and "eval/success_rate" in rows[0]  # Stage I evader
     assert "eval/success_rate" in rows[-1] and "train/kl_weight" in rows[1]
+    # every finished episode ends by the goal (success) or one of the end causes
+    causes = ("collision", "out_of_bounds", "timeout")
+    for prefix in ("train", "eval"):
+        got = [r for r in rows if f"{prefix}/timeout_rate" in r]
+        assert got, prefix
+        for r in got:
+            total = r[f"{prefix}/success_rate"] + sum(r[f"{prefix}/{c}_rate"] for c in causes)
+            assert total == pytest.approx(1.0, abs=1e-6), (prefix, r["step"])
     assert ckpt.read_metadata(full)["method"] == "darl"
     with pytest.raises(ValueError, match="method 'darl'"):
         ckpt.load_checkpoint(full, r_full["final_state"], kind="stage2", method="nsa")

@@ -77,6 +77,7 @@ from darl.experiments.train_stage1 import (
     update_ratio,
 )
 from darl.world import stage2
+from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import auto_reset, rollout_catmouse
 
 
@@ -368,6 +369,12 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                     * done[:, None].astype(jnp.int32),
                     axis=0,
                 ),
+                causes=acc["causes"]
+                + jnp.sum(
+                    jax.nn.one_hot(info["cause"], len(CAUSE_NAMES), dtype=jnp.int32)
+                    * done[:, None].astype(jnp.int32),
+                    axis=0,
+                ),
                 draws=acc["draws"]
                 + jnp.sum(
                     jax.nn.one_hot(new_draw, n_pol, dtype=jnp.int32)
@@ -408,6 +415,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         acc0 = dict(
             episodes=jnp.zeros((), jnp.int32),
             results=jnp.zeros((3,), jnp.int32),
+            causes=jnp.zeros((len(CAUSE_NAMES),), jnp.int32),
             draws=jnp.zeros((n_pol,), jnp.int32),
             ended_per_policy=jnp.zeros((n_pol,), jnp.float32),
             evader_return_sum=jnp.zeros((), jnp.float32),
@@ -433,6 +441,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             "failure_rate": jnp.mean(res.result == stage2.FAILURE),
             "partial_rate": jnp.mean(res.result == stage2.PARTIAL),
             "success_rate": jnp.mean(res.result == stage2.SUCCESS),
+            **{f"{c}_rate": jnp.mean(res.cause == CAUSE_NAMES.index(c)) for c in END_CAUSES},
             "evader_return_mean": jnp.mean(res.evader_return),
             "length_mean": jnp.mean(res.length),
         }
@@ -457,6 +466,11 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0xE7A1),
         kl_weight=jax.jit(kl_weight),
     )
+
+
+END_CAUSES = ("collision", "out_of_bounds", "timeout")
+"""How a failed or partial episode ended; logged as ``train/<cause>_rate`` (training episodes
+that ended in the chunk) and ``eval/<cause>_rate`` (a success ends by ``goal``)."""
 
 
 class _Policy(NamedTuple):
@@ -495,6 +509,8 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
         out["train/evader_return_mean"] = float(acc["evader_return_sum"]) / eps
         for i, name in enumerate(stage2.RESULT_NAMES):
             out[f"train/{name}_rate"] = float(acc["results"][i]) / eps
+        for c in END_CAUSES:
+            out[f"train/{c}_rate"] = float(acc["causes"][CAUSE_NAMES.index(c)]) / eps
     return out
 
 
