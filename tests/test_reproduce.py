@@ -337,3 +337,22 @@ def test_expert_speeds_option(capsys):
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", "x", "--expert-speeds", "0.5,2"])
     assert "--expert-speeds takes cruise fractions in (0, 1]" in capsys.readouterr().err
+
+
+def test_report_command_rewrites_the_report(passes, tmp_path, capsys):
+    """``darl report ROOT --out DIR`` writes the same report from the finished jobs, running
+    nothing; a root without a plan is a usage error."""
+    from darl import cli
+
+    out = tmp_path / "rep"
+    assert cli.main(["report", str(passes["root"]), "--out", str(out)]) == 0
+    msg = capsys.readouterr().out
+    n = len(json.loads((passes["root"] / "plan.json").read_text())["jobs"])
+    assert f"({n} of {n} jobs done)" in msg
+    for f in REPORT_FILES + ("seeds.md",):
+        assert (out / f).is_file(), f
+    ours = json.loads((out / "results.json").read_text())
+    theirs = json.loads((passes["second"].report_dir / "results.json").read_text())
+    assert ours["methods"] == theirs["methods"] and ours["crossplay"] == theirs["crossplay"]
+    assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert "plan.json not found" in capsys.readouterr().err

@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "darl.experiments.cli_evaluate",
     "darl.experiments.cli_render",
     "darl.experiments.cli_reproduce",
+    "darl.experiments.cli_report",
 )
 BENCH_MODULES = ("darl.experiments.bench_learner", "darl.experiments.bench_train")
 
