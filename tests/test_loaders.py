@@ -108,6 +108,42 @@ def test_adversary_policies_one_per_learned_policy(runs, params):
     assert not np.allclose(acts[0], acts[1])  # two distinct policies
 
 
+def test_learned_adversary_spec(runs, params, tmp_path, capsys):
+    """``RUN_DIR#k`` names learned policy k of a Stage II run for ``darl evaluate`` / ``render``;
+    bad indices, a bare multi-policy run and a Stage I run give errors naming the choices."""
+    from darl import cli
+
+    d = runs["stage2"]
+    state, obs = _obs(params)
+    pols = loaders.load_adversary_policies(d, params)
+    for k in (0, 1):
+        got = players.resolve_adversaries(f"{d}#{k}", params)
+        a, _ = got.act(jax.random.key(0), obs["adversary"], state, got.init(None, state))
+        b, _ = pols[k].act(jax.random.key(0), obs["adversary"], state, ())
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match=r"2 learned adversary policies; name one of .*#0, .*#1"):
+        players.resolve_adversaries(str(d), params)
+    for bad in ("2", "-1", "x", ""):
+        with pytest.raises(ValueError, match=r"integer in \[0, 1\].*got"):
+            players.resolve_adversaries(f"{d}#{bad}", params)
+    with pytest.raises(ValueError, match="no learned adversaries"):
+        players.resolve_adversaries(f"{runs['stage1']}#0", params)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        players.resolve_adversaries(str(tmp_path / "nope#0"), params)
+    out = tmp_path / "eval"
+    rc = cli.main(
+        ["evaluate", "--evader", str(runs["stage1"]), "--adversaries", f"{d}#1",
+         "--adversaries", "experts", "--episodes", "4", "--batch", "4", "--out", str(out)]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    rows = json.loads((out / "evaluation.json").read_text())
+    rows = rows["results"] if isinstance(rows, dict) else rows
+    assert {r["adversaries"] for r in rows} == {f"{d}#1", "experts"}
+    want = evaluate(loaders.load_evader_policy(runs["stage1"], params), pols[1], params, 4, 0, 4)
+    got = next(r for r in rows if r["adversaries"] == f"{d}#1")
+    assert got["causes"] == want["causes"] and got["success"] == want["success"]
+
+
 def test_evaluate_players_matches_evaluate(runs, params):
     """Traced-parameter evaluation gives exactly the episodes of darl.experiments.evaluate."""
     experts = players.resolve_adversaries("experts", params)

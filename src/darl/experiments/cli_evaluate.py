@@ -11,7 +11,8 @@ histogram), else the paper's (:data:`darl.world.stage2.TEST_PROTOCOL`). Writes
 ``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
 :mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
 ``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
-``random``, a plugin).
+``random``, ``experts@F``, ``RUN_DIR#k`` (learned adversary policy k of a Stage II run), a
+plugin).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         action="append",
         metavar="SPEC",
         help="experts | blocker | collider | zero | random | experts@F (cruise fraction F) | "
-        "module:callable (repeatable; default: experts)",
+        "RUN_DIR#k (learned policy k of a Stage II run) | module:callable (repeatable; "
+        "default: experts)",
     )
     e.add_argument(
         "--preset",

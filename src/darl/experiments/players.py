@@ -18,6 +18,10 @@ Adversary specs (:func:`resolve_adversaries`):
   at the fraction F in (0, 1] of the speed limit (the default is 0.9, so ``experts@0.9`` is
   ``experts``): slower, weaker experts, for a sensitivity study of the test protocol;
 * ``zero``: no thrust; ``random``: uniform random thrust in [-1, 1] per axis and step;
+* ``RUN_DIR#k``: learned adversary policy ``k`` of a finished Stage II run directory
+  (:func:`darl.experiments.loaders.load_adversary_policies`: its deterministic actor drives
+  every slot); ``RUN_DIR`` alone names the run's only policy (SA), and is an error listing
+  ``RUN_DIR#0 ...`` when the run has several;
 * ``module:callable``: a user plugin (below).
 
 Plugin protocol
@@ -101,7 +105,8 @@ def _allowed(role: str) -> str:
         return f"{names}, a checkpoint directory, or module:callable (a plugin)"
     return (
         f"{', '.join(ADVERSARY_SPECS)}, experts@F / blocker@F / collider@F (cruise fraction F "
-        "in (0, 1]), or module:callable (a plugin)"
+        "in (0, 1]), RUN_DIR#k (learned policy k of a Stage II run), or module:callable "
+        "(a plugin)"
     )
 
 
@@ -207,9 +212,53 @@ def resolve_adversaries(spec: str, params: CatMouseParams) -> Policy:
     if _is_expert_variant(spec):
         base, fraction = _parse_expert_variant(spec)
         return _named_adversaries(base, params, fraction)
+    run = _learned_spec(spec)
+    if run is not None:
+        return _learned_adversaries(spec, *run, params)
     if _is_plugin(spec):
         return load_plugin(spec, params, "adversaries")
+    if os.sep in spec or spec.startswith((".", "~")):
+        raise FileNotFoundError(f"adversaries: Stage II run directory {spec!r} does not exist")
     raise ValueError(f"unknown adversaries {spec!r}; allowed: {_allowed('adversaries')}")
+
+
+def _learned_spec(spec: str) -> tuple[Path, str | None] | None:
+    """``RUN_DIR#k`` / ``RUN_DIR`` -> ``(path, "k" or None)`` when the path is a directory."""
+    path, sep, index = spec.rpartition("#")
+    if sep and Path(path).expanduser().is_dir():
+        return Path(path).expanduser(), index.strip()
+    if Path(spec).expanduser().is_dir():
+        return Path(spec).expanduser(), None
+    return None
+
+
+def _learned_adversaries(spec: str, path: Path, index: str | None, params) -> Policy:
+    """Learned adversary policy ``index`` of the Stage II run in ``path`` (module docstring)."""
+    from darl.experiments.loaders import load_adversary_policies
+
+    policies = load_adversary_policies(path, params)
+    n = len(policies)
+    names = ", ".join(f"{path}#{i}" for i in range(n))
+    if index is None:
+        if n != 1:
+            raise ValueError(
+                f"adversaries {spec!r}: the run has {n} learned adversary policies; name one "
+                f"of {names}"
+            )
+        k = 0
+    else:
+        try:
+            k = int(index)
+        except ValueError:
+            k = -1
+        if not 0 <= k < n:
+            raise ValueError(
+                f"adversaries {spec!r}: the policy index after '#' must be an integer in "
+                f"[0, {n - 1}] (the run has {n} learned adversary policies: {names}), "
+                f"got {index!r}"
+            )
+    label = f"learned adversaries {spec!r}"
+    return validate_policy(policies[k], params, "adversaries", label)
 
 
 def _is_expert_variant(spec: str) -> bool:
