@@ -112,3 +112,14 @@ def test_table1_says_how_episodes_ended(root):
     row = next(r for r in R.table1_markdown(c).splitlines() if r.startswith("| DARL |"))
     cells = [x.strip() for x in row.split("|")]
     assert cells[6] == f"{100 * 3 / (3 * N):.1f}" and cells[7] == f"{100 * 447 / 600:.1f}"
+
+
+def test_per_policy_mean_skips_missing_and_non_finite():
+    rows = [
+        {"step": 0, "eval/success_rate": 0.0},
+        {"step": 1, "adversary_0/kl_mean": 1.0, "adversary_1/kl_mean": 3.0},
+        {"step": 2, "adversary_0/kl_mean": None, "adversary_1/kl_mean": 2.0},
+        {"step": 3, "adversary_0/kl_mean": float("inf"), "adversary_0/kl_to_1": 5.0},
+    ]
+    got = R._per_policy_mean(rows, "kl_mean", "kl")
+    assert got == [{"step": 1, "kl": 2.0}, {"step": 2, "kl": 2.0}]

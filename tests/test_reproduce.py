@@ -29,6 +29,7 @@ REPORT_FILES = (
     "fig4_training.png",
     "fig5_test_success.png",
     "outcomes.png",
+    "stage2_learning.png",
     "crossplay.png",
     "trajectories/DARL/episode.png",
     "trajectories/DARL/episode.html",

@@ -10,6 +10,8 @@
   with the evader-update start ``t_update`` marked (mean over seeds, min-max band);
 * ``fig5_test_success.png``: test-protocol success of the evader against the experts against
   the Stage II training step for DARL, MA, SA (the trainers' periodic evaluations);
+* ``stage2_learning.png``: per Stage II method, the adversaries' training return, the KL
+  between adversary policies and the evader's training success against the step;
 * ``outcomes.png``: stacked failure / partial / success bars per method (pooled, with the
   success interval);
 * ``crossplay.png``: success rate of every trained evader (rows) against the experts and every
@@ -393,6 +395,8 @@ def _stage_runs(root: Path, plan: dict, kind: str, method: str | None = None):
     for j in _jobs(plan, kind):
         if method is not None and j["inputs"].get("method") != method:
             continue
+        if not _done(root, j):  # as in the tables: finished jobs only
+            continue
         d = root / j["out"]
         rows = _read_jsonl(d / "metrics.jsonl")
         if rows:
@@ -479,6 +483,72 @@ def fig5(root: Path, plan: dict, path: Path) -> list[str]:
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
+    _save(fig, path)
+    return notes
+
+
+STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
+
+
+def _per_policy_mean(rows: list[dict], metric: str, out_tag: str) -> list[dict]:
+    """Rows with ``out_tag`` = the mean of ``adversary_<i>/<metric>`` over the policies that
+    logged a finite value in that row (rows without any are left out)."""
+    out = []
+    for r in rows:
+        vals = [
+            v
+            for k, v in r.items()
+            if k.startswith("adversary_")
+            and k.endswith("/" + metric)
+            and isinstance(v, int | float)
+            and math.isfinite(v)
+        ]
+        if vals:
+            out.append({"step": r["step"], out_tag: float(np.mean(vals))})
+    return out
+
+
+def fig_stage2(root: Path, plan: dict, path: Path) -> list[str]:
+    """Stage II learning of every method: the adversaries' training return (mean over their
+    policies), the KL between adversary policies (the divergent loss's target ``c_KL`` is
+    1 nat; SA has one policy, so no KL) and the evader's training success, each against the
+    Stage II step with ``t_update`` marked (mean over seeds, min-max band)."""
+    plt = _plt()
+    notes: list[str] = []
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
+    t_upd = None
+    for m in STAGE2_METHODS:
+        runs, tu = _stage_runs(root, plan, "stage2", m)
+        t_upd = tu if tu is not None else t_upd
+        if not runs:
+            if m in plan["methods"]:
+                notes.append(f"Stage II figure: no metrics for {m}")
+            continue
+        c = _COLORS[m]
+        _plot_seeds(axes[0], [_per_policy_mean(r, "return_mean", "ret") for r in runs], "ret", m, c)
+        if m != "SA":
+            _plot_seeds(axes[1], [_per_policy_mean(r, "kl_mean", "kl") for r in runs], "kl", m, c)
+        _plot_seeds(axes[2], runs, "train/success_rate", m, c)
+    axes[0].set(title="Stage II adversaries: training return", xlabel="env steps", ylabel="return")
+    axes[1].set(
+        title="KL between adversary policies (target 1)",
+        xlabel="env steps",
+        ylabel="KL (nats per action dim.)",
+        yscale="log",
+    )
+    axes[1].axhline(1.0, color="k", ls=":", lw=1)
+    axes[2].set(
+        title="Stage II evader: training success",
+        xlabel="env steps",
+        ylabel="rate",
+        ylim=(-0.02, 1.02),
+    )
+    for ax in axes:
+        if t_upd is not None:
+            ax.axvline(t_upd, color="k", ls="--", lw=1, label="t_update")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     _save(fig, path)
     return notes
 
@@ -612,6 +682,7 @@ def write_report(
     atomic_write_text(out / "seeds.md", "# Across training seeds\n\n" + seeds_markdown(collected))
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
+    notes += fig_stage2(root, plan, out / "stage2_learning.png")
     outcomes_png(collected, out / "outcomes.png")
     crossplay_png(collected["crossplay"], out / "crossplay.png")
     trajectories, tnotes = render_examples(root, plan, out / "trajectories")
@@ -665,6 +736,15 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         "## Test success during Stage II (Fig. 5)",
         "",
         "![Fig. 5](fig5_test_success.png)",
+        "",
+        "## Stage II learning",
+        "",
+        "The adversaries' training return (mean over their policies), the KL between "
+        "adversary policies (the divergent loss pushes it towards 1 while its weight "
+        "decays), and the evader's training success; before t_update only the adversaries "
+        "learn, after it only the evader.",
+        "",
+        "![Stage II learning](stage2_learning.png)",
         "",
         "## Outcomes per method",
         "",
