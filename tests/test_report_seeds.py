@@ -31,6 +31,7 @@ def _result(method, adversaries, seed, k):
         out[o] = {"count": c, "rate": c / N}
     out["adversaries"] = adversaries
     out["causes"] = {"goal": k, "collision": seed, "timeout": N - k - seed}
+    out["closest_approach_m"] = {"mean": 2.0 + seed, "min": 0.5}
     return out
 
 
@@ -112,6 +113,7 @@ def test_table1_says_how_episodes_ended(root):
     row = next(r for r in R.table1_markdown(c).splitlines() if r.startswith("| DARL |"))
     cells = [x.strip() for x in row.split("|")]
     assert cells[6] == f"{100 * 3 / (3 * N):.1f}" and cells[7] == f"{100 * 447 / 600:.1f}"
+    assert cells[8] == "3.00"  # mean over the seeds' 2, 3, 4 m
 
 
 def test_per_policy_mean_skips_missing_and_non_finite():

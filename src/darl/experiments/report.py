@@ -196,6 +196,8 @@ def collect(root: Path, plan: dict) -> dict:
         if res:
             entry |= pool(res)
             entry["mean_length"] = float(np.mean([r["mean_length"] for r in res]))
+            ca = [r["closest_approach_m"]["mean"] for r in res if r.get("closest_approach_m")]
+            entry["closest_approach_m"] = float(np.mean(ca)) if len(ca) == len(res) else None
         paper = PAPER_TABLE1.get(m)
         if paper:
             entry["paper"] = {"failure_pct": paper[0], "success_pct": paper[1]}
@@ -270,6 +272,10 @@ def _pct(v: dict | None) -> str:
     return f"{100 * v['rate']:.1f} [{100 * v['ci95'][0]:.1f}, {100 * v['ci95'][1]:.1f}]"
 
 
+def _metres(v: float | None) -> str:
+    return "—" if v is None else f"{v:.2f}"
+
+
 def _cause_pct(e: dict, cause: str) -> str:
     causes, n = e.get("causes") or {}, e.get("episodes") or 0
     return f"{100 * causes.get(cause, 0) / n:.1f}" if causes and n else "—"
@@ -277,12 +283,14 @@ def _cause_pct(e: dict, cause: str) -> str:
 
 def table1_markdown(collected: dict) -> str:
     """Table 1 (ours beside the paper's) as Markdown, with how the episodes ended (a failure
-    or partial ends by collision or by the 1024-step timeout; a success by the goal)."""
+    or partial ends by collision or by the 1024-step timeout; a success by the goal) and the
+    mean closest approach of the evader's centre to an adversary's body point (m; the mean
+    over seeds of each evaluation's episode mean)."""
     head = (
         "| method | episodes (seeds) | failure % [95% CI] | partial % [95% CI] "
         "| success % [95% CI] | ended by collision % | ended by timeout % "
-        "| paper failure % | paper success % |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
+        "| closest approach (m) | paper failure % | paper success % |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for m, e in collected["methods"].items():
@@ -291,7 +299,8 @@ def table1_markdown(collected: dict) -> str:
         rows.append(
             f"| {m} | {eps} | {_pct(e.get('failure'))} | {_pct(e.get('partial'))} | "
             f"{_pct(e.get('success'))} | {_cause_pct(e, 'collision')} | "
-            f"{_cause_pct(e, 'timeout')} | {paper.get('failure_pct', '—')} | "
+            f"{_cause_pct(e, 'timeout')} | {_metres(e.get('closest_approach_m'))} | "
+            f"{paper.get('failure_pct', '—')} | "
             f"{paper.get('success_pct', '—')} |"
         )
     return head + "\n".join(rows) + "\n"
