@@ -131,6 +131,29 @@ def test_rerun_runs_only_the_failed_job_and_dependents(passes):
     assert all(v["state"] in ("done", "ran") for v in second.status.values())
 
 
+def test_log_counts_the_jobs_to_run(passes):
+    """``[run ] ID (k of N to run)``: N = the jobs not yet done when the pass starts."""
+    import re
+
+    pairs = [
+        tuple(int(x) for x in re.search(r"\((\d+) of (\d+) to run\)$", line).groups())
+        for line in passes["logs"]
+        if line.startswith("[run ]")
+    ]
+    passes_ = []
+    for k, n in pairs:
+        if k == 1:
+            passes_.append([])
+        passes_[-1].append((k, n))
+    assert len(passes_) == 2  # the third pass runs nothing
+    n_jobs = len(json.loads((passes["root"] / "plan.json").read_text())["jobs"])
+    first, second = passes_
+    assert [k for k, _ in first] == list(range(1, len(first) + 1))
+    assert {n for _, n in first} == {n_jobs} and len(first) < n_jobs  # NSA's dependents skipped
+    assert [k for k, _ in second] == list(range(1, len(second) + 1))
+    assert {n for _, n in second} == {len(second)}  # every job left ran
+
+
 def test_third_run_is_fast_and_runs_nothing(passes):
     third = passes["third"]
     assert third.exit_code == 0

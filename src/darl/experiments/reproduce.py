@@ -619,6 +619,8 @@ def run_jobs(
         if unknown:
             raise ValueError(f"unknown job id(s) {unknown}; `darl reproduce --list` lists them")
     status: dict[str, dict] = {}
+    n_todo = sum(1 for j in jobs if not is_done(j, root) and (only is None or j.id in only))
+    n_started = 0
     for j in jobs:
         if is_done(j, root):
             status[j.id] = {"state": "done", "kind": j.kind, "out": j.out}
@@ -643,7 +645,8 @@ def run_jobs(
             if status_file:
                 _write_status(root, status)
             continue
-        log(f"[run ] {j.id}")
+        n_started += 1
+        log(f"[run ] {j.id} ({n_started} of {n_todo} to run)")
         t0 = time.perf_counter()
         try:
             done = run_job(j, root)
