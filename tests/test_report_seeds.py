@@ -125,3 +125,22 @@ def test_per_policy_mean_skips_missing_and_non_finite():
     ]
     got = R._per_policy_mean(rows, "kl_mean", "kl")
     assert got == [{"step": 1, "kl": 2.0}, {"step": 2, "kl": 2.0}]
+
+
+def test_paired_interval_is_clipped_to_possible_differences():
+    """Two seeds with differences -0.9 and +0.9: the raw t interval (+-11.4) is clipped to
+    [-1, 1], the range of a difference of two rates."""
+
+    def res(seed, k):
+        return _result("X", "experts", seed, k)
+
+    collected = {
+        "methods": {
+            "BE": {"available": True, **R.pool([res(0, 190), res(1, 0)])},
+            "DARL": {"available": True, **R.pool([res(0, 10), res(1, 180)])},
+        }
+    }
+    row = R.seed_comparison(collected)["experts"]["DARL"]
+    assert row["vs_baseline"]["mean"] == pytest.approx(0.0)
+    assert row["vs_baseline"]["ci95"] == [-1.0, 1.0]
+    assert R.pool([res(0, 190), res(1, 0)])["success"]["seed_ci95"] == [0.0, 1.0]

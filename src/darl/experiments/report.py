@@ -156,7 +156,8 @@ def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
     Seed ``s`` of every learned method starts from the same Stage I evader (seed ``s``'s BE)
     and meets the same evaluation episodes, so the per-seed difference removes the Stage I
     variance and the episode draw; its mean gets a Student-t 95% interval over the seeds
-    (:func:`~darl.experiments.stats.paired_differences`; ``None`` below two seeds). Returns
+    (:func:`~darl.experiments.stats.paired_differences`, clipped to [-1, 1]; ``None`` below
+    two seeds). Returns
     ``{adversaries: {method: {"seeds", "success_per_seed", "mean", "ci95",
     "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each ``experts@F``; rates and
     differences as fractions (not %)."""
@@ -171,6 +172,8 @@ def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
             vs = None
             if base is not None and m != baseline:
                 vs = paired_differences(per, base["success"]["per_seed"])
+                if vs["ci95"] is not None:  # a difference of two rates lies in [-1, 1]
+                    vs["ci95"] = [max(-1.0, vs["ci95"][0]), min(1.0, vs["ci95"][1])]
             rows[m] = {
                 "seeds": sorted(per, key=key_order),
                 "success_per_seed": per,
@@ -339,7 +342,8 @@ def _ci_pct(ci: list | None, signed: bool = False) -> str:
 def seeds_markdown(collected: dict, baseline: str = "BE") -> str:
     """The across-seed table of :func:`seed_comparison`: success % per training seed, the
     mean over seeds with its Student-t 95% interval (clipped to [0, 100] %), and the
-    difference from ``baseline`` paired by seed (percentage points, t interval)."""
+    difference from ``baseline`` paired by seed (percentage points, t interval clipped to
+    [-100, 100])."""
     comp = collected.get("seeds") or seed_comparison(collected, baseline)
     head = (
         "| adversaries | method | seeds | success % per seed | mean % [95% t CI] "
@@ -784,7 +788,8 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         "## Across training seeds",
         "",
         "Success per training seed, the mean over seeds with a Student-t 95% interval "
-        "(clipped to [0, 100] %), and the difference from BE paired by seed: seed s of every "
+        "(clipped to [0, 100] %), and the difference from BE paired by seed (percentage "
+        "points, its interval clipped to [-100, 100]): seed s of every "
         "learned method starts from seed s's Stage I evader (BE) and meets the same "
         "evaluation episodes. With one seed there is no interval (run `--seeds K`, K ≥ 2); "
         "a paired interval that excludes 0 says the method differs from BE beyond seed noise.",
