@@ -44,6 +44,10 @@ def test_passive_adversaries_lose(tmp_path):
     text = m.read_text()
     assert "| scripted | zero | 8 |" in text and "failure %" in text
     assert markdown_table([r]).count("\n") == 3
+    cells = [c.strip() for c in markdown_table([r]).splitlines()[2].split("|")[1:-1]]
+    assert len(cells) == 11
+    col, to = (100 * r["causes"][c] / 8 for c in ("collision", "timeout"))
+    assert cells[6] == f"{col:.1f}" and cells[7] == f"{to:.1f}"
 
 
 def test_bad_arguments():

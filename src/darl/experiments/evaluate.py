@@ -111,10 +111,12 @@ def _protocol(params: stage2.CatMouseParams) -> dict:
 
 
 def markdown_table(results: list[dict]) -> str:
-    """One row per result: outcome rates (%) with 95% Wilson intervals, length, Δv."""
+    """One row per result: outcome rates (%) with 95% Wilson intervals, how the episodes
+    ended (collision / timeout %), length, closest approach (m), Δv (m/s)."""
     head = (
-        "| evader | adversaries | episodes | failure % | partial % | success % | mean length "
-        "| closest approach (m) | evader Δv (m/s) |\n|---|---|---|---|---|---|---|---|---|\n"
+        "| evader | adversaries | episodes | failure % | partial % | success % "
+        "| ended by collision % | ended by timeout % | mean length "
+        "| closest approach (m) | evader Δv (m/s) |\n" + "|---" * 11 + "|\n"
     )
     rows = []
     for r in results:
@@ -124,6 +126,10 @@ def markdown_table(results: list[dict]) -> str:
             cells.append(
                 f"{100 * v['rate']:.1f} [{100 * v['ci95'][0]:.1f}, {100 * v['ci95'][1]:.1f}]"
             )
+        n = r["episodes"]
+        for cause in ("collision", "timeout"):
+            c = (r.get("causes") or {}).get(cause)
+            cells.append("-" if c is None or not n else f"{100 * c / n:.1f}")
         ca = r["closest_approach_m"]["mean"]
         rows.append(
             f"| {r.get('evader', '')} | {r.get('adversaries', '')} | {r['episodes']} | "
