@@ -4,7 +4,8 @@
 :mod:`darl.experiments.reproduce`) and writes ``<root>/report/``:
 
 * ``table1.md``: per method, failure / partial / success % with the 95% Wilson interval of the
-  episodes pooled across seeds, beside the paper's Table 1 (``PAPER_TABLE1``);
+  episodes pooled across seeds, how the episodes ended (collision / timeout %) and the mean
+  closest approach to an adversary, beside the paper's Table 1 (``PAPER_TABLE1``);
 * ``fig4_training.png``: Stage I training return and success (training episodes and the
   periodic deterministic evaluations), and the Stage II evader training return of DARL, MA, SA
   with the evader-update start ``t_update`` marked (mean over seeds, min-max band);
