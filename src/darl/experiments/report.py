@@ -502,6 +502,8 @@ def fig5(root: Path, plan: dict, path: Path) -> list[str]:
 
 
 STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
+"""As :data:`darl.experiments.reproduce.STAGE2_METHODS` (not imported: that module imports jax,
+which the report does not need)."""
 
 
 def _per_policy_mean(rows: list[dict], metric: str, out_tag: str) -> list[dict]:
