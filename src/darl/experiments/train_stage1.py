@@ -79,6 +79,12 @@ def update_ratio(config: SACConfig) -> tuple[int, int]:
     return fr.numerator, fr.denominator
 
 
+def count_finished(category: jax.Array, n: int, done: jax.Array) -> jax.Array:
+    """``[n]`` int32 counts of the finished envs (``done`` ``[E]``) per ``category`` ``[E]``
+    value in ``[0, n)`` (end cause, outcome, policy drawn...)."""
+    return jnp.sum(jax.nn.one_hot(category, n, dtype=jnp.int32) * done[:, None], axis=0)
+
+
 def max_updates_per_iteration(inserted_max: int, p: int, q: int) -> int:
     """Upper bound of ``floor((credit + inserted * p) / q)`` with ``credit <= q - 1``
     (``inserted_max``: transitions inserted per update group)."""
@@ -316,11 +322,7 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
             done = term | trunc
             ep_return = st.ep_return + reward
             ep_length = st.ep_length + 1
-            causes = jnp.sum(
-                jax.nn.one_hot(info["cause"], len(CAUSE_NAMES), dtype=jnp.int32)
-                * done[:, None].astype(jnp.int32),
-                axis=0,
-            )
+            causes = count_finished(info["cause"], len(CAUSE_NAMES), done)
             acc = dict(
                 updates=acc["updates"] + n_done,
                 metric_sums={k: acc["metric_sums"][k] + sums[k] for k in sums},

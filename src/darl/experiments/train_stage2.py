@@ -68,6 +68,7 @@ from darl.experiments.train_stage1 import (
     N_FLOAT_OBS,
     Progress,
     check_finite,
+    count_finished,
     eval_tag,
     load_stage1_evader,
     max_updates_per_iteration,
@@ -79,6 +80,10 @@ from darl.experiments.train_stage1 import (
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import auto_reset, rollout_catmouse
+
+END_CAUSES = ("collision", "out_of_bounds", "timeout")
+"""How a failed or partial episode ended; logged as ``train/<cause>_rate`` (training episodes
+that ended in the chunk) and ``eval/<cause>_rate`` (a success ends by ``goal``)."""
 
 
 @flax.struct.dataclass
@@ -363,24 +368,9 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             one_pol = jax.nn.one_hot(st.draw, n_pol, dtype=jnp.float32) * done[:, None]
             acc = dict(
                 episodes=acc["episodes"] + jnp.sum(done, dtype=jnp.int32),
-                results=acc["results"]
-                + jnp.sum(
-                    jax.nn.one_hot(info["result"], 3, dtype=jnp.int32)
-                    * done[:, None].astype(jnp.int32),
-                    axis=0,
-                ),
-                causes=acc["causes"]
-                + jnp.sum(
-                    jax.nn.one_hot(info["cause"], len(CAUSE_NAMES), dtype=jnp.int32)
-                    * done[:, None].astype(jnp.int32),
-                    axis=0,
-                ),
-                draws=acc["draws"]
-                + jnp.sum(
-                    jax.nn.one_hot(new_draw, n_pol, dtype=jnp.int32)
-                    * done[:, None].astype(jnp.int32),
-                    axis=0,
-                ),
+                results=acc["results"] + count_finished(info["result"], 3, done),
+                causes=acc["causes"] + count_finished(info["cause"], len(CAUSE_NAMES), done),
+                draws=acc["draws"] + count_finished(new_draw, n_pol, done),
                 ended_per_policy=acc["ended_per_policy"] + jnp.sum(one_pol, axis=0),
                 evader_return_sum=acc["evader_return_sum"] + jnp.sum(jnp.where(done, ret_e, 0.0)),
                 adversary_return_sum=acc["adversary_return_sum"]
@@ -466,11 +456,6 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0xE7A1),
         kl_weight=jax.jit(kl_weight),
     )
-
-
-END_CAUSES = ("collision", "out_of_bounds", "timeout")
-"""How a failed or partial episode ended; logged as ``train/<cause>_rate`` (training episodes
-that ended in the chunk) and ``eval/<cause>_rate`` (a success ends by ``goal``)."""
 
 
 class _Policy(NamedTuple):
