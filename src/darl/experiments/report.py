@@ -345,7 +345,7 @@ def seeds_markdown(collected: dict, baseline: str = "BE") -> str:
     mean over seeds with its Student-t 95% interval (clipped to [0, 100] %), and the
     difference from ``baseline`` paired by seed (percentage points, t interval clipped to
     [-100, 100])."""
-    comp = collected.get("seeds") or seed_comparison(collected, baseline)
+    comp = seed_comparison(collected, baseline)
     head = (
         "| adversaries | method | seeds | success % per seed | mean % [95% t CI] "
         f"| − {baseline} (pp), mean [95% t CI] |\n|---|---|---|---|---|---|\n"
