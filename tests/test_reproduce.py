@@ -330,6 +330,29 @@ def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
     }
 
 
+def test_fields_at_hash_neutral_defaults_leave_config_sha_unchanged():
+    """``sac.matmul_dtype`` was added after reproductions were run: at "float32" (the older
+    code's computation) it is not hashed, so finished jobs stay valid; bfloat16 is a change."""
+    import hashlib
+    import json
+
+    from darl.experiments.train_config import load_config
+
+    base = load_config("smoke")
+    d = base.to_dict()
+    d.pop("preset")
+    for section in ("sac", "adversary_sac"):
+        assert d[section].pop("matmul_dtype") == "float32"
+    older = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+    assert rp.config_sha(base, "stage2") == older
+    assert rp.config_sha(load_config("smoke", ['sac.matmul_dtype="float32"']), "stage2") == older
+    b16 = load_config("smoke", ['sac.matmul_dtype="bfloat16"'])
+    assert rp.config_sha(b16, "stage1") != rp.config_sha(base, "stage1")
+    b16 = load_config("smoke", ['adversary_sac.matmul_dtype="bfloat16"'])
+    assert rp.config_sha(b16, "stage2") != older
+    assert rp.config_sha(b16, "stage1") == rp.config_sha(base, "stage1")
+
+
 def test_expert_speeds_option(capsys):
     from darl import cli
 

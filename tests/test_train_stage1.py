@@ -159,3 +159,20 @@ def test_sample_many_draws_only_sampleable_rows():
     assert len(drawn) == 7  # every sampleable row appears in 224 draws
     nxt = np.asarray(out["next_obs"]).ravel() - np.asarray(out["obs"]).ravel()
     assert np.all(nxt == 1.0)
+
+
+def test_bfloat16_run_independent_of_chunking():
+    """bfloat16 acting kernels are cast once per update round; the run must not depend on
+    where chunks end (1-iteration vs 6-iteration chunks, bit for bit)."""
+    ov = ['sac.matmul_dtype="bfloat16"', "sac.warmup_steps=32"]
+    states = []
+    for iterations, chunks in ((1, 24), (6, 4)):
+        trainer = make_stage1_trainer(
+            load_config("smoke", [*ov, f"run.chunk_iterations={iterations}"])
+        )
+        state = trainer.init(jax.random.PRNGKey(3))
+        for _ in range(chunks):
+            state, _ = trainer.chunk(state, jnp.int32(2))
+        states.append(jax.device_get(state))
+    assert int(states[0].num_updates) > 4
+    assert _leaves_equal(states[0], states[1])

@@ -293,3 +293,37 @@ def test_policy_updates_one_due_round_updates_that_policy_alone(trainer):
             if e == 0:
                 pick = jax.tree.map(lambda x, i=i: np.asarray(x[i]), got)
                 assert _same(pick, jax.tree.map(lambda x, i=i: np.asarray(x[i]), learners))
+
+
+def test_bfloat16_run_independent_of_chunking():
+    """With ``matmul_dtype="bfloat16"`` acting uses kernels cast once per update round
+    (:func:`darl.experiments.train_stage1.refresh_acting`); 40 one-iteration chunks and 5
+    eight-iteration chunks (both phases, evader and adversary updates) give the same state bit
+    for bit, so the cast kernels are never stale (a cache that skipped refreshing fails this)."""
+    base = [
+        "stage2.method=darl",
+        "run.num_envs=64",
+        "env.max_steps=3",
+        "stage2.total_steps=4096",
+        "stage2.t_update=1536",
+        "stage2.kl_t_stop=1024",
+        "sac.buffer_capacity=4096",
+        "adversary_sac.buffer_capacity=4096",
+        "adversary_sac.warmup_steps=256",
+        "sac.warmup_steps=256",
+        'sac.matmul_dtype="bfloat16"',
+        'adversary_sac.matmul_dtype="bfloat16"',
+    ]
+
+    def run(iterations, chunks):
+        cfg = load_config("smoke", [*base, f"run.chunk_iterations={iterations}"])
+        trainer = make_stage2_trainer(cfg)
+        state = trainer.init(jax.random.PRNGKey(0), trainer.evader_sac.init(jax.random.PRNGKey(1)))
+        for _ in range(chunks):
+            state, _ = trainer.chunk(state)
+        return jax.device_get(state)
+
+    a, b = run(1, 40), run(8, 5)
+    assert int(a.iteration) == 40 and int(a.evader_updates) > 0
+    assert np.all(np.asarray(a.adversary_updates) > 0)
+    assert _same(a, b)

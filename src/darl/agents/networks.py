@@ -7,13 +7,31 @@ Both networks are plain multilayer perceptrons with ReLU hidden activations,
 followed by a linear output layer.  Observations and actions are unitless
 (normalised by the environment); Q values are in units of return (discounted
 sum of rewards).
+
+Matrix-product precision (``matmul_dtype``): ``"float32"`` (the default, the product's
+precision) computes every layer with ``nn.Dense`` in float32. ``"bfloat16"`` is mixed
+precision for machines with bfloat16 matrix units (Intel AMX, GPU tensor cores); see
+:func:`mixed_dot`. In every layer but the output layer the kernels are rounded to bfloat16,
+the layer inputs keep ~16 mantissa bits (two bfloat16 halves, ``split_input``) and the
+products accumulate in float32; the gradients' products use single bfloat16 operands.
+Parameters, biases, activations, outputs, losses and optimiser states stay float32; the output
+layer (``hidden[-1] -> out_dim``) is float32. The network is then the float32 network with
+bfloat16-rounded kernels, a smooth function of its inputs.
+
+Why the inputs are split: rounding them to bfloat16 as well made Q a noisy function of the
+action. On a trained ``quick`` Stage I critic (|Q| ~ 160, up to ~1e3) the Q differences between
+actions at one state (mean 2.7) were off by 0.27 on average (0.03 with split inputs), and the
+one-obstacle learning check (``tests/test_learning_slow.py``, 600k steps) reached 0.9
+evaluation success in 0 of 3 seeds (float32: 3 of 3; split inputs: 4 of 4; README).
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -25,6 +43,113 @@ ACTOR_OUTPUTS = ("linear", "sine")
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
 
+#: Allowed values of ``matmul_dtype`` (see the module docstring).
+MATMUL_DTYPES = ("float32", "bfloat16")
+
+
+def _physical_transpose(x: jnp.ndarray) -> jnp.ndarray:
+    """``x.T`` of a 2-D array, materialised in row-major order.
+
+    XLA would otherwise fold the transpose into the following product as a transposed operand
+    layout. On the CPU that product (contracting the batch axis of both operands) misses the
+    fast bfloat16 matrix kernel and runs at float32 speed; a real transposed copy (the
+    optimisation barrier keeps the flat copy from being simplified away) costs a few percent
+    of the product and keeps it on the fast kernel (measured: weight gradient 256 x 512 x 512
+    0.91 ms folded vs 0.27 ms with the copy, float32 1.27 ms).
+    """
+    flat = lax.optimization_barrier(x.T.reshape(-1))
+    return flat.reshape(x.shape[1], x.shape[0])
+
+
+def _dot(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """``a @ b`` for 2-D operands, accumulated (and returned) in float32."""
+    return lax.dot_general(a, b, (((1,), (0,)), ((), ())), preferred_element_type=jnp.float32)
+
+
+@functools.cache
+def _make_mixed_dot(dtype_name: str, split_input: bool):
+    dtype = jnp.dtype(dtype_name)
+
+    def forward(x, w):
+        xh = x.astype(dtype)
+        wc = w.astype(dtype)  # a no-op for a kernel cast beforehand (cast_hidden_kernels)
+        if not split_input:
+            return _dot(xh, wc), xh, wc
+        # x = xh + xl to ~16 mantissa bits; both halves times the same rounded kernel, as one
+        # product of twice the rows (faster than two products)
+        xl = (x - xh.astype(x.dtype)).astype(dtype)
+        y2 = _dot(jnp.concatenate([xh, xl], axis=0), wc)
+        n = x.shape[0]
+        return y2[:n] + y2[n:], xh, wc
+
+    @jax.custom_vjp
+    def mixed_dot(x, w):
+        return forward(x, w)[0]
+
+    def fwd(x, w):
+        y, xc, wc = forward(x, w)
+        return y, (xc, wc)
+
+    def bwd(res, g):
+        xc, wc = res
+        gc = g.astype(dtype)
+        # g @ w^T: XLA's folded transpose of w stays on the fast kernel here (measured).
+        dx = lax.dot_general(gc, wc, (((1,), (1,)), ((), ())), preferred_element_type=jnp.float32)
+        dw = _dot(_physical_transpose(xc), gc)
+        return dx, dw
+
+    mixed_dot.defvjp(fwd, bwd)
+    return mixed_dot
+
+
+def mixed_dot(
+    x: jnp.ndarray, w: jnp.ndarray, dtype: str = "bfloat16", split_input: bool = False
+) -> jnp.ndarray:
+    """``x @ w`` with bfloat16 (``dtype``) operands and float32 accumulation.
+
+    ``x``: ``[..., i]`` float32, ``w``: ``[i, o]`` float32 (or already ``dtype``); returns
+    ``[..., o]`` float32.
+
+    * Forward: ``round(x) @ round(w)``; with ``split_input``, ``x`` is split into
+      ``xh = round(x)`` and ``xl = round(x - xh)`` and the result is
+      ``(xh + xl) @ round(w)``: the input keeps ~16 mantissa bits, so the output is a smooth
+      function of ``x`` (the rounded kernel only makes it a slightly different network).
+    * Gradient (mixed precision, Micikevicius et al. 2018, without loss scaling, which
+      bfloat16's float32 exponent range makes unnecessary): the output cotangent ``g`` is
+      rounded too; ``dx = g @ round(w)^T`` and ``dw = round(x)^T @ g`` accumulate in float32.
+    """
+    lead = x.shape[:-1]
+    x2 = x.reshape(-1, x.shape[-1])
+    y = _make_mixed_dot(jnp.dtype(dtype).name, bool(split_input))(x2, w)
+    return y.reshape(*lead, w.shape[-1])
+
+
+def cast_hidden_kernels(params, n_hidden: int, dtype: str):
+    """``params`` of an :class:`Actor` or :class:`Critic` with the hidden layers' kernels
+    (``Dense_i``, ``i < n_hidden``, of every MLP) cast to ``dtype``; biases and the output
+    layer unchanged.
+
+    With ``matmul_dtype="bfloat16"`` the networks compute the same outputs from these as from
+    the float32 parameters (the products round the kernels to bfloat16 anyway), so a policy
+    that acts many times between updates can cast once instead of at every call (acting at 64
+    envs, 512 x 512: 0.69 -> 0.40 ms for the evader). Not for gradients: the parameters a loss
+    differentiates stay float32.
+    """
+    hidden = {f"Dense_{i}" for i in range(n_hidden)}
+
+    def cast(tree):
+        out = {}
+        for k, v in tree.items():
+            if k in hidden:
+                out[k] = {n: (w.astype(dtype) if n == "kernel" else w) for n, w in v.items()}
+            elif hasattr(v, "items"):
+                out[k] = cast(v)
+            else:
+                out[k] = v
+        return out
+
+    return cast(params)
+
 
 class _ConcatDense(nn.Dense):
     """``nn.Dense`` applied to ``concatenate(parts, axis=-1)`` without forming the concatenation.
@@ -34,24 +159,33 @@ class _ConcatDense(nn.Dense):
     ``sum_p parts[p] @ kernel[rows of p]`` (equal up to float rounding). This lets XLA skip
     the input gradient of parts that are not differentiated (the observation in the actor
     loss) and share ``obs @ kernel[:obs_dim]`` between critic calls on the same observations.
+    With ``matmul_dtype="bfloat16"`` each product is a :func:`mixed_dot` (``split_input``: the
+    inputs keep ~16 mantissa bits).
     """
+
+    matmul_dtype: str = "float32"
+    split_input: bool = False
 
     @nn.compact
     def __call__(self, parts: tuple[jnp.ndarray, ...]) -> jnp.ndarray:  # type: ignore[override]
         in_dim = sum(p.shape[-1] for p in parts)
         kernel = self.param("kernel", self.kernel_init, (in_dim, self.features), self.param_dtype)
         bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
-        *parts, kernel, bias = self.promote_dtype(*parts, kernel, bias, dtype=self.dtype)
+        if self.matmul_dtype == "float32":
+            *parts, kernel, bias = self.promote_dtype(*parts, kernel, bias, dtype=self.dtype)
+        # else: mixed_dot rounds the operands itself; a kernel already cast to bfloat16
+        # (cast_hidden_kernels) is used as it is
         y = None
         start = 0
         for p in parts:
             width = p.shape[-1]
-            term = lax.dot_general(
-                p,
-                kernel[start : start + width],
-                (((p.ndim - 1,), (0,)), ((), ())),
-                precision=self.precision,
-            )
+            rows = kernel[start : start + width]
+            if self.matmul_dtype == "float32":
+                term = lax.dot_general(
+                    p, rows, (((p.ndim - 1,), (0,)), ((), ())), precision=self.precision
+                )
+            else:
+                term = mixed_dot(p, rows, self.matmul_dtype, self.split_input)
             y = term if y is None else y + term
             start += width
         return y + jnp.reshape(bias, (1,) * (y.ndim - 1) + (-1,))
@@ -62,16 +196,27 @@ class MLP(nn.Module):
 
     ``x`` is an array ``[..., in_dim]`` or a tuple of arrays, meaning their concatenation on
     the last axis (see :class:`_ConcatDense`). Layers are named ``Dense_0 .. Dense_{L}``.
+    ``matmul_dtype`` and ``split_input`` (see :func:`mixed_dot`) apply to the hidden layers;
+    the output layer is float32 (module docstring).
     """
 
     hidden: Sequence[int]
     out_dim: int
+    matmul_dtype: str = "float32"
+    split_input: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray | tuple[jnp.ndarray, ...]) -> jnp.ndarray:
+        if self.matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(
+                f"matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
+            )
+        mixed = {"matmul_dtype": self.matmul_dtype, "split_input": self.split_input}
         for i, width in enumerate(self.hidden):
             if isinstance(x, tuple):
-                x = _ConcatDense(width, name=f"Dense_{i}")(x)
+                x = _ConcatDense(width, **mixed, name=f"Dense_{i}")(x)
+            elif self.matmul_dtype != "float32":
+                x = _ConcatDense(width, **mixed, name=f"Dense_{i}")((x,))
             else:
                 x = nn.Dense(width, name=f"Dense_{i}")(x)
             x = nn.relu(x)
@@ -99,12 +244,14 @@ class Actor(nn.Module):
     hidden: tuple[int, ...]
     act_dim: int
     output: str = "linear"
+    matmul_dtype: str = "float32"
+    split_input: bool = True
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         if self.output not in ACTOR_OUTPUTS:
             raise ValueError(f"actor output must be one of {ACTOR_OUTPUTS}, got {self.output!r}")
-        z = MLP(tuple(self.hidden), 2 * self.act_dim)(obs)
+        z = MLP(tuple(self.hidden), 2 * self.act_dim, self.matmul_dtype, self.split_input)(obs)
         if self.output == "sine":
             z = jnp.sin(z)
             mean, log_std = jnp.split(z, 2, axis=-1)
@@ -121,13 +268,17 @@ class Critic(nn.Module):
     stacked on the last axis.
 
     Inputs: ``obs`` ``(..., obs_dim)``, ``action`` ``(..., act_dim)``; output ``(..., 2)``.
+    With ``matmul_dtype="bfloat16"`` the layer inputs are split (``split_input``, module
+    docstring) so that Q stays a smooth function of the action.
     """
 
     hidden: tuple[int, ...]
+    matmul_dtype: str = "float32"
+    split_input: bool = True
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         x = (obs, action)  # = concatenate([obs, action], -1), see _ConcatDense
-        q1 = MLP(tuple(self.hidden), 1, name="q1")(x)
-        q2 = MLP(tuple(self.hidden), 1, name="q2")(x)
+        q1 = MLP(tuple(self.hidden), 1, self.matmul_dtype, self.split_input, name="q1")(x)
+        q2 = MLP(tuple(self.hidden), 1, self.matmul_dtype, self.split_input, name="q2")(x)
         return jnp.concatenate([q1, q2], axis=-1)

@@ -47,7 +47,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from darl.agents.networks import ACTOR_OUTPUTS, Actor, Critic
+from darl.agents.networks import (
+    ACTOR_OUTPUTS,
+    MATMUL_DTYPES,
+    Actor,
+    Critic,
+    cast_hidden_kernels,
+)
 
 Params = Any
 Batch = dict[str, jax.Array]
@@ -98,6 +104,11 @@ class SACConfig:
         training_intensity: RLlib meaning, transitions replayed / transitions inserted (> 0);
             see :func:`updates_per_insert`.
         buffer_capacity: replay capacity in transitions (>= 1).
+        matmul_dtype: precision of the hidden layers' matrix products, ``"float32"`` (default)
+            or ``"bfloat16"`` (mixed precision: bfloat16 kernels, inputs kept to ~16 bits,
+            float32 accumulation, parameters and everything else float32; see
+            :mod:`darl.agents.networks`). An addition to SPEC §7 for bfloat16 matrix hardware;
+            the presets keep float32.
     """
 
     gamma: float = 0.99
@@ -114,6 +125,7 @@ class SACConfig:
     warmup_steps: int = 1500
     training_intensity: float = 3.0
     buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, list):
@@ -159,6 +171,10 @@ class SACConfig:
             raise ValueError(f"sac.output must be one of {ACTOR_OUTPUTS}, got {self.output!r}")
         integer("warmup_steps", 0)
         integer("buffer_capacity", 1)
+        if self.matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(
+                f"sac.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
+            )
 
 
 def updates_per_insert(config: SACConfig) -> float:
@@ -362,6 +378,7 @@ class SAC(NamedTuple):
     actor_loss: Callable[..., tuple[jax.Array, dict]]
     alpha_loss: Callable[..., jax.Array]
     update: Callable[..., tuple[SACState, dict]]
+    acting_params: Callable[[Params], Params]
 
 
 def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAULT_KL_C) -> SAC:
@@ -385,8 +402,10 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         raise ValueError(f"c_kl must be a finite real number, got {c_kl!r}")
 
     cfg = config
-    actor = Actor(hidden=cfg.hidden, act_dim=act_dim, output=cfg.output)
-    critic = Critic(hidden=cfg.hidden)
+    actor = Actor(
+        hidden=cfg.hidden, act_dim=act_dim, output=cfg.output, matmul_dtype=cfg.matmul_dtype
+    )
+    critic = Critic(hidden=cfg.hidden, matmul_dtype=cfg.matmul_dtype)
     actor_tx = make_optimizer(cfg.actor_lr, cfg.grad_clip)
     critic_tx = make_optimizer(cfg.critic_lr, cfg.grad_clip)
     alpha_tx = make_optimizer(cfg.alpha_lr, cfg.grad_clip)
@@ -430,6 +449,14 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         """
         action, log_prob, _, _ = _sample(actor_params, obs, key)
         return action, log_prob
+
+    def acting_params(actor_params: Params) -> Params:
+        """``actor_params`` prepared for many :meth:`act` calls: the identity in float32; with
+        ``matmul_dtype="bfloat16"`` the hidden kernels cast once (same actions, see
+        :func:`darl.agents.networks.cast_hidden_kernels`). Works on stacked parameters too."""
+        if cfg.matmul_dtype == "float32":
+            return actor_params
+        return cast_hidden_kernels(actor_params, len(cfg.hidden), cfg.matmul_dtype)
 
     def act(
         actor_params: Params, obs: jax.Array, key: jax.Array, deterministic: bool | jax.Array
@@ -597,4 +624,5 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         actor_loss=actor_loss,
         alpha_loss=bound_alpha_loss,
         update=update,
+        acting_params=acting_params,
     )

@@ -8,9 +8,11 @@ Measured in one run, at the paper widths by default (actor and twin critic 512 x
    best of ``repeats`` timed calls after a compiling warm-up call.
 2. **Achieved FLOP/s**: the analytic FLOP count of one update (:func:`sac_update_flops`) divided
    by the best time per update, cross-checked with XLA's ``cost_analysis()`` of the compiled
-   single update, and compared with this machine's float32 dense-matmul rate measured in the same
-   run (square ``peak_size`` matmul and the layer shapes ``B x obs x h0`` and ``B x h0 x h1``;
-   ``FLOP = 2 m n k``; the best shape's best repeat is the "peak").
+   single update, and compared with this machine's dense-matmul rate measured in the same
+   run in the update's matrix-product precision (``--matmul-dtype``: float32, or bfloat16
+   operands accumulated in float32): square ``peak_size`` matmul and the layer shapes
+   ``B x obs x h0`` and ``B x h0 x h1``; ``FLOP = 2 m n k``; the best shape's best repeat is
+   the "peak".
 3. **PyTorch reference**: the same SAC update written in PyTorch (section at the end of this
    module, torch imported lazily; ``pip install darl[bench]``), timed the same way with
    ``torch.set_num_threads(cores)`` (the threads XLA uses) and, on a multi-core machine, also
@@ -48,6 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from darl.agents.networks import MATMUL_DTYPES
 from darl.experiments.files import atomic_write_text
 
 #: Evader observation layout (SPEC): 6 float features + 900-bin point-cloud histogram.
@@ -201,17 +204,18 @@ class _JaxLearner:
 
 
 class _Matmul:
-    """``reps`` float32 products ``[m, k] @ [k, n]`` per call (distinct left operands)."""
+    """``reps`` products ``[m, k] @ [k, n]`` per call (distinct left operands), operands of
+    ``dtype`` (float32 or bfloat16), accumulated in float32."""
 
-    def __init__(self, m: int, k: int, n: int, reps: int):
+    def __init__(self, m: int, k: int, n: int, reps: int, dtype: str = "float32"):
         self.flops = 2 * m * n * k * reps
         kx, kw = jax.random.split(jax.random.key(7))
-        self.x = jax.random.normal(kx, (reps, m, k), jnp.float32)
-        self.w = jax.random.normal(kw, (k, n), jnp.float32) / math.sqrt(k)
+        self.x = jax.random.normal(kx, (reps, m, k), jnp.float32).astype(dtype)
+        self.w = (jax.random.normal(kw, (k, n), jnp.float32) / math.sqrt(k)).astype(dtype)
 
         def run(x, w):
             def body(acc, xi):
-                return acc + xi @ w, None
+                return acc + jnp.matmul(xi, w, preferred_element_type=jnp.float32), None
 
             return jax.lax.scan(body, jnp.zeros((m, n), jnp.float32), x)[0]
 
@@ -260,8 +264,14 @@ def bench_learner(
     out: Path | None = None,
     seed: int = 0,
     gap_s: float = 0.2,
+    matmul_dtype: str = "float32",
 ) -> dict[str, Any]:
-    """Run the learner benchmark, print its JSON on stdout, optionally write it to ``out``."""
+    """Run the learner benchmark, print its JSON on stdout, optionally write it to ``out``.
+
+    ``matmul_dtype="bfloat16"`` benchmarks the mixed-precision learner
+    (:attr:`darl.agents.sac.SACConfig.matmul_dtype`); the peak is then the bfloat16 matmul
+    rate (float32 accumulation) and the PyTorch reference runs under ``torch.autocast`` with
+    bfloat16."""
     from darl.agents import sac as S
     from darl.experiments.bench import machine_info
 
@@ -278,7 +288,7 @@ def bench_learner(
     if not (isinstance(gap_s, int | float) and math.isfinite(gap_s) and gap_s >= 0):
         raise ValueError(f"gap_s must be a finite number >= 0, got {gap_s!r}")
     hidden = tuple(hidden)
-    cfg = S.SACConfig(hidden=hidden, batch_size=batch)
+    cfg = S.SACConfig(hidden=hidden, batch_size=batch, matmul_dtype=matmul_dtype)
     sac = S.make_sac(cfg, obs_dim, act_dim)
     cores = _cores()
     load_before = os.getloadavg()
@@ -294,7 +304,7 @@ def bench_learner(
         f"{batch}x{obs_dim}x{hidden[0]}": (batch, obs_dim, hidden[0], 8),
         f"{batch}x{hidden[0]}x{hidden[-1]}": (batch, hidden[0], hidden[-1], 8),
     }
-    matmuls = {name: _Matmul(*s) for name, s in shapes.items()}
+    matmuls = {name: _Matmul(*s, dtype=matmul_dtype) for name, s in shapes.items()}
     for mmf in matmuls.values():
         mmf()
 
@@ -360,6 +370,7 @@ def bench_learner(
             "repeats": repeats,
             "gap_s": gap_s,
             "dtype": "float32",
+            "matmul_dtype": matmul_dtype,
             "twin_q": True,
             "actor_output": cfg.output,
         },
@@ -386,6 +397,13 @@ def bench_learner(
                 else None
             ),
             "parts": flops["parts"],
+            "bfloat16_note": (
+                "with matmul_dtype=bfloat16 the hidden layers' forward products run on twice "
+                "the rows (inputs split into two bfloat16 halves, darl.agents.networks); the "
+                "counts above follow the float32 rule and do not include those extra rows"
+            )
+            if matmul_dtype == "bfloat16"
+            else None,
             "achieved_flop_per_s": achieved,
             "achieved_model_flop_per_s": flops["model"] / jax_t["best_s"],
         },
@@ -396,7 +414,10 @@ def bench_learner(
             "by_shape_median_over_best": {
                 n: statistics.median(times[n]) / min(times[n]) for n in matmuls
             },
-            "rule": "m x k x n float32 jnp matmul, FLOP = 2 m n k, best of all timed calls",
+            "rule": (
+                f"m x k x n {matmul_dtype} jnp matmul accumulated in float32, FLOP = 2 m n k, "
+                "best of all timed calls"
+            ),
         },
         "utilisation": {
             "achieved_over_peak": util,
@@ -472,6 +493,7 @@ def _handler(args: argparse.Namespace) -> int:
         out=args.out,
         seed=args.seed,
         gap_s=args.gap_s,
+        matmul_dtype=args.matmul_dtype,
     )
     return 0
 
@@ -516,6 +538,13 @@ def register_bench(subparsers) -> argparse.ArgumentParser:
         default=0.2,
         help="pause between timed sections, so thread pools go idle (seconds)",
     )
+    p.add_argument(
+        "--matmul-dtype",
+        choices=MATMUL_DTYPES,
+        default="float32",
+        help="precision of the hidden layers' products (sac.matmul_dtype); bfloat16 also "
+        "measures the bfloat16 peak and runs PyTorch under autocast",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     p.set_defaults(func=_handler)
@@ -528,7 +557,9 @@ def register_bench(subparsers) -> argparse.ArgumentParser:
 
 
 class TorchSAC:
-    """The SAC update of :mod:`darl.agents.sac` written in PyTorch (float32, eager).
+    """The SAC update of :mod:`darl.agents.sac` written in PyTorch (float32, eager; with
+    ``cfg.matmul_dtype="bfloat16"`` the losses run under ``torch.autocast`` with bfloat16,
+    network outputs cast back to float32).
 
     Same networks (ReLU MLPs; actor ``obs -> hidden -> [mean, log_std]`` with the config's
     output head; twin critic on ``concat(obs, action)``), same losses (twin-Q critic loss with
@@ -608,7 +639,7 @@ class TorchSAC:
 
     # ---- pieces
     def _policy(self, obs):
-        z = self.actor(obs)
+        z = self.actor(obs).float()  # float32 after a bfloat16 autocast layer
         if self.cfg.output == "sine":
             mean, log_std = self.torch.sin(z).chunk(2, dim=-1)
         else:
@@ -627,7 +658,7 @@ class TorchSAC:
 
     def _twin(self, n1, n2, obs, action):
         x = self.torch.cat([obs, action], dim=-1)
-        return self.torch.cat([n1(x), n2(x)], dim=-1)
+        return self.torch.cat([n1(x), n2(x)], dim=-1).float()
 
     def losses(self, batch: dict, eps_next, eps):
         """``(critic_loss, actor_loss, alpha_loss, log_prob)`` from the current parameters.
@@ -660,7 +691,9 @@ class TorchSAC:
             eps_next = torch.randn(b, self.act_dim)
         if eps is None:
             eps = torch.randn(b, self.act_dim)
-        c_loss, a_loss, t_loss, log_prob = self.losses(batch, eps_next, eps)
+        bf16 = self.cfg.matmul_dtype == "bfloat16"
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            c_loss, a_loss, t_loss, log_prob = self.losses(batch, eps_next, eps)
         c_grads = torch.autograd.grad(c_loss, self.critic_params)
         a_grads = torch.autograd.grad(a_loss, self.actor_params)
         (t_grad,) = torch.autograd.grad(t_loss, [self.log_alpha])

@@ -49,6 +49,7 @@ import jax
 import jax.numpy as jnp
 
 from darl.agents import replay
+from darl.agents.networks import MATMUL_DTYPES
 from darl.experiments.bench import machine_info
 from darl.experiments.files import atomic_write_text
 from darl.experiments.train_config import TrainConfig, load_config
@@ -86,9 +87,11 @@ def bench_config(
     update_every: int | None = None,
     method: str | None = None,
     all_in_game: bool = False,
+    matmul_dtype: str | None = None,
 ) -> TrainConfig:
     """The benchmarked config: ``preset`` with the bench's overrides (module docstring);
-    ``all_in_game`` also turns the adversaries' leash off."""
+    ``all_in_game`` also turns the adversaries' leash off; ``matmul_dtype`` (default: the
+    preset's) sets ``sac.matmul_dtype`` and ``adversary_sac.matmul_dtype``."""
     base = load_config(preset)
     window = base.stage2.kl_t_stop - base.stage2.kl_t_start
     ov = [
@@ -107,6 +110,8 @@ def bench_config(
         ov.append(f"stage2.method={method}")
     if all_in_game:
         ov.append('env2.leash_distance="none"')
+    if matmul_dtype is not None:
+        ov += [f'sac.matmul_dtype="{matmul_dtype}"', f'adversary_sac.matmul_dtype="{matmul_dtype}"']
     for sec in ("sac", "adversary_sac"):
         c = (
             capacity
@@ -184,13 +189,15 @@ def bench_train(
     method: str | None = None,
     seed: int = 0,
     out: Path | None = None,
+    matmul_dtype: str | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark, print the JSON and (atomically) write it to ``out``."""
     load_before = list(os.getloadavg())
     t_start = time.perf_counter()
-    cfg = bench_config(preset, num_envs, iterations, capacity, update_every, method)
+    args = (preset, num_envs, iterations, capacity, update_every, method)
+    cfg = bench_config(*args, matmul_dtype=matmul_dtype)
     m = _measure(cfg, repeats, seed)
-    cfg_in = bench_config(preset, num_envs, iterations, capacity, update_every, method, True)
+    cfg_in = bench_config(*args, all_in_game=True, matmul_dtype=matmul_dtype)
     m_in = _measure(cfg_in, repeats, seed, evader_phase=False)
     chunk_steps = num_envs * iterations
     env2 = cfg.stage2_env()
@@ -264,6 +271,8 @@ def bench_train(
             "histogram_bins": env2.histogram_bins,
             "evader_hidden": list(cfg.sac.hidden),
             "adversary_hidden": list(cfg.adversary_sac.hidden),
+            "matmul_dtype": cfg.sac.matmul_dtype,
+            "adversary_matmul_dtype": cfg.adversary_sac.matmul_dtype,
             "batch_size": cfg.sac.batch_size,
             "training_intensity": cfg.sac.training_intensity,
             "adversary_training_intensity": cfg.adversary_sac.training_intensity,
@@ -306,6 +315,7 @@ def _handler(args) -> int:
         method=args.method,
         seed=args.seed,
         out=args.out,
+        matmul_dtype=args.matmul_dtype,
     )
     return 0
 
@@ -343,6 +353,12 @@ def register_bench(subparsers) -> argparse.ArgumentParser:
         choices=("sa", "ma", "darl", "nsa"),
         default=None,
         help="Stage II method (default: the preset's, darl)",
+    )
+    p.add_argument(
+        "--matmul-dtype",
+        choices=MATMUL_DTYPES,
+        default=None,
+        help="sac.matmul_dtype and adversary_sac.matmul_dtype (default: the preset's, float32)",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")

@@ -67,15 +67,16 @@ class LearnedActor(NamedTuple):
     def policy(self, actor_params: Any) -> Policy:
         """The :class:`Policy` of this actor with ``actor_params`` (concrete or traced)."""
         sac = _sac(self.config, self.obs_dim)
+        acting = sac.acting_params(actor_params)  # cast once (bfloat16), not at every step
         if self.role == "evader":
 
             def act(key, obs, env_state, carry):
-                return sac.act(actor_params, obs, key, True), carry
+                return sac.act(acting, obs, key, True), carry
 
         else:
 
             def act(key, obs, env_state, carry):
-                one = lambda o: sac.act(actor_params, o, key, True)  # noqa: E731
+                one = lambda o: sac.act(acting, o, key, True)  # noqa: E731
                 return jax.vmap(one)(obs), carry
 
         return Policy(_no_carry, act, self.name)

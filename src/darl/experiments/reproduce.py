@@ -204,10 +204,21 @@ CONFIG_SECTIONS = {
 Evaluations read only the test world; the players they load are covered by ``upstream``."""
 
 
+HASH_NEUTRAL_DEFAULTS = {
+    ("sac", "matmul_dtype"): "float32",
+    ("adversary_sac", "matmul_dtype"): "float32",
+}
+"""Config fields added after reproductions were first run, left out of ``config_sha`` while
+they hold the value that runs exactly the older code (so finished jobs stay valid)."""
+
+
 def config_sha(config, kind: str) -> str:
     """sha256 of the resolved config a job of ``kind`` runs with (see the module docstring)."""
     d = config.to_dict()
     d.pop("preset", None)
+    for (section, key), neutral in HASH_NEUTRAL_DEFAULTS.items():
+        if section in d and d[section].get(key, neutral) == neutral:
+            d[section] = {k: v for k, v in d[section].items() if k != key}
     if kind in CONFIG_SECTIONS:
         d = {k: d[k] for k in CONFIG_SECTIONS[kind]}
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()

@@ -111,6 +111,15 @@ def metric_template(sac: SAC, obs_dim: int, act_dim: int, with_others: int = 0) 
     return {k: jnp.zeros((), jnp.float32) for k in m}
 
 
+def refresh_acting(sac: SAC, changed: jax.Array, actor_params, cached):
+    """The acting parameters after a training iteration: ``sac.acting_params(actor_params)``
+    when the learner ``changed`` (an update ran), else the ``cached`` ones (so bfloat16
+    kernels are cast once per update round, not at every step); float32: ``actor_params``."""
+    if sac.config.matmul_dtype == "float32":
+        return actor_params
+    return jax.lax.cond(changed, sac.acting_params, lambda _: cached, actor_params)
+
+
 def run_updates(
     update_fn: Callable,
     learner: SACState,
@@ -297,11 +306,11 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
         vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
 
         def body(carry, _):
-            st, acc = carry
+            st, acc, acting = carry
             key, k_act, k_rand, k_env, k_upd = jax.random.split(st.key, 5)
             env_steps = st.iteration * n_envs
             warm = env_steps < scfg.warmup_steps
-            a_pol = sac.act(st.learner.actor_params, st.obs, k_act, False)
+            a_pol = sac.act(acting, st.obs, k_act, False)
             a_rand = jax.random.uniform(k_rand, (n_envs, act_dim), minval=-1.0, maxval=1.0)
             action = jnp.where(warm, a_rand, a_pol)
             env_state, obs, reward, term, trunc, info = vstep(
@@ -319,6 +328,7 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
             learner, sums, n_done = run_updates(
                 sac.update, st.learner, buffer, k_upd, n_upd, max_n, scfg.batch_size, zeros
             )
+            acting = refresh_acting(sac, n_done > 0, learner.actor_params, acting)
             done = term | trunc
             ep_return = st.ep_return + reward
             ep_length = st.ep_length + 1
@@ -343,7 +353,7 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
                 ep_return=jnp.where(done, 0.0, ep_return),
                 ep_length=jnp.where(done, 0, ep_length),
             )
-            return (new, acc), None
+            return (new, acc, acting), None
 
         acc0 = dict(
             updates=jnp.zeros((), jnp.int32),
@@ -353,12 +363,15 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
             return_sum=jnp.zeros((), jnp.float32),
             length_sum=jnp.zeros((), jnp.int32),
         )
-        (state, acc), _ = jax.lax.scan(body, (state, acc0), None, length=iters)
+        acting0 = sac.acting_params(state.learner.actor_params)
+        (state, acc, _), _ = jax.lax.scan(body, (state, acc0, acting0), None, length=iters)
         return state, acc
 
     def evaluate_mode(actor_params, key, deterministic):
+        acting = sac.acting_params(actor_params)
+
         def act(k, obs, env_state, carry):
-            return sac.act(actor_params, obs, k, deterministic), carry
+            return sac.act(acting, obs, k, deterministic), carry
 
         policy = _EvalPolicy(lambda k, s: (), act)
         res = rollout_stage1(key, env, policy, config.run.eval_episodes, o_max)

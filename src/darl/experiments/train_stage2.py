@@ -74,6 +74,7 @@ from darl.experiments.train_stage1 import (
     max_updates_per_iteration,
     metric_template,
     prepare_run_dir,
+    refresh_acting,
     run_updates,
     update_ratio,
 )
@@ -296,14 +297,14 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
 
     def chunk(state: Stage2TrainState):
         def body(carry, _):
-            st, acc = carry
+            st, acc, acting_e, acting_a = carry
             key, k_ae, k_aa, k_rand, k_env, k_draw, k_ue, k_ua = jax.random.split(st.key, 8)
             t = st.iteration * n_envs
             adv_phase = t < s2.t_update
             adv_warm = t < acfg.warmup_steps
-            a_e = sac_e.act(st.evader.actor_params, st.obs["evader"], k_ae, False)
+            a_e = sac_e.act(acting_e, st.obs["evader"], k_ae, False)
             a_all = jax.vmap(lambda prm, k: sac_a.act(prm, st.obs["adversary"], k, False))(
-                st.adversaries.actor_params, jax.random.split(k_aa, n_pol)
+                acting_a, jax.random.split(k_aa, n_pol)
             )  # [n, N, K, 3]
             a_a = a_all[st.draw, jnp.arange(n_envs)]
             a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
@@ -360,6 +361,10 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             evader, e_sums, e_done = run_updates(
                 sac_e.update, st.evader, eb, k_ue, n_e, max_e, ecfg.batch_size, zeros_e
             )
+            acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e)
+            acting_a = refresh_acting(
+                sac_a, jnp.any(a_done > 0), adversaries.actor_params, acting_a
+            )
             # episode bookkeeping and the per-episode policy draw
             ret_e = st.ep_return_e + rew["evader"]
             ret_a = st.ep_return_a + rew["adversary"]
@@ -400,7 +405,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 ep_return_e=jnp.where(done, 0.0, ret_e),
                 ep_return_a=jnp.where(done[:, None], 0.0, ret_a),
             )
-            return (new, acc), None
+            return (new, acc, acting_e, acting_a), None
 
         acc0 = dict(
             episodes=jnp.zeros((), jnp.int32),
@@ -416,14 +421,22 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             adversary_metric_sums={k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a},
             kl_weight=jnp.zeros((), jnp.float32),
         )
-        (state, acc), _ = jax.lax.scan(body, (state, acc0), None, length=iters)
+        carry0 = (
+            state,
+            acc0,
+            sac_e.acting_params(state.evader.actor_params),
+            sac_a.acting_params(state.adversaries.actor_params),
+        )
+        (state, acc, _, _), _ = jax.lax.scan(body, carry0, None, length=iters)
         return state, acc
 
     experts = expert_adversaries(test_env)
 
     def evaluate_mode(evader_actor_params, key, deterministic):
+        acting = sac_e.acting_params(evader_actor_params)
+
         def act(k, obs, env_state, carry):
-            return sac_e.act(evader_actor_params, obs, k, deterministic), carry
+            return sac_e.act(acting, obs, k, deterministic), carry
 
         policy = _Policy(lambda k, s: (), act, "evader")
         res = rollout_catmouse(key, test_env, policy, experts, config.run.eval_episodes)
