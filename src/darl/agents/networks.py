@@ -132,7 +132,7 @@ def cast_hidden_kernels(params, n_hidden: int, dtype: str):
     With ``matmul_dtype="bfloat16"`` the networks compute the same outputs from these as from
     the float32 parameters (the products round the kernels to bfloat16 anyway), so a policy
     that acts many times between updates can cast once instead of at every call (acting at 64
-    envs, 512 x 512: 0.69 -> 0.40 ms for the evader). Not for gradients: the parameters a loss
+    envs, 512 x 512: 0.66 -> 0.43 ms for the evader). Not for gradients: the parameters a loss
     differentiates stay float32.
     """
     hidden = {f"Dense_{i}" for i in range(n_hidden)}
