@@ -187,3 +187,18 @@ def test_torch_reference_matches_jax_losses(output):
             close = np.abs(lin.weight.detach().numpy() - w) <= 1e-6 + 1e-5 * np.abs(w)
             assert close.mean() > 0.99, (i, close.mean())
     np.testing.assert_allclose(ref.log_alpha.item(), float(new_state.log_alpha), atol=1e-6)
+
+
+def test_bench_learner_bfloat16(capsys):
+    """``--matmul-dtype bfloat16``: the learner, the peak matmuls and (when torch is there)
+    the reference run in bfloat16, and the JSON says so."""
+    assert main(["bench", "learner", *TINY_RUN, "--matmul-dtype", "bfloat16"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["config"]["matmul_dtype"] == "bfloat16"
+    assert "bfloat16" in d["matmul_peak"]["rule"] and d["flops"]["bfloat16_note"]
+    assert _positive(d["jax"]["updates_per_s"]) and math.isfinite(d["jax"]["final_critic_loss"])
+    if d["torch"]["status"] == "ok":
+        assert math.isfinite(d["torch"]["final_critic_loss"])
+    with pytest.raises(SystemExit):
+        main(["bench", "learner", "--matmul-dtype", "float16"])
+    assert "--matmul-dtype" in capsys.readouterr().err

@@ -39,6 +39,7 @@ def test_bench_train_smoke(tmp_path, capsys):
     assert cfg["stage2_method"] == "sa" and cfg["n_policies"] == 1
     assert cfg["preset"] == "smoke" and cfg["num_envs"] == 4 and cfg["env_steps_per_chunk"] == 32
     assert cfg["evader_bytes_per_transition"] > 0
+    assert cfg["matmul_dtype"] == cfg["adversary_matmul_dtype"] == "float32"
     for ph in ("adversary", "adversary_all_in_game", "evader"):
         p = written["phases"][ph]
         assert p["env_steps_per_s"] > 0
@@ -55,3 +56,11 @@ def test_bench_train_smoke(tmp_path, capsys):
     full = written["phases"]["adversary_all_in_game"]
     assert adv["adversary_slot_activity"] <= full["adversary_slot_activity"] <= 1
     assert written["phases"]["no_updates"]["env_steps_per_s"] > 0
+
+
+def test_bench_config_matmul_dtype():
+    from darl.experiments.bench_train import bench_config
+
+    cfg = bench_config("smoke", 4, 8, matmul_dtype="bfloat16")
+    assert cfg.sac.matmul_dtype == cfg.adversary_sac.matmul_dtype == "bfloat16"
+    assert bench_config("smoke", 4, 8).sac.matmul_dtype == "float32"
