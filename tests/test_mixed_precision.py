@@ -147,17 +147,20 @@ def test_bfloat16_updates_fit_a_q_target_like_float32():
 
 
 def test_acting_params_cast_once_same_actions():
-    from darl.experiments.train_stage1 import refresh_acting
+    from darl.experiments.train_stage1 import acting_cache, acting_from, refresh_acting
 
     f32 = S.make_sac(S.SACConfig(hidden=HIDDEN), OBS_DIM, ACT_DIM)
     p32 = f32.init(jax.random.PRNGKey(9)).actor_params
     assert f32.acting_params(p32) is p32
-    assert refresh_acting(f32, jnp.array(False), p32, None) is p32
+    # float32 chunks carry no cache and act with the learner's parameters
+    assert acting_cache(f32, p32) == () and refresh_acting(f32, jnp.array(True), p32, ()) == ()
+    assert acting_from(f32, (), p32) is p32
 
     sac = S.make_sac(S.SACConfig(hidden=HIDDEN, matmul_dtype="bfloat16"), OBS_DIM, ACT_DIM)
     states = jax.vmap(sac.init)(jax.random.split(jax.random.PRNGKey(10), 2))  # stacked
     params = states.actor_params
-    acting = jax.jit(sac.acting_params)(params)
+    acting = jax.jit(lambda p: acting_cache(sac, p))(params)
+    assert acting_from(sac, acting, params) is acting
     layers = acting["params"]["MLP_0"]
     assert layers["Dense_0"]["kernel"].dtype == layers["Dense_1"]["kernel"].dtype == jnp.bfloat16
     assert layers["Dense_2"]["kernel"].dtype == jnp.float32  # output layer

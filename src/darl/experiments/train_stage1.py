@@ -111,13 +111,27 @@ def metric_template(sac: SAC, obs_dim: int, act_dim: int, with_others: int = 0) 
     return {k: jnp.zeros((), jnp.float32) for k in m}
 
 
-def refresh_acting(sac: SAC, changed: jax.Array, actor_params, cached):
-    """The acting parameters after a training iteration: ``sac.acting_params(actor_params)``
-    when the learner ``changed`` (an update ran), else the ``cached`` ones (so bfloat16
-    kernels are cast once per update round, not at every step); float32: ``actor_params``."""
+def acting_cache(sac: SAC, actor_params):
+    """The acting-parameter cache a chunk carries: with ``matmul_dtype="bfloat16"`` the
+    kernels cast once (:meth:`SAC.acting_params`); float32: nothing (``()``), the chunk acts
+    with the learner's parameters (no extra loop-carried copy)."""
     if sac.config.matmul_dtype == "float32":
-        return actor_params
-    return jax.lax.cond(changed, sac.acting_params, lambda _: cached, actor_params)
+        return ()
+    return sac.acting_params(actor_params)
+
+
+def acting_from(sac: SAC, cache, actor_params):
+    """The parameters to act with: the cache (bfloat16) or ``actor_params`` (float32)."""
+    return actor_params if sac.config.matmul_dtype == "float32" else cache
+
+
+def refresh_acting(sac: SAC, changed: jax.Array, actor_params, cache):
+    """The cache after a training iteration: ``sac.acting_params(actor_params)`` when the
+    learner ``changed`` (an update ran), else ``cache`` (so bfloat16 kernels are cast once
+    per update round, not at every step); float32: ``()``."""
+    if sac.config.matmul_dtype == "float32":
+        return ()
+    return jax.lax.cond(changed, sac.acting_params, lambda _: cache, actor_params)
 
 
 def run_updates(
@@ -310,7 +324,7 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
             key, k_act, k_rand, k_env, k_upd = jax.random.split(st.key, 5)
             env_steps = st.iteration * n_envs
             warm = env_steps < scfg.warmup_steps
-            a_pol = sac.act(acting, st.obs, k_act, False)
+            a_pol = sac.act(acting_from(sac, acting, st.learner.actor_params), st.obs, k_act, False)
             a_rand = jax.random.uniform(k_rand, (n_envs, act_dim), minval=-1.0, maxval=1.0)
             action = jnp.where(warm, a_rand, a_pol)
             env_state, obs, reward, term, trunc, info = vstep(
@@ -363,7 +377,7 @@ def make_stage1_trainer(config: TrainConfig) -> Stage1Trainer:
             return_sum=jnp.zeros((), jnp.float32),
             length_sum=jnp.zeros((), jnp.int32),
         )
-        acting0 = sac.acting_params(state.learner.actor_params)
+        acting0 = acting_cache(sac, state.learner.actor_params)
         (state, acc, _), _ = jax.lax.scan(body, (state, acc0, acting0), None, length=iters)
         return state, acc
 

@@ -67,6 +67,8 @@ from darl.experiments.train_stage1 import (
     LOSS_KEYS,
     N_FLOAT_OBS,
     Progress,
+    acting_cache,
+    acting_from,
     check_finite,
     count_finished,
     eval_tag,
@@ -302,9 +304,12 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             t = st.iteration * n_envs
             adv_phase = t < s2.t_update
             adv_warm = t < acfg.warmup_steps
-            a_e = sac_e.act(acting_e, st.obs["evader"], k_ae, False)
+            a_e = sac_e.act(
+                acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
+            )
             a_all = jax.vmap(lambda prm, k: sac_a.act(prm, st.obs["adversary"], k, False))(
-                acting_a, jax.random.split(k_aa, n_pol)
+                acting_from(sac_a, acting_a, st.adversaries.actor_params),
+                jax.random.split(k_aa, n_pol),
             )  # [n, N, K, 3]
             a_a = a_all[st.draw, jnp.arange(n_envs)]
             a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
@@ -424,8 +429,8 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         carry0 = (
             state,
             acc0,
-            sac_e.acting_params(state.evader.actor_params),
-            sac_a.acting_params(state.adversaries.actor_params),
+            acting_cache(sac_e, state.evader.actor_params),
+            acting_cache(sac_a, state.adversaries.actor_params),
         )
         (state, acc, _, _), _ = jax.lax.scan(body, carry0, None, length=iters)
         return state, acc
