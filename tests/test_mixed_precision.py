@@ -43,7 +43,7 @@ def test_mixed_dot_matches_float64_product_of_rounded_operands():
 
 
 def test_split_input_keeps_the_input_precise():
-    """``split_input``: forward = x @ round(w) to ~16-bit input precision (the critic's mode);
+    """``split_input``: forward = x @ round(w) to ~16-bit input precision (the networks' mode);
     the gradient is the plain mixed-precision one."""
     kx, kw, kg = jax.random.split(jax.random.PRNGKey(3), 3)
     x = 100.0 * jax.random.normal(kx, (64, 40))

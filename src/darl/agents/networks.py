@@ -12,7 +12,8 @@ Matrix-product precision (``matmul_dtype``): ``"float32"`` (the default, the pro
 precision) computes every layer with ``nn.Dense`` in float32. ``"bfloat16"`` is mixed
 precision for machines with bfloat16 matrix units (Intel AMX, GPU tensor cores); see
 :func:`mixed_dot`. In every layer but the output layer the kernels are rounded to bfloat16,
-the layer inputs keep ~16 mantissa bits (two bfloat16 halves, ``split_input``) and the
+the layer inputs keep ~16 mantissa bits (two bfloat16 halves, :func:`mixed_dot`'s
+``split_input``) and the
 products accumulate in float32; the gradients' products use single bfloat16 operands.
 Parameters, biases, activations, outputs, losses and optimiser states stay float32; the output
 layer (``hidden[-1] -> out_dim``) is float32. The network is then the float32 network with
@@ -160,12 +161,11 @@ class _ConcatDense(nn.Dense):
     ``sum_p parts[p] @ kernel[rows of p]`` (equal up to float rounding). This lets XLA skip
     the input gradient of parts that are not differentiated (the observation in the actor
     loss) and share ``obs @ kernel[:obs_dim]`` between critic calls on the same observations.
-    With ``matmul_dtype="bfloat16"`` each product is a :func:`mixed_dot` (``split_input``: the
-    inputs keep ~16 mantissa bits).
+    With ``matmul_dtype="bfloat16"`` each product is a :func:`mixed_dot` with split inputs
+    (~16 mantissa bits; module docstring).
     """
 
     matmul_dtype: str = "float32"
-    split_input: bool = False
 
     @nn.compact
     def __call__(self, parts: tuple[jnp.ndarray, ...]) -> jnp.ndarray:  # type: ignore[override]
@@ -186,7 +186,7 @@ class _ConcatDense(nn.Dense):
                     p, rows, (((p.ndim - 1,), (0,)), ((), ())), precision=self.precision
                 )
             else:
-                term = mixed_dot(p, rows, self.matmul_dtype, self.split_input)
+                term = mixed_dot(p, rows, self.matmul_dtype, split_input=True)
             y = term if y is None else y + term
             start += width
         return y + jnp.reshape(bias, (1,) * (y.ndim - 1) + (-1,))
@@ -197,14 +197,13 @@ class MLP(nn.Module):
 
     ``x`` is an array ``[..., in_dim]`` or a tuple of arrays, meaning their concatenation on
     the last axis (see :class:`_ConcatDense`). Layers are named ``Dense_0 .. Dense_{L}``.
-    ``matmul_dtype`` and ``split_input`` (see :func:`mixed_dot`) apply to the hidden layers;
-    the output layer is float32 (module docstring).
+    ``matmul_dtype`` applies to the hidden layers; the output layer is float32 (module
+    docstring).
     """
 
     hidden: Sequence[int]
     out_dim: int
     matmul_dtype: str = "float32"
-    split_input: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray | tuple[jnp.ndarray, ...]) -> jnp.ndarray:
@@ -212,12 +211,11 @@ class MLP(nn.Module):
             raise ValueError(
                 f"matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
             )
-        mixed = {"matmul_dtype": self.matmul_dtype, "split_input": self.split_input}
         for i, width in enumerate(self.hidden):
             if isinstance(x, tuple):
-                x = _ConcatDense(width, **mixed, name=f"Dense_{i}")(x)
+                x = _ConcatDense(width, matmul_dtype=self.matmul_dtype, name=f"Dense_{i}")(x)
             elif self.matmul_dtype != "float32":
-                x = _ConcatDense(width, **mixed, name=f"Dense_{i}")((x,))
+                x = _ConcatDense(width, matmul_dtype=self.matmul_dtype, name=f"Dense_{i}")((x,))
             else:
                 x = nn.Dense(width, name=f"Dense_{i}")(x)
             x = nn.relu(x)
@@ -246,13 +244,12 @@ class Actor(nn.Module):
     act_dim: int
     output: str = "linear"
     matmul_dtype: str = "float32"
-    split_input: bool = True
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         if self.output not in ACTOR_OUTPUTS:
             raise ValueError(f"actor output must be one of {ACTOR_OUTPUTS}, got {self.output!r}")
-        z = MLP(tuple(self.hidden), 2 * self.act_dim, self.matmul_dtype, self.split_input)(obs)
+        z = MLP(tuple(self.hidden), 2 * self.act_dim, self.matmul_dtype)(obs)
         if self.output == "sine":
             z = jnp.sin(z)
             mean, log_std = jnp.split(z, 2, axis=-1)
@@ -269,17 +266,16 @@ class Critic(nn.Module):
     stacked on the last axis.
 
     Inputs: ``obs`` ``(..., obs_dim)``, ``action`` ``(..., act_dim)``; output ``(..., 2)``.
-    With ``matmul_dtype="bfloat16"`` the layer inputs are split (``split_input``, module
-    docstring) so that Q stays a smooth function of the action.
+    With ``matmul_dtype="bfloat16"`` the layer inputs are split (module docstring) so that Q
+    stays a smooth function of the action.
     """
 
     hidden: tuple[int, ...]
     matmul_dtype: str = "float32"
-    split_input: bool = True
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         x = (obs, action)  # = concatenate([obs, action], -1), see _ConcatDense
-        q1 = MLP(tuple(self.hidden), 1, self.matmul_dtype, self.split_input, name="q1")(x)
-        q2 = MLP(tuple(self.hidden), 1, self.matmul_dtype, self.split_input, name="q2")(x)
+        q1 = MLP(tuple(self.hidden), 1, self.matmul_dtype, name="q1")(x)
+        q2 = MLP(tuple(self.hidden), 1, self.matmul_dtype, name="q2")(x)
         return jnp.concatenate([q1, q2], axis=-1)
