@@ -131,33 +131,42 @@ def test_phases_freeze_the_right_learner(phases, evader, config):
     assert abs(draws[0] / draws.sum() - 0.5) < 0.05
 
 
-def test_adversary_updates_pair_and_flush_at_t_update(evader):
-    """Deferred pairing, at a low update rate (about 1.4 due updates per policy and group):
-    at group ends a policy may keep due updates as credit (fewer than ADVERSARY_MAX_LAG)
-    until the other one has one too; the last adversary iteration runs every due update;
-    the adversaries do not update after t_update."""
+def test_adversary_updates_exact_per_policy_and_flush_at_t_update(evader):
+    """At a low update rate (about 1.4 due updates per policy and group), every policy runs
+    each of its due updates at the group end where it falls due: updates x q + credit = p x
+    (transitions routed to its buffer while it learns), with credit < q after every group
+    end; the last adversary iteration runs every due update; none after t_update."""
     from darl.experiments.train_stage1 import update_ratio
-    from darl.experiments.train_stage2 import ADVERSARY_MAX_LAG
 
     config = load_config("smoke", [*OVERRIDES, "adversary_sac.training_intensity=0.2"])
     tr = make_stage2_trainer(config)
-    _, q = update_ratio(config.adversary_sac_resolved())
+    acfg = config.adversary_sac_resolved()
+    p, q = update_ratio(acfg)
     n, every = config.run.num_envs, config.run.update_every
+    assert every > 1
     t_update = config.stage2.t_update
     state = tr.init(jax.random.PRNGKey(1), evader)
-    deferred, updates = 0, []
+    inserted = np.zeros(2, np.int64)
+    total = np.zeros(2, np.int64)
+    carried, updates = 0, []
     while int(state.iteration) * n <= t_update + 2 * n * every:
+        t0 = int(state.iteration) * n
+        draw, active = jax.device_get((state.draw, state.env_state.adv_active))
+        if acfg.warmup_steps <= t0 < t_update:
+            inserted += [int(((draw[:, None] == k) & active).sum()) for k in range(2)]
         state, acc = tr.chunk(state)
         t, credit = int(state.iteration) * n, np.asarray(state.adversary_credit)
-        updates.append((t, np.asarray(acc["adversary_updates"])))
-        if t > t_update:
-            assert credit.max() < q  # flushed: no adversary update left owed
-        elif (t // n) % every == 0:  # just after a group end
-            assert credit.max() < ADVERSARY_MAX_LAG * q
-            deferred += int(credit.max() >= q)
-    assert deferred > 0  # some policy waited for the other one
+        upd = np.asarray(acc["adversary_updates"])
+        total += upd
+        updates.append((t, upd))
+        np.testing.assert_array_equal(total * q + credit, inserted * p)
+        if t > t_update or (t // n) % every == 0:  # after the flush, or just after a group end
+            assert credit.max() < q
+        else:
+            carried += int(credit.max() >= q)  # due updates wait for the group end
+    assert carried > 0
     assert sum(int(u.sum()) for t, u in updates if t > t_update + n) == 0
-    assert sum(int(u.sum()) for t, u in updates) > 0
+    assert total.min() > 0
 
 
 def test_routing(trainer, evader):
@@ -239,11 +248,13 @@ def test_stage2_from_stage1_dir_errors(tmp_path, capsys):
     assert rc == 2 and "Stage I" in capsys.readouterr().err
 
 
-def test_policy_updates_one_due_round_updates_that_policy_alone(trainer):
-    """Rounds where one policy is due update it alone (no wasted vmapped update); the result
-    equals the reference sequence of masked vmapped rounds."""
+def test_policy_updates_equal_masked_vmapped_rounds(trainer):
+    """The per-policy updates (one state per policy, each updated only when due) equal the
+    reference sequence of vmapped rounds of both policies, masked by ``u < n_eff``: the
+    policies of a round update simultaneously (each sees the others' actors of the round's
+    start), and a policy with no due update is unchanged bit for bit."""
     from darl.agents.sac import stack_others
-    from darl.experiments.train_stage2 import policy_updates
+    from darl.experiments.train_stage2 import policy_updates, restack, unstack
 
     sac = trainer.adversary_sac
     n, m, b, d = 2, 3, 8, sac.obs_dim
@@ -258,7 +269,7 @@ def test_policy_updates_one_due_round_updates_that_policy_alone(trainer):
     }
     key, w = jax.random.PRNGKey(7), 3.0
     zeros = {k: jax.numpy.zeros((n,)) for k in ("critic_loss", "kl_loss")}
-    run = jax.jit(lambda ne: policy_updates(sac, learners, batches, key, ne, w, zeros))
+    run = jax.jit(lambda ne: policy_updates(sac, unstack(learners, n), batches, key, ne, w, zeros))
 
     @jax.jit
     def both(st, u):
@@ -284,6 +295,8 @@ def test_policy_updates_one_due_round_updates_that_policy_alone(trainer):
 
     for n_eff in ([1, 0], [0, 2], [3, 1], [2, 2]):
         got, got_sums = run(np.array(n_eff, np.int32))
+        assert isinstance(got, tuple) and len(got) == n
+        got = restack(got)
         want, want_sums = reference(n_eff)
         for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=2e-4, atol=2e-5)

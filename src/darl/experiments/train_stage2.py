@@ -21,22 +21,18 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
 4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
    updates run every ``run.update_every`` iterations from one sampling pass):
    before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
-   updates per transition inserted into ITS buffer (SPEC §7); the due policies update
-   together with ``vmap(sac.update)``, a policy with fewer due updates in an iteration being
-   masked (its state is kept), and a round in which one policy alone is due updates only that
-   one (:func:`policy_updates`; before, such rounds computed every policy's update and
-   discarded all but one, which halved the adversary phase's useful update rate with two
-   policies); the divergent loss uses ``stack_others`` of the current actors and
-   the weight ``w(t) = kl_alpha * schedule(t)`` (0 for SA/MA; for MA the KL pairs are still
-   computed, with weight 0, for logging). Pairing **[decision]**: with ``n >= 2`` each group
-   runs ``min_k due_k`` rounds for every policy and keeps the rest as credit, except that a
-   policy with ``ADVERSARY_MAX_LAG`` (4) or more due updates runs them all, and the last
-   iteration before ``t_update`` runs every due update; so the update count per inserted
-   transition is still exact over the adversary phase, a policy's updates lag its data by
-   fewer than 4 updates (~340 of its transitions at the paper's ratio), and few rounds are
-   single-policy rounds (per update, a vmapped round of two costs 14.1 ms, about a plain
-   single update's 13.4 ms, while updating one policy of the stack alone, with its state
-   gather / scatter, costs 19.4 ms; measured on the 2-core CPU, 512 x 512, batch 256).
+   updates per transition inserted into ITS buffer (SPEC §7), each policy running all of
+   its due updates at the group end where they fall due (so the count is exact at every
+   group end) and the last iteration before ``t_update`` running every due update (flush);
+   in update round ``u`` every policy with a ``u``-th due update updates, as if
+   simultaneously: the divergent loss of each sees the other policies' actors as they are
+   at the start of the round, with the weight ``w(t) = kl_alpha * schedule(t)`` (0 for
+   SA/MA; for MA the KL pairs are still computed, with weight 0, for logging). Inside a
+   chunk the policies' learners are a tuple, one state per policy, updated one after the
+   other (:func:`policy_updates`): on the 2-core CPU at 512 x 512, batch 256, a vmapped
+   round of two costs about two single updates, and an earlier stacked layout paid a gather
+   / scatter of the whole stacked state whenever one policy alone was due (20-23 vs 13-15
+   ms per such round), which made it defer updates to pair the policies.
    From ``t_update`` the adversaries are frozen and the evader learns at ``p / q`` per
    inserted evader transition.
 
@@ -59,7 +55,7 @@ import jax.numpy as jnp
 
 from darl.agents import replay
 from darl.agents.policy import expert_adversaries
-from darl.agents.sac import SAC, SACState, kl_schedule, make_sac, stack_others
+from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
 from darl.experiments import checkpoint as ckpt
 from darl.experiments.logger import RunLogger
 from darl.experiments.train_config import TrainConfig
@@ -126,79 +122,63 @@ class Stage2Trainer(NamedTuple):
     kl_weight: Callable[[jax.Array], jax.Array]
 
 
+def unstack(tree, n: int) -> tuple:
+    """A pytree stacked on a leading axis of size ``n`` -> a tuple of ``n`` pytrees."""
+    return tuple(jax.tree.map(lambda x, i=i: x[i], tree) for i in range(n))
+
+
+def restack(trees: tuple):
+    """Inverse of :func:`unstack`."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
 def policy_updates(
-    sac: SAC, learners: SACState, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
-) -> tuple[SACState, dict]:
-    """``n_eff[i]`` SAC updates of each of ``n`` stacked learners (the adversary policies).
+    sac: SAC, learners: tuple, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
+) -> tuple[tuple, dict]:
+    """``n_eff[i]`` SAC updates of each of the ``n`` adversary learners ``learners[i]`` (a
+    tuple: one state per policy, so that a policy's update reads and writes its own buffers).
 
     ``batches`` leaves are ``[n, M, batch, ...]`` with ``M >= max(n_eff)``; update ``u`` of
     policy ``i`` uses ``batches[i, u]``, the key ``split(fold_in(key, u), n)[i]`` and, for
     ``n >= 2``, the other policies' actors as they are at the start of update round ``u``
-    (the divergent loss, weight ``kl_weight``). In round ``u`` every policy with
-    ``u < n_eff[i]`` updates (``vmap``; the others keep their state); a round in which a
-    single policy is due updates that policy alone, so its cost is one update, not ``n``
-    (the same values up to float rounding). Returns the learners and ``zeros`` (``{metric:
-    [n]}``) plus each policy's summed update metrics.
+    (the divergent loss, weight ``kl_weight``), so the policies of a round update
+    simultaneously, as a ``vmap`` over a stack would, but each one only when due (``u <
+    n_eff[i]``; the others keep their state bit for bit). The updates run one policy after
+    the other: on this 2-core CPU a vmapped round of two 512 x 512 updates costs about two
+    single updates, and a single policy's update inside a vmapped stack paid a gather /
+    scatter of the stacked state (one update alone in a round: 20-23 ms vs 13-15 ms here).
+    Returns the learners and ``zeros`` (``{metric: [n]}``) plus each policy's summed update
+    metrics.
     """
-    n_pol = jnp.shape(n_eff)[0]
+    n_pol = len(learners)
 
     def body(u, carry):
         learners, sums = carry
-        batch = jax.tree.map(lambda x: x[:, u], batches)
         keys = jax.random.split(jax.random.fold_in(key, u), n_pol)
-        apply = u < n_eff
-        if n_pol < 2:  # u < max(n_eff) = n_eff: the one policy is due
-            new, m = jax.vmap(sac.update, in_axes=(0, 0, 0, None))(learners, batch, keys, kl_weight)
-            return new, {k: sums[k] + m[k] for k in sums}
-        others = stack_others(learners.actor_params)
+        actors = [s.actor_params for s in learners]
+        new, per = [], []
+        for i in range(n_pol):
+            batch = jax.tree.map(lambda x, i=i: x[i, u], batches)
+            others = None
+            if n_pol >= 2:
+                others = jax.tree.map(
+                    lambda *a: jnp.stack(a), *[actors[j] for j in range(n_pol) if j != i]
+                )
 
-        def vmapped(operand):
-            learners, sums = operand
-            return jax.vmap(sac.update, in_axes=(0, 0, 0, None, 0))(
-                learners, batch, keys, kl_weight, others
-            )
+            def do(s, batch=batch, k=keys[i], others=others):
+                s, m = sac.update(s, batch, k, kl_weight, others)
+                return s, {name: m[name] for name in zeros}
 
-        def every_due(operand):  # no select over the whole stacked state (~24 MB at 512 x 512)
-            new, m = vmapped(operand)
-            return new, {k: operand[1][k] + m[k] for k in operand[1]}
+            def keep(s):
+                return s, {name: jnp.zeros((), jnp.float32) for name in zeros}
 
-        def some_due(operand):
-            new, m = vmapped(operand)
-            return _select(apply, new, operand[0]), _add_where(operand[1], apply, m)
+            s, m = jax.lax.cond(u < n_eff[i], do, keep, learners[i])
+            new.append(s)
+            per.append(m)
+        sums = {k: sums[k] + jnp.stack([m[k] for m in per]) for k in sums}
+        return tuple(new), sums
 
-        def one_due(operand):
-            learners, sums = operand
-            j = jnp.argmax(apply)
-            pick = functools.partial(jax.tree.map, lambda x: x[j])
-            new_j, m = sac.update(pick(learners), pick(batch), keys[j], kl_weight, pick(others))
-            learners = jax.tree.map(lambda x, y: x.at[j].set(y), learners, new_j)
-            return learners, {k: sums[k].at[j].add(m[k]) for k in sums}
-
-        n_due = jnp.sum(apply)
-        branch = jnp.where(n_due == 1, 0, jnp.where(n_due == n_pol, 1, 2))
-        branches = [one_due, every_due] + ([some_due] if n_pol > 2 else [])
-        return jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches, (learners, sums))
-
-    return jax.lax.fori_loop(0, jnp.max(n_eff), body, (learners, zeros))
-
-
-#: Stage II with n >= 2 adversary policies: a policy's due updates wait (as credit) until
-#: every policy has one due, so that they run as one vmapped round, unless it has this many
-#: due (then it updates alone). See the module docstring.
-ADVERSARY_MAX_LAG = 4
-
-
-def _select(mask, new, old):
-    """Per-policy ``where(mask[i], new[i], old[i])`` over stacked pytrees."""
-
-    def sel(a, b):
-        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
-
-    return jax.tree.map(sel, new, old)
-
-
-def _add_where(sums: dict, mask, metrics: dict) -> dict:
-    return {k: sums[k] + jnp.where(mask, metrics[k], 0.0) for k in sums}
+    return jax.lax.fori_loop(0, jnp.max(n_eff), body, (tuple(learners), zeros))
 
 
 def _stack(tree, n: int):
@@ -235,9 +215,8 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     pa, qa = update_ratio(acfg)
     every = config.run.update_every
     max_e = max_updates_per_iteration(n_envs * every, pe, qe)
-    lag = ADVERSARY_MAX_LAG if n_pol >= 2 else 1
-    # due updates per group <= (credit + inserted * p) // q with credit <= lag * q - 1
-    max_a = max(1, (lag * qa - 1 + n_envs * k_adv * every * pa) // qa)
+    # due updates per group <= (credit + inserted * p) // q with credit <= q - 1
+    max_a = max(1, (qa - 1 + n_envs * k_adv * every * pa) // qa)
     zeros_e = metric_template(sac_e, obs_e, act_dim)
     with_others = n_pol - 1 if n_pol >= 2 else 0
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
@@ -277,7 +256,8 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         )
 
     def adversary_updates(learners, buffers, key, n_k, t):
-        """``n_k[i]`` updates of policy i (vmapped; masked where a policy is done)."""
+        """``n_k[i]`` updates of policy ``i`` (:func:`policy_updates`), from one sampling pass
+        of ``max_a`` batches per policy; nothing runs when no policy is due."""
 
         def do(operand):
             learners, key = operand
@@ -299,7 +279,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
 
     def chunk(state: Stage2TrainState):
         def body(carry, _):
-            st, acc, acting_e, acting_a = carry
+            st, advs, acc, acting_e, acting_a = carry
             key, k_ae, k_aa, k_rand, k_env, k_draw, k_ue, k_ua = jax.random.split(st.key, 8)
             t = st.iteration * n_envs
             adv_phase = t < s2.t_update
@@ -307,9 +287,17 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_e = sac_e.act(
                 acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
             )
-            a_all = jax.vmap(lambda prm, k: sac_a.act(prm, st.obs["adversary"], k, False))(
-                acting_from(sac_a, acting_a, st.adversaries.actor_params),
-                jax.random.split(k_aa, n_pol),
+            k_pol = jax.random.split(k_aa, n_pol)
+            a_all = jnp.stack(
+                [
+                    sac_a.act(
+                        acting_from(sac_a, acting_a[i], advs[i].actor_params),
+                        st.obs["adversary"],
+                        k_pol[i],
+                        False,
+                    )
+                    for i in range(n_pol)
+                ]
             )  # [n, N, K, 3]
             a_a = a_all[st.draw, jnp.arange(n_envs)]
             a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
@@ -354,11 +342,9 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             last_adv = adv_phase & ((st.iteration + 1) * n_envs >= s2.t_update)
             a_credit = st.adversary_credit + jnp.where(a_learn, inserted * pa, 0)
             due = jnp.where(group_end | last_adv, a_credit // qa, 0)
-            # pairing: the policies update together min(due) times; a policy runs ahead alone
-            # only once it is `lag` updates due, or at the flush (module docstring)
-            n_a = jnp.where(last_adv | (due >= lag), due, jnp.min(due)).astype(jnp.int32)
+            n_a = due.astype(jnp.int32)
             a_credit = a_credit - n_a * qa
-            adversaries, a_sums, a_done = adversary_updates(st.adversaries, ab, k_ua, n_a, t)
+            advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t)
             # evader updates (from t_update)
             e_credit = st.evader_credit + jnp.where(adv_phase, 0, n_envs * pe)
             n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
@@ -367,8 +353,9 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 sac_e.update, st.evader, eb, k_ue, n_e, max_e, ecfg.batch_size, zeros_e
             )
             acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e)
-            acting_a = refresh_acting(
-                sac_a, jnp.any(a_done > 0), adversaries.actor_params, acting_a
+            acting_a = tuple(
+                refresh_acting(sac_a, a_done[i] > 0, advs[i].actor_params, acting_a[i])
+                for i in range(n_pol)
             )
             # episode bookkeeping and the per-episode policy draw
             ret_e = st.ep_return_e + rew["evader"]
@@ -395,7 +382,6 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             )
             new = st.replace(
                 evader=evader,
-                adversaries=adversaries,
                 evader_buffer=eb,
                 adversary_buffers=ab,
                 env_state=env_state,
@@ -410,7 +396,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 ep_return_e=jnp.where(done, 0.0, ret_e),
                 ep_return_a=jnp.where(done[:, None], 0.0, ret_a),
             )
-            return (new, acc, acting_e, acting_a), None
+            return (new, advs, acc, acting_e, acting_a), None
 
         acc0 = dict(
             episodes=jnp.zeros((), jnp.int32),
@@ -426,14 +412,18 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             adversary_metric_sums={k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a},
             kl_weight=jnp.zeros((), jnp.float32),
         )
+        # inside the chunk the policies' learners are a tuple (one state per policy, see
+        # policy_updates); the state keeps them stacked
+        advs = unstack(state.adversaries, n_pol)
         carry0 = (
-            state,
+            state.replace(adversaries=None),
+            advs,
             acc0,
             acting_cache(sac_e, state.evader.actor_params),
-            acting_cache(sac_a, state.adversaries.actor_params),
+            tuple(acting_cache(sac_a, a.actor_params) for a in advs),
         )
-        (state, acc, _, _), _ = jax.lax.scan(body, carry0, None, length=iters)
-        return state, acc
+        (state, advs, acc, _, _), _ = jax.lax.scan(body, carry0, None, length=iters)
+        return state.replace(adversaries=restack(advs)), acc
 
     experts = expert_adversaries(test_env)
 
