@@ -46,6 +46,13 @@ def test_bench_train_smoke(tmp_path, capsys):
         assert p["updates_per_s"] > 0
         assert all(u > 0 for u in p["updates_per_chunk"])
         assert 0 < p["share_outside_updates"]
+        # the time in updates and the share are two views of the same best chunk
+        best = min(p["chunk_s"])
+        assert abs(p["time_in_updates_s"] + p["time_no_updates_s"] - best) < 1e-9 or (
+            p["time_in_updates_s"] == 0.0
+        )
+        if p["env_steps_per_s_updates_only"] is not None:
+            assert p["env_steps_per_s_updates_only"] > p["env_steps_per_s"]
         t = p["targets"]
         assert t["env_steps_per_s"] == 2650.0 and t["share_outside_updates_max"] == 0.15
         assert isinstance(t["env_steps_per_s_met"], bool)

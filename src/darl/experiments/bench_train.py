@@ -72,7 +72,9 @@ METHOD = (
     "(compile) then best of repeats each; updates/s counts every learner's gradient updates "
     "(the adversary policies' vmapped updates summed); share_outside_updates = "
     "time_no_updates / time_with_updates of the phase (best times), i.e. sampling counts as "
-    "update time; adversary_slot_activity = adversary transitions stored / (env steps x K) "
+    "update time; time_in_updates_s = time_with_updates - time_no_updates and "
+    "env_steps_per_s_updates_only = env steps per chunk / time_in_updates_s (the phase's "
+    "bound with nothing outside the updates); adversary_slot_activity = adversary transitions stored / (env steps x K) "
     "in the best chunk; adversary_all_in_game: the adversary phase (and its no-update time) "
     "measured again with env2.leash_distance=none, so that no adversary leaves the game (the "
     "load of trained adversaries)"
@@ -222,6 +224,12 @@ def bench_train(
             "chunk_s": w["times_s"],
             "warmup_chunk_s": w["warmup_s"],
             "time_no_updates_s": best_n,
+            # the chunk's time in replay sampling + updates, and the env steps/s that the
+            # updates alone would allow (nothing outside them): the phase's update bound
+            "time_in_updates_s": max(best_w - best_n, 0.0),
+            "env_steps_per_s_updates_only": (
+                chunk_steps / (best_w - best_n) if best_w > best_n else None
+            ),
             "share_outside_updates": share,
             "adversary_slot_activity": w["rows"][i_best] / (chunk_steps * k_adv),
             "targets": {
