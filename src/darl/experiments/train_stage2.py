@@ -136,7 +136,7 @@ def policy_updates(
     sac: SAC, learners: tuple, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
 ) -> tuple[tuple, dict]:
     """``n_eff[i]`` SAC updates of each of the ``n`` adversary learners ``learners[i]`` (a
-    tuple: one state per policy, so that a policy's update reads and writes its own buffers).
+    tuple: one state per policy, so that a policy's update reads and writes only its arrays).
 
     ``batches`` leaves are ``[n, M, batch, ...]`` with ``M >= max(n_eff)``; update ``u`` of
     policy ``i`` uses ``batches[i, u]``, the key ``split(fold_in(key, u), n)[i]`` and, for
