@@ -106,8 +106,26 @@ def test_bench_learner_cli_json(tmp_path, capsys):
     if t["status"] == "ok":
         assert _positive(t["updates_per_s"]) and _positive(t["ours_over_torch_speed"])
         assert math.isfinite(t["final_critic_loss"])
+        # --torch-device auto: the reference runs where JAX runs
+        assert t["device"] == ("cuda" if jax.default_backend() == "gpu" else "cpu")
+        if t["device"] == "cuda":
+            assert list(t["by_threads"]) == [str(t["threads"])]
     else:
         assert t["reason"]
+
+
+def test_bench_learner_torch_device_errors(capsys):
+    """A bad --torch-device is refused by the parser; cuda without CUDA is a clear error."""
+    with pytest.raises(SystemExit):
+        main(["bench", "learner", *TINY_RUN, "--torch-device", "tpu"])
+    assert "--torch-device" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="torch_device must be one of"):
+        BL.bench_learner(hidden=(8,), obs_dim=4, batch=4, torch_device="gpu")
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        return
+    assert main(["bench", "learner", *TINY_RUN, "--torch-device", "cuda"]) == 2
+    assert "torch sees no CUDA device" in capsys.readouterr().err
 
 
 def test_bench_learner_no_torch(capsys):

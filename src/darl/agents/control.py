@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
@@ -88,9 +89,10 @@ def track(pos: jnp.ndarray, vel: jnp.ndarray, target: jnp.ndarray, gains: Tracke
     err = pos - target
     norm = jnp.linalg.norm(err, axis=-1, keepdims=True)
     err = err * jnp.minimum(1.0, gains.error_radius / jnp.maximum(norm, 1e-12))
+    hi = jax.lax.Precision.HIGHEST  # true float32 on every backend (no TF32 on GPUs)
     u = (
         jnp.asarray(gains.ff, pos.dtype) * target
-        - err @ jnp.asarray(gains.k_pos.T, pos.dtype)
-        - vel @ jnp.asarray(gains.k_vel.T, pos.dtype)
+        - jnp.matmul(err, jnp.asarray(gains.k_pos.T, pos.dtype), precision=hi)
+        - jnp.matmul(vel, jnp.asarray(gains.k_vel.T, pos.dtype), precision=hi)
     )
     return jnp.clip(u, -1.0, 1.0)

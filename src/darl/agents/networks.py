@@ -9,7 +9,8 @@ followed by a linear output layer.  Observations and actions are unitless
 sum of rewards).
 
 Matrix-product precision (``matmul_dtype``): ``"float32"`` (the default, the product's
-precision) computes every layer with ``nn.Dense`` in float32. ``"bfloat16"`` is mixed
+precision) computes every layer with ``nn.Dense`` in float32 at
+``lax.Precision.HIGHEST`` (:data:`F32_PRECISION`). ``"bfloat16"`` is mixed
 precision for machines with bfloat16 matrix units (Intel AMX, GPU tensor cores); see
 :func:`mixed_dot`. In every layer but the output layer the kernels are rounded to bfloat16,
 the layer inputs keep ~16 mantissa bits (two bfloat16 halves, :func:`mixed_dot`'s
@@ -47,6 +48,14 @@ LOG_STD_MAX = 2.0
 
 #: Allowed values of ``matmul_dtype`` (see the module docstring).
 MATMUL_DTYPES = ("float32", "bfloat16")
+
+#: Precision of every float32 matrix product of the networks. JAX's default precision lets a
+#: GPU with tensor cores (A100, H100) compute float32 products in TF32 (inputs rounded to a
+#: 10-bit mantissa), which would make "float32" there a different, rounded network (the
+#: bfloat16 note above shows what input rounding does to Q). ``HIGHEST`` asks every backend for
+#: true float32 products; on the CPU it is the computation of the default precision
+#: (bit-identical outputs and gradients, checked in ``tests/test_networks.py``).
+F32_PRECISION = lax.Precision.HIGHEST
 
 
 def _physical_transpose(x: jnp.ndarray) -> jnp.ndarray:
@@ -213,15 +222,21 @@ class MLP(nn.Module):
             )
         for i, width in enumerate(self.hidden):
             if isinstance(x, tuple):
-                x = _ConcatDense(width, matmul_dtype=self.matmul_dtype, name=f"Dense_{i}")(x)
+                x = _ConcatDense(
+                    width,
+                    matmul_dtype=self.matmul_dtype,
+                    precision=F32_PRECISION,
+                    name=f"Dense_{i}",
+                )(x)
             elif self.matmul_dtype != "float32":
                 x = _ConcatDense(width, matmul_dtype=self.matmul_dtype, name=f"Dense_{i}")((x,))
             else:
-                x = nn.Dense(width, name=f"Dense_{i}")(x)
+                x = nn.Dense(width, precision=F32_PRECISION, name=f"Dense_{i}")(x)
             x = nn.relu(x)
+        out = f"Dense_{len(self.hidden)}"
         if isinstance(x, tuple):  # no hidden layer
-            return _ConcatDense(self.out_dim, name=f"Dense_{len(self.hidden)}")(x)
-        return nn.Dense(self.out_dim, name=f"Dense_{len(self.hidden)}")(x)
+            return _ConcatDense(self.out_dim, precision=F32_PRECISION, name=out)(x)
+        return nn.Dense(self.out_dim, precision=F32_PRECISION, name=out)(x)
 
 
 class Actor(nn.Module):

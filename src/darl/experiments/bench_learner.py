@@ -18,7 +18,10 @@ Measured in one run, at the paper widths by default (actor and twin critic 512 x
    ``torch.set_num_threads(cores)`` (the threads XLA uses) and, on a multi-core machine, also
    with 1 thread (eager PyTorch's per-op threading overheads can make it faster on a busy
    machine); the speed ratio is given for both and the target is checked against the faster.
-   Skipped, with the reason, when torch cannot be imported.
+   Skipped, with the reason, when torch cannot be imported. On a GPU (JAX's default backend)
+   the reference runs on CUDA too (``--torch-device``, default ``auto``), synchronised before
+   each timer stops; PyTorch's float32 products there are true float32 (its default
+   ``allow_tf32=False``), like ours (:data:`darl.agents.networks.F32_PRECISION`).
 4. **Replay memory**: :func:`darl.agents.replay.bytes_per_transition` for the evader layout and
    the implied size of a 10^7-transition buffer.
 
@@ -50,7 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from darl.agents.networks import MATMUL_DTYPES
+from darl.agents.networks import F32_PRECISION, MATMUL_DTYPES
 from darl.experiments.files import atomic_write_text
 
 #: Evader observation layout (SPEC): 6 float features + 900-bin point-cloud histogram.
@@ -61,6 +64,9 @@ REPLAY_CAPACITY = 10_000_000
 
 #: Timed calls of each peak matmul per round (the best counts).
 MATMUL_CALLS_PER_ROUND = 3
+
+#: ``--torch-device`` values (see :func:`bench_learner`).
+TORCH_DEVICES = ("auto", "cpu", "cuda")
 
 TARGET_UTILISATION = 0.6
 TARGET_SPEEDUP_VS_TORCH = 1.3
@@ -213,9 +219,13 @@ class _Matmul:
         self.x = jax.random.normal(kx, (reps, m, k), jnp.float32).astype(dtype)
         self.w = (jax.random.normal(kw, (k, n), jnp.float32) / math.sqrt(k)).astype(dtype)
 
+        # float32: the networks' precision (true float32, no TF32 on GPUs)
+        precision = F32_PRECISION if jnp.dtype(dtype) == jnp.float32 else None
+
         def run(x, w):
             def body(acc, xi):
-                return acc + jnp.matmul(xi, w, preferred_element_type=jnp.float32), None
+                y = jnp.matmul(xi, w, preferred_element_type=jnp.float32, precision=precision)
+                return acc + y, None
 
             return jax.lax.scan(body, jnp.zeros((m, n), jnp.float32), x)[0]
 
@@ -261,6 +271,7 @@ def bench_learner(
     peak_size: int = 2048,
     torch: bool = True,
     torch_threads: int | None = None,
+    torch_device: str = "auto",
     out: Path | None = None,
     seed: int = 0,
     gap_s: float = 0.2,
@@ -271,7 +282,11 @@ def bench_learner(
     ``matmul_dtype="bfloat16"`` benchmarks the mixed-precision learner
     (:attr:`darl.agents.sac.SACConfig.matmul_dtype`); the peak is then the bfloat16 matmul
     rate (float32 accumulation) and the PyTorch reference runs under ``torch.autocast`` with
-    bfloat16."""
+    bfloat16.
+
+    ``torch_device``: ``"cpu"``, ``"cuda"`` or ``"auto"`` (the default: ``"cuda"`` when JAX
+    runs on a GPU and torch sees CUDA, else ``"cpu"``), so that on a GPU machine both
+    frameworks run on the GPU."""
     from darl.agents import sac as S
     from darl.experiments.bench import machine_info
 
@@ -285,6 +300,8 @@ def bench_learner(
     ):
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if torch_device not in TORCH_DEVICES:
+        raise ValueError(f"torch_device must be one of {TORCH_DEVICES}, got {torch_device!r}")
     if not (isinstance(gap_s, int | float) and math.isfinite(gap_s) and gap_s >= 0):
         raise ValueError(f"gap_s must be a finite number >= 0, got {gap_s!r}")
     hidden = tuple(hidden)
@@ -315,12 +332,17 @@ def bench_learner(
         torch_info["reason"] = "disabled with --no-torch"
     else:
         try:
-            torch_ref = TorchSAC(cfg, obs_dim, act_dim, threads=torch_threads, seed=seed)
+            device = _resolve_torch_device(torch_device)
+            torch_ref = TorchSAC(
+                cfg, obs_dim, act_dim, threads=torch_threads, seed=seed, device=device
+            )
         except ImportError as e:
             torch_info["reason"] = f"torch not importable: {e}"
-    # torch thread settings: the requested one (default: the cores, as XLA uses) and 1 thread,
-    # whose eager overheads can be lower on a busy machine; the faster one is the reference
-    torch_settings = [torch_threads] + ([1] if torch_threads > 1 else [])
+    # torch thread settings: the requested one (default: the cores, as XLA uses) and, on the
+    # CPU, 1 thread, whose eager overheads can be lower on a busy machine; the faster one is
+    # the reference
+    on_cpu = torch_ref is None or torch_ref.device == "cpu"
+    torch_settings = [torch_threads] + ([1] if torch_threads > 1 and on_cpu else [])
     if torch_ref is not None:
         torch_batches = {k: np.array(v, dtype=np.float32) for k, v in batches.items()}
         for n_threads in torch_settings:
@@ -443,6 +465,7 @@ def bench_learner(
         torch_info = {
             "status": "ok",
             "version": torch_ref.version,
+            "device": torch_ref.device,
             "threads": torch_threads,
             "updates_per_s": same["updates_per_s"],
             "seconds_per_update": same["seconds_per_update"],
@@ -460,6 +483,16 @@ def bench_learner(
     if out is not None:
         atomic_write_text(out, text)
     return result
+
+
+def _resolve_torch_device(torch_device: str) -> str:
+    """``"auto"`` -> ``"cuda"`` when JAX's default backend is a GPU and torch sees CUDA, else
+    ``"cpu"``; ``"cpu"`` / ``"cuda"`` unchanged (``ImportError`` without torch)."""
+    import torch
+
+    if torch_device != "auto":
+        return torch_device
+    return "cuda" if jax.default_backend() == "gpu" and torch.cuda.is_available() else "cpu"
 
 
 # --------------------------------------------------------------------------------------
@@ -490,6 +523,7 @@ def _handler(args: argparse.Namespace) -> int:
         peak_size=args.peak_size,
         torch=not args.no_torch,
         torch_threads=args.torch_threads,
+        torch_device=args.torch_device,
         out=args.out,
         seed=args.seed,
         gap_s=args.gap_s,
@@ -533,6 +567,13 @@ def register_bench(subparsers) -> argparse.ArgumentParser:
         help="torch.set_num_threads (default: the cores available)",
     )
     p.add_argument(
+        "--torch-device",
+        choices=TORCH_DEVICES,
+        default="auto",
+        help="device of the PyTorch reference (auto: cuda when JAX runs on a GPU and torch "
+        "sees CUDA, else cpu)",
+    )
+    p.add_argument(
         "--gap-s",
         type=float,
         default=0.2,
@@ -571,9 +612,17 @@ class TorchSAC:
     Raises ``ImportError`` when torch is not installed.
     """
 
-    def __init__(self, cfg, obs_dim: int, act_dim: int, threads: int, seed: int = 0):
+    def __init__(
+        self, cfg, obs_dim: int, act_dim: int, threads: int, seed: int = 0, device: str = "cpu"
+    ):
         import torch
         from torch import nn
+
+        if device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("torch_device='cuda' but torch sees no CUDA device")
+        if device not in ("cpu", "cuda"):
+            raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+        self.device = device
 
         from darl.agents.networks import LOG_STD_MAX, LOG_STD_MIN
 
@@ -591,7 +640,7 @@ class TorchSAC:
                 layers += [nn.Linear(d_in, h), nn.ReLU()]
                 d_in = h
             layers.append(nn.Linear(d_in, d_out))
-            return nn.Sequential(*layers)
+            return nn.Sequential(*layers).to(device)
 
         self.actor = mlp(obs_dim, 2 * act_dim)
         self.q1 = mlp(obs_dim + act_dim, 1)
@@ -602,7 +651,9 @@ class TorchSAC:
         self.t2.load_state_dict(self.q2.state_dict())
         for p in [*self.t1.parameters(), *self.t2.parameters()]:
             p.requires_grad_(False)
-        self.log_alpha = torch.tensor(math.log(cfg.init_temperature), requires_grad=True)
+        self.log_alpha = torch.tensor(
+            math.log(cfg.init_temperature), requires_grad=True, device=device
+        )
         self.actor_params = list(self.actor.parameters())
         self.critic_params = [*self.q1.parameters(), *self.q2.parameters()]
         self.target_params = [*self.t1.parameters(), *self.t2.parameters()]
@@ -627,7 +678,7 @@ class TorchSAC:
                 for i, lin in enumerate(linears):
                     d = tree[f"Dense_{i}"]
                     lin.weight.copy_(torch.from_numpy(np.array(d["kernel"]).T.copy()))
-                    lin.bias.copy_(torch.from_numpy(np.array(d["bias"])))
+                    lin.bias.copy_(torch.from_numpy(np.array(d["bias"])))  # copy_ moves devices
 
         load(self.actor, state.actor_params["params"]["MLP_0"])
         for seq, name in ((self.q1, "q1"), (self.q2, "q2")):
@@ -688,11 +739,11 @@ class TorchSAC:
         cfg = self.cfg
         b = batch["obs"].shape[0]
         if eps_next is None:
-            eps_next = torch.randn(b, self.act_dim)
+            eps_next = torch.randn(b, self.act_dim, device=self.device)
         if eps is None:
-            eps = torch.randn(b, self.act_dim)
+            eps = torch.randn(b, self.act_dim, device=self.device)
         bf16 = self.cfg.matmul_dtype == "bfloat16"
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with torch.autocast(self.device, dtype=torch.bfloat16, enabled=bf16):
             c_loss, a_loss, t_loss, log_prob = self.losses(batch, eps_next, eps)
         c_grads = torch.autograd.grad(c_loss, self.critic_params)
         a_grads = torch.autograd.grad(a_loss, self.actor_params)
@@ -718,10 +769,19 @@ class TorchSAC:
     def run(self, batches: dict, n: int) -> float:
         """``n`` updates over the first ``n`` of the stacked numpy ``batches``; seconds."""
         torch = self.torch
-        tb = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batches.items()}
+        tb = {
+            k: torch.from_numpy(np.ascontiguousarray(v)).to(self.device) for k, v in batches.items()
+        }
         count = next(iter(tb.values())).shape[0]
+        self._sync()
         t = time.perf_counter()
         for i in range(n):
             m = self.update({k: v[i % count] for k, v in tb.items()})
+        self._sync()
+        dt = time.perf_counter() - t
         self.last_critic_loss = float(m["critic_loss"])
-        return time.perf_counter() - t
+        return dt
+
+    def _sync(self) -> None:
+        if self.device == "cuda":
+            self.torch.cuda.synchronize()
