@@ -16,7 +16,8 @@
 #   learner_bf16   darl bench learner --matmul-dtype bfloat16
 #   tests          the networks, SAC and Stage II trainer tests on the GPU (determinism,
 #                  resume, freeze schedule, routing)
-# The default limits add up to 560 s (one device call of at most 600 s). SMALL=1 shrinks every size (a plumbing check on a CPU).
+# The default limits add up to 560 s (one device call of at most 600 s). SMALL=1 shrinks
+# every size (a plumbing check on a CPU).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/gpu_check}

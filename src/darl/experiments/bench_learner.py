@@ -618,10 +618,10 @@ class TorchSAC:
         import torch
         from torch import nn
 
-        if device == "cuda" and not torch.cuda.is_available():
-            raise ValueError("torch_device='cuda' but torch sees no CUDA device")
         if device not in ("cpu", "cuda"):
             raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+        if device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("torch_device='cuda' but torch sees no CUDA device")
         self.device = device
 
         from darl.agents.networks import LOG_STD_MAX, LOG_STD_MIN
