@@ -37,7 +37,7 @@ OVERRIDES = [
 @pytest.mark.slow
 def test_stage1_learns_one_obstacle(tmp_path):
     # float32 only: bfloat16 (sac.matmul_dtype) reached 0.9 here in 5 of 7 seeded runs, not
-    # reliably enough for a one-seed CI check (README "bfloat16 mixed precision")
+    # reliably enough for a one-seed CI check (docs/benchmarks.md, "bfloat16 mixed precision")
     config = load_config("quick", OVERRIDES)
     t0 = time.perf_counter()
     result = train_stage1(config, tmp_path)

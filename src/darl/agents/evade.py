@@ -224,7 +224,7 @@ def plan_path(
 
     # a loop over the points with an (S, m²) running minimum: contiguous, vectorised updates
     # and no (S, m², N) or (m², N) intermediate (this part of a batched plan: ~2x faster on a
-    # CPU than one reduction; whole EVADE rollouts barely change, see the README)
+    # CPU than one reduction; whole EVADE rollouts barely change)
     def nearest(n, acc):
         q = means[n]
         proj = dirs[:, 0] * q[0] + dirs[:, 1] * q[1] + dirs[:, 2] * q[2]  # (m²,)

@@ -25,7 +25,7 @@ action. On a trained ``quick`` Stage I critic (|Q| ~ 160, up to ~1e3) the Q diff
 actions at one state (mean 2.7) were off by 0.27 on average (0.03 with split inputs), and the
 one-obstacle learning check (``tests/test_learning_slow.py``, 600k steps) reached 0.9
 evaluation success in 0 of 3 seeds (float32: 3 of 3; split inputs: 5 of 7 over two XLA
-threading settings; README "bfloat16 mixed precision").
+threading settings; `docs/benchmarks.md`, "bfloat16 mixed precision").
 """
 
 from __future__ import annotations
