@@ -246,3 +246,70 @@ def test_slower_expert_variant_cruises_slower():
 def test_expert_variant_bad_fraction(spec):
     with pytest.raises(ValueError, match=r"cruise fraction .* \(0, 1\]"):
         players.resolve_adversaries(spec, PARAMS)
+
+
+def test_expert_variant_tracker_settings():
+    """``experts[@F],R=W,N=S``: the tracker's thrust weight and the retarget interval."""
+    import numpy as np
+
+    from darl.agents import experts
+    from darl.agents.control import TrackerConfig
+    from darl.world import stage2
+
+    slow = players.resolve_adversaries("experts,R=1000", PARAMS)
+    assert slow.name == "experts@0.9,R=1000"
+    assert players.resolve_adversaries("experts,R=1000", PARAMS) is slow
+    assert players.adversary_labels("experts,R=1000", PARAMS) == ("blocker", "collider")
+    both = players.resolve_adversaries("blocker@0.5, R=10 ,N=30", PARAMS)
+    assert both.name == "blocker@0.5,R=10,N=30"
+    assert players.resolve_adversaries("experts@0.9,R=1,N=15", PARAMS).name == "experts"
+
+    state, obs = stage2.reset(jax.random.key(5), PARAMS)
+    key = jax.random.key(0)
+    a_slow, _ = slow.act(key, obs["adversary"], state, slow.init(key, state))
+    roles = (experts.BLOCKER, experts.COLLIDER)
+    a_ref, _ = experts.expert_actions(
+        state,
+        experts.expert_init(state, roles),
+        PARAMS,
+        roles,
+        15,
+        TrackerConfig(thrust_weight=1000.0),
+    )
+    default = players.resolve_adversaries("experts", PARAMS)
+    a_default, _ = default.act(key, obs["adversary"], state, default.init(key, state))
+    np.testing.assert_array_equal(np.asarray(a_slow), np.asarray(a_ref))
+    assert not np.allclose(np.asarray(a_slow), np.asarray(a_default))
+
+    def ages(pol, steps=20):  # steps since each policy's last retarget
+        s, o = state, obs
+        carry = pol.init(key, s)
+        zero = jnp.zeros(3)
+        for t in range(steps):
+            a, carry = pol.act(jax.random.key(t), o["adversary"], s, carry)
+            s, o, *_ = stage2.step(jax.random.key(t), s, {"evader": zero, "adversary": a}, PARAMS)
+        return int(carry.age)
+
+    assert ages(players.resolve_adversaries("experts,N=30", PARAMS)) == 20
+    assert ages(default) < 15
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("experts,R=0", r"R \(the tracker thrust weight\) must be > 0, got '0'"),
+        ("experts,R=-1", r"must be > 0"),
+        ("experts,R=x", r"must be > 0, got 'x'"),
+        ("experts,R=inf", r"must be > 0"),
+        ("experts,N=0", r"N \(the retarget interval\) must be an integer >= 1"),
+        ("blocker,N=1.5", r"must be an integer >= 1 \(steps\), got '1.5'"),
+        ("experts,Q=3", r"must be R=W .* or N=S .*, got 'Q=3'"),
+        ("experts,", r"must be R=W"),
+        ("collider@0.5,N", r"got 'N'"),
+        ("experts,R=1,R=2", r"R is given twice"),
+        ("experts@2,R=1", r"cruise fraction .* \(0, 1\]"),
+    ],
+)
+def test_expert_variant_bad_settings(spec, message):
+    with pytest.raises(ValueError, match=message):
+        players.resolve_adversaries(spec, PARAMS)

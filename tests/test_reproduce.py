@@ -21,7 +21,9 @@ import pytest
 from darl.experiments import reproduce as rp
 from darl.experiments.logger import read_jsonl
 
-EPISODES = dict(episodes=4, evade_episodes=2, crossplay_episodes=2, batch=4)
+EPISODES = dict(
+    episodes=4, evade_episodes=2, crossplay_episodes=2, batch=4, expert_trackers=(1000.0,)
+)
 REPORT_FILES = (
     "report.md",
     "results.json",
@@ -100,7 +102,7 @@ def test_failure_keeps_other_results_and_is_reported(passes):
     tb = passes["root"] / st["stage2/nsa/seed0"]["traceback"]
     assert "injected NSA failure" in tb.read_text() and "Traceback" in tb.read_text()
     dependents = (
-        {"eval/NSA/seed0", "sensitivity/NSA@0.5/seed0"}
+        {"eval/NSA/seed0", "sensitivity/NSA@0.5/seed0", "sensitivity/NSA,R=1000/seed0"}
         | {f"crossplay/{e}-vs-NSA/seed0" for e in rp.TRAINED_EVADERS}
         | {f"crossplay/NSA-vs-{a}/seed0" for a in rp.STAGE2_METHODS}
     )
@@ -197,14 +199,17 @@ def test_every_report_file(passes):
         assert f"| {m} |" in table
     assert "48.5" in table  # the paper's DARL success
     sens = res["sensitivity"]
-    assert list(sens) == ["experts@0.5"] and set(sens["experts@0.5"]) == set(rp.METHODS)
-    for m, e in sens["experts@0.5"].items():
-        n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
-        assert e["episodes"] == n
-    r = json.loads((passes["root"] / "seed0/sensitivity/experts@0.5/BE/result.json").read_text())
-    assert r["adversaries"] == "experts@0.5" and r["name"] == "BE vs experts@0.5"
-    assert "| DARL |" in (rep / "sensitivity.md").read_text()
-    assert "Sensitivity to the experts' speed" in md
+    assert list(sens) == ["experts@0.5", "experts,R=1000"]
+    for spec in sens:
+        assert set(sens[spec]) == set(rp.METHODS)
+        for m, e in sens[spec].items():
+            n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
+            assert e["episodes"] == n
+        r = json.loads((passes["root"] / f"seed0/sensitivity/{spec}/BE/result.json").read_text())
+        assert r["adversaries"] == spec and r["name"] == f"BE vs {spec}"
+    sens_md = (rep / "sensitivity.md").read_text()
+    assert "| DARL |" in sens_md and "experts,R=1000 success %" in sens_md
+    assert "Sensitivity to the experts' strength" in md
 
 
 def test_job_outputs_and_stage2_curves(passes):
@@ -221,8 +226,11 @@ def test_job_outputs_and_stage2_curves(passes):
 
 
 def test_other_inputs_in_same_root_are_refused(passes):
+    """Refused before anything is written: the root keeps its plan and status."""
+    files = {f: (passes["root"] / f).read_text() for f in ("plan.json", "status.json")}
     with pytest.raises(ValueError, match="made from other inputs"):
         rp.reproduce(passes["root"], "smoke", 1, episodes=5, log=lambda s: None)
+    assert {f: (passes["root"] / f).read_text() for f in files} == files
 
 
 def test_single_job_mode(passes):
@@ -384,6 +392,38 @@ def test_expert_speeds_option(capsys):
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", "x", "--expert-speeds", "0.5,2"])
     assert "--expert-speeds takes cruise fractions in (0, 1]" in capsys.readouterr().err
+
+
+def test_expert_trackers_option(capsys):
+    """``expert_trackers`` / ``--expert-trackers``: sensitivity jobs against ``experts,R=W``."""
+    from darl import cli
+
+    assert rp.eval_sizes("quick").expert_trackers == (1000.0,)
+    assert rp.eval_sizes("paper").expert_trackers == (1000.0,)
+    assert rp.eval_sizes("smoke").expert_trackers == ()
+    assert rp.eval_sizes("smoke", expert_trackers=[10, 10, 3e3]).expert_trackers == (10.0, 3e3)
+    for bad in (0.0, -1.0, float("inf"), "x", True):
+        with pytest.raises(ValueError, match=r"expert_trackers must be finite numbers > 0"):
+            rp.eval_sizes("smoke", expert_trackers=[bad])
+    sizes = rp.eval_sizes("smoke", expert_speeds=(), expert_trackers=(1000.0,))
+    jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=sizes)
+    sens = [j for j in jobs if j.kind == "sensitivity"]
+    assert [j.id for j in sens] == ["sensitivity/BE,R=1000/seed0"]
+    assert sens[0].to_dict()["inputs"]["adversaries"] == "experts,R=1000"
+    argv = ["reproduce", "--preset", "quick", "--out", "x", "--list", "--methods", "EVADE"]
+    assert cli.main(argv + ["--expert-speeds", "none", "--expert-trackers", "300,3000"]) == 0
+    ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
+    assert ids == [
+        "eval/EVADE/seed0",
+        "sensitivity/EVADE,R=300/seed0",
+        "sensitivity/EVADE,R=3000/seed0",
+    ]
+    assert cli.main(argv + ["--expert-trackers", "none"]) == 0
+    ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
+    assert ids == ["eval/EVADE/seed0", "sensitivity/EVADE@0.6/seed0", "sensitivity/EVADE@0.3/seed0"]
+    with pytest.raises(SystemExit):
+        cli.main(["reproduce", "--out", "x", "--expert-trackers", "10,0"])
+    assert "--expert-trackers takes LQR thrust weights > 0" in capsys.readouterr().err
 
 
 def test_report_command_rewrites_the_report(passes, tmp_path, capsys):

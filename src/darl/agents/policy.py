@@ -45,14 +45,29 @@ def scripted_evader(params: CatMouseParams) -> Policy:
 
 
 def expert_adversaries(
-    params: CatMouseParams, roles=None, tracker: TrackerConfig = TrackerConfig()
+    params: CatMouseParams,
+    roles=None,
+    tracker: TrackerConfig = TrackerConfig(),
+    retarget_every: int = experts.RETARGET_EVERY,
 ) -> Policy:
     """The expert heuristics; ``roles`` per slot (default: blocker, collider, blocker, ...).
 
     ``tracker`` configures their controller c() (e.g. ``TrackerConfig(cruise_fraction=0.5)``
-    for experts that cruise at half the speed limit); the default is the test protocol's."""
+    for experts that cruise at half the speed limit, ``TrackerConfig(thrust_weight=1000.0)``
+    for a slower-settling tracker) and ``retarget_every`` (steps, integer >= 1) how often they
+    recompute their target points; the defaults are the test protocol's (SPEC §5).
+
+    The name is ``experts`` for the defaults, otherwise ``experts@F`` followed by
+    ``,R=<thrust weight>`` / ``,N=<retarget interval>`` where those differ from the defaults
+    (the spec syntax of :mod:`darl.experiments.players`)."""
     if not isinstance(tracker, TrackerConfig):
         raise ValueError(f"tracker must be a TrackerConfig, got {tracker!r}")
+    if (
+        not isinstance(retarget_every, int)
+        or isinstance(retarget_every, bool)
+        or retarget_every < 1
+    ):
+        raise ValueError(f"retarget_every must be an integer >= 1, got {retarget_every!r}")
     if roles is None:
         roles = tuple(i % 2 for i in range(params.num_adversaries))
     roles = tuple(int(r) for r in roles)
@@ -66,10 +81,27 @@ def expert_adversaries(
         return experts.expert_init(state, roles)
 
     def act(key, obs, state, carry):
-        return experts.expert_actions(state, carry, params, roles, tracker=tracker)
+        return experts.expert_actions(state, carry, params, roles, retarget_every, tracker)
 
-    name = "experts" if tracker == TrackerConfig() else f"experts@{tracker.cruise_fraction:g}"
-    return Policy(init, act, name)
+    return Policy(init, act, "experts" + expert_variant_suffix(tracker, retarget_every))
+
+
+def expert_variant_suffix(
+    tracker: TrackerConfig, retarget_every: int = experts.RETARGET_EVERY
+) -> str:
+    """``""`` for the test protocol's experts, else ``"@F"`` plus ``",R=W"`` / ``",N=S"`` for the
+    cruise fraction F, the LQR thrust weight W and the retarget interval S that differ from
+    the defaults (``@F`` is always given then, e.g. ``"@0.9,R=1000"``). Other tracker weights
+    are not named (they have no spec syntax)."""
+    default = TrackerConfig()
+    if tracker == default and retarget_every == experts.RETARGET_EVERY:
+        return ""
+    out = f"@{tracker.cruise_fraction:g}"
+    if tracker.thrust_weight != default.thrust_weight:
+        out += f",R={tracker.thrust_weight:g}"
+    if retarget_every != experts.RETARGET_EVERY:
+        out += f",N={retarget_every}"
+    return out
 
 
 def zero_policy(shape: tuple[int, ...]) -> Policy:

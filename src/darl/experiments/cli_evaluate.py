@@ -11,7 +11,7 @@ histogram), else the paper's (:data:`darl.world.stage2.TEST_PROTOCOL`). Writes
 ``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
 :mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
 ``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
-``random``, ``experts@F``, ``RUN_DIR#k`` (learned adversary policy k of a Stage II run), a
+``random``, ``experts@F``, ``experts,R=W,N=S``, ``RUN_DIR#k`` (learned adversary policy k of a Stage II run), a
 plugin).
 """
 
@@ -38,6 +38,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         action="append",
         metavar="SPEC",
         help="experts | blocker | collider | zero | random | experts@F (cruise fraction F) | "
+        "experts[@F],R=W,N=S (tracker thrust weight W, retarget interval S steps) | "
         "RUN_DIR#k (learned policy k of a Stage II run) | module:callable (repeatable; "
         "default: experts)",
     )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from darl.cli import positive_int as _positive
@@ -74,6 +75,15 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="cruise fractions in (0, 1] of slower expert variants every method also meets "
         "(sensitivity table; default: smoke 0.5, quick/paper 0.6,0.3; 'none': no such jobs)",
     )
+    r.add_argument(
+        "--expert-trackers",
+        type=_trackers,
+        default=None,
+        metavar="W,W,...",
+        help="LQR thrust weights W > 0 of slower-settling expert variants experts,R=W every "
+        "method also meets (sensitivity table; the test protocol's W is 1; default: smoke "
+        "none, quick/paper 1000; 'none': no such jobs)",
+    )
     r.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
     r.add_argument(
         "--job",
@@ -105,6 +115,24 @@ def _speeds(text: str) -> tuple[float, ...]:
     return tuple(out)
 
 
+def _trackers(text: str) -> tuple[float, ...]:
+    if text.strip().lower() == "none":
+        return ()
+    out = []
+    for part in text.split(","):
+        try:
+            w = float(part)
+        except ValueError:
+            w = float("nan")
+        if not (w > 0 and math.isfinite(w)):
+            raise argparse.ArgumentTypeError(
+                f"--expert-trackers takes LQR thrust weights > 0 separated by commas, or "
+                f"'none'; got {part.strip()!r}"
+            )
+        out.append(w)
+    return tuple(out)
+
+
 def run(args) -> int:
     from darl.experiments import reproduce as rp
 
@@ -117,6 +145,7 @@ def run(args) -> int:
             args.crossplay_episodes,
             args.batch,
             args.expert_speeds,
+            args.expert_trackers,
         )
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
         print(json.dumps([j.to_dict() for j in jobs], indent=1))
@@ -132,6 +161,7 @@ def run(args) -> int:
         crossplay_episodes=args.crossplay_episodes,
         batch=args.batch,
         expert_speeds=args.expert_speeds,
+        expert_trackers=args.expert_trackers,
         only=args.job,
         report=not (args.no_report or args.job),
         progress=args.progress,

@@ -17,6 +17,11 @@ Adversary specs (:func:`resolve_adversaries`):
 * ``experts@F`` / ``blocker@F`` / ``collider@F``: the same with their controller's cruise speed
   at the fraction F in (0, 1] of the speed limit (the default is 0.9, so ``experts@0.9`` is
   ``experts``): slower, weaker experts, for a sensitivity study of the test protocol;
+* ``experts,R=W`` / ``experts,N=S`` (also after ``@F`` and for either role, e.g.
+  ``blocker@0.5,R=1000,N=30``): the LQR thrust weight W > 0 of their tracking controller
+  (default 1; larger means smaller gains, a tracker that settles more slowly) and their
+  retarget interval S, an integer >= 1 (SPEC §5: 15 steps); for the SPEC §5 question of how
+  strong the experts should be;
 * ``zero``: no thrust; ``random``: uniform random thrust in [-1, 1] per axis and step;
 * ``RUN_DIR#k``: learned adversary policy ``k`` of a finished Stage II run directory
   (:func:`darl.experiments.loaders.load_adversary_policies`: its deterministic actor drives
@@ -65,10 +70,13 @@ Example (``my_adv.py`` in the current directory, used as ``--adversaries my_adv:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import importlib
 import importlib.util
+import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -77,9 +85,11 @@ import jax
 import numpy as np
 
 from darl.agents.control import TrackerConfig
+from darl.agents.experts import RETARGET_EVERY
 from darl.agents.policy import (
     Policy,
     expert_adversaries,
+    expert_variant_suffix,
     random_policy,
     scripted_evader,
     zero_policy,
@@ -105,8 +115,9 @@ def _allowed(role: str) -> str:
         return f"{names}, a checkpoint directory, or module:callable (a plugin)"
     return (
         f"{', '.join(ADVERSARY_SPECS)}, experts@F / blocker@F / collider@F (cruise fraction F "
-        "in (0, 1]), RUN_DIR#k (learned policy k of a Stage II run), or module:callable "
-        "(a plugin)"
+        "in (0, 1]) with optional ,R=W (tracker thrust weight W > 0) and ,N=S (retarget "
+        "interval S >= 1 steps), RUN_DIR#k (learned policy k of a Stage II run), or "
+        "module:callable (a plugin)"
     )
 
 
@@ -208,10 +219,9 @@ def resolve_adversaries(spec: str, params: CatMouseParams) -> Policy:
     """
     spec = _check_spec(spec, "adversaries")
     if spec in ADVERSARY_SPECS:
-        return _named_adversaries(spec, params)
+        return _named_adversaries(spec, params=params)
     if _is_expert_variant(spec):
-        base, fraction = _parse_expert_variant(spec)
-        return _named_adversaries(base, params, fraction)
+        return _named_adversaries(*_parse_expert_variant(spec), params=params)
     run = _learned_spec(spec)
     if run is not None:
         return _learned_adversaries(spec, *run, params)
@@ -261,35 +271,81 @@ def _learned_adversaries(spec: str, path: Path, index: str | None, params) -> Po
     return validate_policy(policies[k], params, "adversaries", label)
 
 
+def _expert_base(spec: str) -> str:
+    """The name before any ``@`` or ``,`` of ``spec`` (``"experts@0.5,R=10"`` -> ``"experts"``)."""
+    return re.split(r"[@,]", spec, maxsplit=1)[0].strip()
+
+
 def _is_expert_variant(spec: str) -> bool:
-    return "@" in spec and spec.split("@", 1)[0].strip() in ("experts", *_EXPERT_ROLES)
+    return spec != _expert_base(spec) and _expert_base(spec) in ("experts", *_EXPERT_ROLES)
 
 
-def _parse_expert_variant(spec: str) -> tuple[str, float]:
-    """``"experts@0.5"`` -> ``("experts", 0.5)``; ValueError naming the spec and the range."""
-    base, _, frac = spec.partition("@")
-    try:
-        fraction = float(frac)
-    except ValueError:
-        fraction = float("nan")
-    if not (0.0 < fraction <= 1.0):
-        raise ValueError(
-            f"adversaries {spec!r}: the cruise fraction after '@' must be a number in (0, 1], "
-            f"got {frac.strip()!r}"
-        )
-    return base.strip(), fraction
+#: Settings of an expert variant spec after a comma: name -> (what, parse, check, allowed).
+_VARIANT_KEYS = {
+    "R": ("the tracker thrust weight", float, lambda v: v > 0 and math.isfinite(v), "> 0"),
+    "N": ("the retarget interval", int, lambda v: v >= 1, "an integer >= 1 (steps)"),
+}
+
+
+def _parse_expert_variant(spec: str) -> tuple[str, float | None, float | None, int | None]:
+    """``"experts@0.5,R=1000,N=30"`` -> ``("experts", 0.5, 1000.0, 30)``; an omitted setting
+    is ``None`` (the default). ValueError naming the spec, the setting and its range."""
+    head, *settings = spec.split(",")
+    base, at, frac = head.partition("@")
+    fraction = None
+    if at:
+        try:
+            fraction = float(frac)
+        except ValueError:
+            fraction = float("nan")
+        if not (0.0 < fraction <= 1.0):
+            raise ValueError(
+                f"adversaries {spec!r}: the cruise fraction after '@' must be a number in "
+                f"(0, 1], got {frac.strip()!r}"
+            )
+    values: dict[str, float | int] = {}
+    for item in settings:
+        key, eq, raw = (t.strip() for t in item.partition("="))
+        if key not in _VARIANT_KEYS or not eq:
+            raise ValueError(
+                f"adversaries {spec!r}: each setting after ',' must be R=W (tracker thrust "
+                f"weight W > 0) or N=S (retarget interval, integer S >= 1), got {item.strip()!r}"
+            )
+        if key in values:
+            raise ValueError(f"adversaries {spec!r}: {key} is given twice")
+        what, parse, ok, allowed = _VARIANT_KEYS[key]
+        try:
+            value = parse(raw)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise ValueError(f"adversaries {spec!r}: {key} ({what}) must be {allowed}, got {raw!r}")
+        values[key] = value
+    return base.strip(), fraction, values.get("R"), values.get("N")
 
 
 @functools.lru_cache(maxsize=64)
-def _named_adversaries(spec: str, params: CatMouseParams, cruise: float | None = None) -> Policy:
+def _named_adversaries(
+    spec: str,
+    cruise: float | None = None,
+    thrust_weight: float | None = None,
+    retarget: int | None = None,
+    *,
+    params: CatMouseParams,
+) -> Policy:
     k = params.num_adversaries
-    tracker = TrackerConfig() if cruise is None else TrackerConfig(cruise_fraction=cruise)
-    suffix = "" if cruise is None else f"@{cruise:g}"
+    tracker = TrackerConfig()
+    if cruise is not None:
+        tracker = dataclasses.replace(tracker, cruise_fraction=cruise)
+    if thrust_weight is not None:
+        tracker = dataclasses.replace(tracker, thrust_weight=thrust_weight)
+    n = RETARGET_EVERY if retarget is None else retarget
     if spec == "experts":
-        return expert_adversaries(params, tracker=tracker)
+        return expert_adversaries(params, tracker=tracker, retarget_every=n)
     if spec in _EXPERT_ROLES:
         roles = (_EXPERT_ROLES[spec],) * k
-        return expert_adversaries(params, roles, tracker)._replace(name=spec + suffix)
+        pol = expert_adversaries(params, roles, tracker, n)
+        return pol._replace(name=spec + expert_variant_suffix(tracker, n))
     if spec == "zero":
         return zero_policy((k, 3))
     return random_policy((k, 3))
@@ -303,8 +359,8 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
     """
     k = params.num_adversaries
     spec = spec.strip() if isinstance(spec, str) else ""
-    if "@" in spec:
-        spec = spec.split("@", 1)[0].strip()
+    if _is_expert_variant(spec):
+        spec = _expert_base(spec)
     if spec == "experts":
         names = [("blocker", "collider")[i % 2] for i in range(k)]
         counts = {n: names.count(n) for n in names}

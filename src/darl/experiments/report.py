@@ -238,7 +238,8 @@ def collect(root: Path, plan: dict) -> dict:
 
 
 def _sensitivity(root: Path, plan: dict) -> dict:
-    """``{adversaries spec (experts@F): {method: pooled results}}`` of the sensitivity jobs."""
+    """``{adversaries spec (experts@F, experts,R=W): {method: pooled results}}`` of the
+    sensitivity jobs, the cruise variants first (fastest first), then the tracker variants."""
     out: dict[str, dict] = {}
     for j in _jobs(plan, "sensitivity"):
         if not _done(root, j):
@@ -694,7 +695,9 @@ def write_report(
     atomic_write_text(out / "table1.md", "# Table 1 (test protocol vs the experts)\n\n" + table)
     sens = sensitivity_markdown(collected)
     if sens:
-        atomic_write_text(out / "sensitivity.md", "# Sensitivity to the experts' speed\n\n" + sens)
+        atomic_write_text(
+            out / "sensitivity.md", "# Sensitivity to the experts' strength\n\n" + sens
+        )
     atomic_write_text(out / "seeds.md", "# Across training seeds\n\n" + seeds_markdown(collected))
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
@@ -778,12 +781,13 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
     sens = sensitivity_markdown(collected)
     if sens:
         lines += [
-            "## Sensitivity to the experts' speed",
+            "## Sensitivity to the experts' strength",
             "",
-            "The same episode starts against slower experts: `experts@F` cruise at F × v_max "
-            "(the test protocol's experts at 0.9). Our experts track with an LQR; the paper's "
-            "used a learned controller (SPEC §5), so their strength is a free parameter of the "
-            "comparison.",
+            "The same episode starts against weaker experts: `experts@F` cruise at F × v_max "
+            "(the test protocol's experts at 0.9); `experts,R=W` track with LQR thrust weight "
+            "W (the test protocol's is 1; a larger W settles more slowly, so the blocker lags "
+            "its target). Our experts track with an LQR; the paper's used a learned controller "
+            "(SPEC §5), so their strength is a free parameter of the comparison.",
             "",
             sens,
         ]

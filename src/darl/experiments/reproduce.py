@@ -25,6 +25,10 @@ seed<s>``                                     learned adversary policy of Stage 
 seed<s>``                                     controller cruising at F x v_max; the test
                                               protocol's experts cruise at 0.9), for each F
                                               in ``EvalSizes.expert_speeds``
+``sensitivity/<M>,R=<W>/   ``sensitivity``    M against slower-settling experts
+seed<s>``                                     ``experts,R=W`` (LQR thrust weight W; the test
+                                              protocol's is 1), for each W in
+                                              ``EvalSizes.expert_trackers``
 =========================  =================  ==============================================
 
 Every evaluation uses the test protocol (SPEC §5) on the run's world
@@ -48,6 +52,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import math
 import shutil
 import time
 import traceback
@@ -83,6 +88,10 @@ class EvalSizes:
         batch: episodes per compiled rollout call.
         expert_speeds: cruise fractions F of the slower expert variants every method also
             meets (``sensitivity`` jobs; same episode counts as the Table 1 evaluations).
+        expert_trackers: LQR thrust weights W of the slower-settling expert variants
+            ``experts,R=W`` every method also meets (``sensitivity`` jobs, as above). W = 1000
+            is where our experts' blocker starts to lag as the paper's seems to (BE's failure
+            rate near the paper's; ``docs/results.md``), so ``quick`` and ``paper`` include it.
     """
 
     episodes: int
@@ -90,12 +99,13 @@ class EvalSizes:
     crossplay_episodes: int
     batch: int = 500
     expert_speeds: tuple[float, ...] = ()
+    expert_trackers: tuple[float, ...] = ()
 
 
 EVAL_DEFAULTS = {
     "smoke": EvalSizes(8, 4, 4, 8, (0.5,)),
-    "quick": EvalSizes(1000, 1000, 200, 500, (0.6, 0.3)),
-    "paper": EvalSizes(1000, 1000, 1000, 500, (0.6, 0.3)),
+    "quick": EvalSizes(1000, 1000, 200, 500, (0.6, 0.3), (1000.0,)),
+    "paper": EvalSizes(1000, 1000, 1000, 500, (0.6, 0.3), (1000.0,)),
 }
 """Default episode counts per preset (a TOML file path gets the ``quick`` ones)."""
 
@@ -162,12 +172,13 @@ def eval_sizes(
     crossplay_episodes: int | None = None,
     batch: int | None = None,
     expert_speeds: Sequence[float] | None = None,
+    expert_trackers: Sequence[float] | None = None,
 ) -> EvalSizes:
     """The preset's :data:`EVAL_DEFAULTS` with the given counts replacing them (each >= 1).
 
     ``episodes`` alone also caps the EVADE and cross-play counts (a small ``--episodes`` makes
     the whole evaluation small). ``expert_speeds``: cruise fractions in (0, 1] (``()``: no
-    sensitivity jobs)."""
+    sensitivity jobs). ``expert_trackers``: LQR thrust weights > 0 (``()``: none)."""
     base = EVAL_DEFAULTS.get(str(preset), EVAL_DEFAULTS["quick"])
     for name, v in (
         ("episodes", episodes),
@@ -191,7 +202,20 @@ def eval_sizes(
                 raise ValueError(f"expert_speeds must be numbers in (0, 1], got {f!r}")
             speeds.append(float(f))
         speeds = tuple(dict.fromkeys(speeds))
-    return EvalSizes(e, ev, cp, batch or base.batch, tuple(speeds))
+    if expert_trackers is None:
+        trackers = base.expert_trackers
+    else:
+        trackers = []
+        for w in expert_trackers:
+            if (
+                isinstance(w, bool)
+                or not isinstance(w, int | float)
+                or not (w > 0 and math.isfinite(w))
+            ):
+                raise ValueError(f"expert_trackers must be finite numbers > 0, got {w!r}")
+            trackers.append(float(w))
+        trackers = tuple(dict.fromkeys(trackers))
+    return EvalSizes(e, ev, cp, batch or base.batch, tuple(speeds), tuple(trackers))
 
 
 CONFIG_SECTIONS = {
@@ -302,9 +326,11 @@ def plan_jobs(
         train_job = {"BE": s1} | {m: f"stage2/{m.lower()}/seed{seed}" for m in learned}
         ev_common = dict(common, eval_seed=EVAL_SEED_BASE + seed, batch=sizes.batch)
         # Table 1 evaluations vs the experts, then the same against each slower variant
-        variants = [("eval", "experts", "")] + [
-            ("sensitivity", f"experts@{f:g}", f"@{f:g}") for f in sizes.expert_speeds
-        ]
+        variants = (
+            [("eval", "experts", "")]
+            + [("sensitivity", f"experts@{f:g}", f"@{f:g}") for f in sizes.expert_speeds]
+            + [("sensitivity", f"experts,R={w:g}", f",R={w:g}") for w in sizes.expert_trackers]
+        )
         for kind, adv, tag in variants:
             for m in chosen:
                 if m == "EVADE":
@@ -729,6 +755,7 @@ def reproduce(
     crossplay_episodes: int | None = None,
     batch: int | None = None,
     expert_speeds: Sequence[float] | None = None,
+    expert_trackers: Sequence[float] | None = None,
     only: Sequence[str] | None = None,
     report: bool = True,
     progress: bool = False,
@@ -744,8 +771,12 @@ def reproduce(
     """
     t0 = time.perf_counter()
     root = Path(out)
-    sizes = eval_sizes(preset, episodes, evade_episodes, crossplay_episodes, batch, expert_speeds)
+    sizes = eval_sizes(
+        preset, episodes, evade_episodes, crossplay_episodes, batch, expert_speeds, expert_trackers
+    )
     jobs = plan_jobs(preset, seeds, overrides, methods, sizes, progress)
+    for j in jobs:  # refuse before plan.json is rewritten: the root keeps its own plan
+        check_conflict(j, root)
     root.mkdir(parents=True, exist_ok=True)
     plan = {
         "preset": str(preset),
