@@ -97,40 +97,32 @@ def register(subparsers) -> argparse.ArgumentParser:
     return r
 
 
-def _speeds(text: str) -> tuple[float, ...]:
-    if text.strip().lower() == "none":
-        return ()
-    out = []
-    for part in text.split(","):
-        try:
-            f = float(part)
-        except ValueError:
-            f = float("nan")
-        if not 0.0 < f <= 1.0:
-            raise argparse.ArgumentTypeError(
-                f"--expert-speeds takes cruise fractions in (0, 1] separated by commas, or "
-                f"'none'; got {part.strip()!r}"
-            )
-        out.append(f)
-    return tuple(out)
+def _number_list(flag: str, ok, allowed: str):
+    """An argparse type for ``flag``: numbers separated by commas, each ``ok``, or ``none``."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        if text.strip().lower() == "none":
+            return ()
+        out = []
+        for part in text.split(","):
+            try:
+                v = float(part)
+            except ValueError:
+                v = float("nan")
+            if not ok(v):
+                raise argparse.ArgumentTypeError(
+                    f"{flag} takes {allowed} separated by commas, or 'none'; got {part.strip()!r}"
+                )
+            out.append(v)
+        return tuple(out)
+
+    return parse
 
 
-def _trackers(text: str) -> tuple[float, ...]:
-    if text.strip().lower() == "none":
-        return ()
-    out = []
-    for part in text.split(","):
-        try:
-            w = float(part)
-        except ValueError:
-            w = float("nan")
-        if not (w > 0 and math.isfinite(w)):
-            raise argparse.ArgumentTypeError(
-                f"--expert-trackers takes LQR thrust weights > 0 separated by commas, or "
-                f"'none'; got {part.strip()!r}"
-            )
-        out.append(w)
-    return tuple(out)
+_speeds = _number_list("--expert-speeds", lambda f: 0.0 < f <= 1.0, "cruise fractions in (0, 1]")
+_trackers = _number_list(
+    "--expert-trackers", lambda w: w > 0 and math.isfinite(w), "LQR thrust weights > 0"
+)
 
 
 def run(args) -> int:
