@@ -11,8 +11,8 @@ histogram), else the paper's (:data:`darl.world.stage2.TEST_PROTOCOL`). Writes
 ``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
 :mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
 ``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
-``random``, ``experts@F``, ``experts,R=W,N=S``, ``RUN_DIR#k`` (learned adversary policy k of a Stage II run), a
-plugin).
+``random``, ``experts@F``, ``experts,R=W,N=S``, ``RUN_DIR#k`` (learned adversary policy k of
+a Stage II run), a plugin).
 """
 
 from __future__ import annotations

@@ -43,8 +43,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--adversaries",
         default="experts",
         metavar="SPEC",
-        help=f"{' | '.join(ADVERSARY_SPECS)} | experts@F | experts[@F],R=W,N=S | RUN_DIR#k (learned policy k of a "
-        "Stage II run) | module:callable (default: experts)",
+        help=f"{' | '.join(ADVERSARY_SPECS)} | experts@F | experts[@F],R=W,N=S | RUN_DIR#k "
+        "(learned policy k of a Stage II run) | module:callable (default: experts)",
     )
     r.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     r.add_argument("--out", type=Path, default=Path("runs/render"), help="output directory")
