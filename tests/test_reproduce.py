@@ -403,7 +403,7 @@ def test_expert_trackers_option(capsys):
     assert rp.eval_sizes("smoke").expert_trackers == ()
     assert rp.eval_sizes("smoke", expert_trackers=[10, 10, 3e3]).expert_trackers == (10.0, 3e3)
     for bad in (0.0, -1.0, float("inf"), "x", True):
-        with pytest.raises(ValueError, match=r"expert_trackers must be finite numbers > 0"):
+        with pytest.raises(ValueError, match=r"expert_trackers must be numbers finite and > 0"):
             rp.eval_sizes("smoke", expert_trackers=[bad])
     sizes = rp.eval_sizes("smoke", expert_speeds=(), expert_trackers=(1000.0,))
     jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=sizes)

@@ -193,29 +193,30 @@ def eval_sizes(
     cp = crossplay_episodes or (
         min(base.crossplay_episodes, e) if episodes else base.crossplay_episodes
     )
-    if expert_speeds is None:
-        speeds = base.expert_speeds
-    else:
-        speeds = []
-        for f in expert_speeds:
-            if isinstance(f, bool) or not isinstance(f, int | float) or not 0.0 < f <= 1.0:
-                raise ValueError(f"expert_speeds must be numbers in (0, 1], got {f!r}")
-            speeds.append(float(f))
-        speeds = tuple(dict.fromkeys(speeds))
-    if expert_trackers is None:
-        trackers = base.expert_trackers
-    else:
-        trackers = []
-        for w in expert_trackers:
-            if (
-                isinstance(w, bool)
-                or not isinstance(w, int | float)
-                or not (w > 0 and math.isfinite(w))
-            ):
-                raise ValueError(f"expert_trackers must be finite numbers > 0, got {w!r}")
-            trackers.append(float(w))
-        trackers = tuple(dict.fromkeys(trackers))
-    return EvalSizes(e, ev, cp, batch or base.batch, tuple(speeds), tuple(trackers))
+    speeds = _numbers(
+        "expert_speeds", expert_speeds, base.expert_speeds, lambda f: 0.0 < f <= 1.0, "in (0, 1]"
+    )
+    trackers = _numbers(
+        "expert_trackers",
+        expert_trackers,
+        base.expert_trackers,
+        lambda w: w > 0 and math.isfinite(w),
+        "finite and > 0",
+    )
+    return EvalSizes(e, ev, cp, batch or base.batch, speeds, trackers)
+
+
+def _numbers(name, values, default, ok, allowed: str) -> tuple[float, ...]:
+    """``values`` as a tuple of distinct floats in order (``default`` when None); ValueError
+    naming ``name`` for a value that is not a real number or fails ``ok``."""
+    if values is None:
+        return tuple(default)
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not ok(v):
+            raise ValueError(f"{name} must be numbers {allowed}, got {v!r}")
+        out.append(float(v))
+    return tuple(dict.fromkeys(out))
 
 
 CONFIG_SECTIONS = {
