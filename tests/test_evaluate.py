@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from darl.agents.policy import expert_adversaries, scripted_evader, zero_policy
+from darl.agents.policy import lqr_expert_adversaries, scripted_evader, zero_policy
 from darl.experiments.evaluate import evaluate, markdown_table, write_report
 from darl.world import stage2
 
@@ -13,7 +13,7 @@ T = stage2.TEST_PROTOCOL
 
 @pytest.fixture(scope="module")
 def scripted_vs_experts():
-    return evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=24, seed=3, batch=10)
+    return evaluate(scripted_evader(T), lqr_expert_adversaries(T), T, episodes=24, seed=3, batch=10)
 
 
 def test_rates_and_intervals(scripted_vs_experts):
@@ -28,7 +28,7 @@ def test_rates_and_intervals(scripted_vs_experts):
 
 
 def test_fixed_seed_same_result_regardless_of_batching(scripted_vs_experts):
-    again = evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=24, seed=3, batch=10)
+    again = evaluate(scripted_evader(T), lqr_expert_adversaries(T), T, episodes=24, seed=3, batch=10)
     for k in ("failure", "partial", "success", "mean_length", "closest_approach_m"):
         assert again[k] == scripted_vs_experts[k]
 
@@ -42,19 +42,21 @@ def test_passive_adversaries_lose(tmp_path):
     j, m = write_report([r], tmp_path)
     assert json.loads(j.read_text())[0]["episodes"] == 8
     text = m.read_text()
-    assert "| scripted | zero | 8 |" in text and "failure %" in text
+    assert "| scripted | - | zero | 8 |" in text and "failure %" in text
     assert markdown_table([r]).count("\n") == 3
     cells = [c.strip() for c in markdown_table([r]).splitlines()[2].split("|")[1:-1]]
-    assert len(cells) == 11
+    assert len(cells) == 12
     col, to = (100 * r["causes"][c] / 8 for c in ("collision", "timeout"))
-    assert cells[6] == f"{col:.1f}" and cells[7] == f"{to:.1f}"
+    assert cells[7] == f"{col:.1f}" and cells[8] == f"{to:.1f}"
+    r["evader_actions"] = "sample"
+    assert "| scripted | sample | zero | 8 |" in markdown_table([r])
 
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="episodes"):
-        evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=0)
+        evaluate(scripted_evader(T), lqr_expert_adversaries(T), T, episodes=0)
     with pytest.raises(ValueError, match="batch"):
-        evaluate(scripted_evader(T), expert_adversaries(T), T, episodes=3, batch=0)
+        evaluate(scripted_evader(T), lqr_expert_adversaries(T), T, episodes=3, batch=0)
 
 
 def test_evaluate_command(tmp_path, capsys):

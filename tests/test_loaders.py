@@ -237,7 +237,7 @@ def test_world_follows_the_evader_run(runs, params, tmp_path):
             "--evader",
             str(runs["stage1"]),
             "--adversaries",
-            "experts@0.5",
+            "lqr-experts@0.5",
             "--episodes",
             "3",
             "--batch",
@@ -248,4 +248,6 @@ def test_world_follows_the_evader_run(runs, params, tmp_path):
     )
     assert rc == 0
     (r,) = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
-    assert r["adversaries"] == "experts@0.5" and r["episodes"] == 3
+    assert r["adversaries"] == "lqr-experts@0.5" and r["episodes"] == 3
+    assert r["evader_actions"] == "sample"  # the paper's test: learned evaders sample
+    assert "| evader actions |" in (tmp_path / "ev" / "evaluation.md").read_text()

@@ -98,14 +98,19 @@ def test_blocker_slots_share_the_role():
     from darl.world import stage2
 
     blk = players.resolve_adversaries("blocker", PARAMS)
+    lqr = players.resolve_adversaries("lqr-blocker", PARAMS)
 
     @jax.jit
     def targets_and_mid(key):
         state, _ = stage2.reset(key, PARAMS)
-        return blk.init(key, state).targets, 0.5 * (state.evader_pos + state.goal)
+        mid = 0.5 * (state.evader_pos + state.goal)
+        return lqr.init(key, state).targets, blk.init(key, state).goals, mid, state.adv_pos
 
-    targets, mid = targets_and_mid(jax.random.key(3))
+    targets, goals, mid, adv = targets_and_mid(jax.random.key(3))
     assert jnp.allclose(targets, jnp.broadcast_to(mid, (K, 3)))
+    # the held relative goals point every blocker at the midpoint (unit vectors: far away)
+    d = mid[None] - adv
+    assert jnp.allclose(goals[:, :3], d / jnp.linalg.norm(d, axis=-1, keepdims=True), atol=1e-3)
 
 
 def test_plugin_function_and_policy(plugin):
@@ -186,13 +191,17 @@ def test_checkpoint_hook_delegates(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake_loader(path, params):
-        calls.append(path)
+    def fake_loader(path, params, actions="sample"):
+        calls.append((path, actions))
         return players.resolve_evader("scripted", params)
 
     monkeypatch.setattr(loaders, "load_evader_policy", fake_loader)
     pol = players.resolve_evader(str(tmp_path), PARAMS)
-    assert calls == [tmp_path] and isinstance(pol, Policy)
+    assert calls == [(tmp_path, "sample")] and isinstance(pol, Policy)
+    players.resolve_evader(str(tmp_path), PARAMS, "mean")
+    assert calls[-1] == (tmp_path, "mean")
+    with pytest.raises(ValueError, match=r"evader actions must be one of \('sample', 'mean'\)"):
+        players.resolve_evader(str(tmp_path), PARAMS, "greedy")
     # an empty directory is not a run: the real loader names what is missing
     monkeypatch.undo()
     with pytest.raises((ValueError, FileNotFoundError), match=str(tmp_path.name)):
@@ -211,17 +220,17 @@ def test_evade_spec():
 
 
 def test_slower_expert_variant_cruises_slower():
-    """``experts@F``: the same roles with the controller's cruise speed at F × v_max."""
+    """``lqr-experts@F``: the same roles with the controller's cruise speed at F × v_max."""
     import numpy as np
 
     from darl.world import stage2
 
-    slow = players.resolve_adversaries("experts@0.3", PARAMS)
-    assert slow.name == "experts@0.3"
-    assert players.resolve_adversaries("experts@0.3", PARAMS) is slow
-    assert players.adversary_labels("experts@0.3", PARAMS) == ("blocker", "collider")
-    assert players.resolve_adversaries("collider@0.5", PARAMS).name == "collider@0.5"
-    fast = players.resolve_adversaries("experts", PARAMS)
+    slow = players.resolve_adversaries("lqr-experts@0.3", PARAMS)
+    assert slow.name == "lqr-experts@0.3"
+    assert players.resolve_adversaries("lqr-experts@0.3", PARAMS) is slow
+    assert players.adversary_labels("lqr-experts@0.3", PARAMS) == ("blocker", "collider")
+    assert players.resolve_adversaries("lqr-collider@0.5", PARAMS).name == "lqr-collider@0.5"
+    fast = players.resolve_adversaries("lqr-experts", PARAMS)
 
     def top_speed(pol):  # fly 40 steps from rest; the adversaries start >= 4 m from targets
         state, obs = stage2.reset(jax.random.key(3), PARAMS)
@@ -242,27 +251,29 @@ def test_slower_expert_variant_cruises_slower():
     assert np.all(v_fast > 0.5 * v_max)
 
 
-@pytest.mark.parametrize("spec", ["experts@0", "experts@1.5", "blocker@x", "collider@"])
+@pytest.mark.parametrize(
+    "spec", ["lqr-experts@0", "lqr-experts@1.5", "lqr-blocker@x", "lqr-collider@"]
+)
 def test_expert_variant_bad_fraction(spec):
     with pytest.raises(ValueError, match=r"cruise fraction .* \(0, 1\]"):
         players.resolve_adversaries(spec, PARAMS)
 
 
 def test_expert_variant_tracker_settings():
-    """``experts[@F],R=W,N=S``: the tracker's thrust weight and the retarget interval."""
+    """``lqr-experts[@F],R=W,N=S``: the tracker's thrust weight and the retarget interval."""
     import numpy as np
 
     from darl.agents import experts
     from darl.agents.control import TrackerConfig
     from darl.world import stage2
 
-    slow = players.resolve_adversaries("experts,R=1000", PARAMS)
-    assert slow.name == "experts@0.9,R=1000"
-    assert players.resolve_adversaries("experts,R=1000", PARAMS) is slow
-    assert players.adversary_labels("experts,R=1000", PARAMS) == ("blocker", "collider")
-    both = players.resolve_adversaries("blocker@0.5, R=10 ,N=30", PARAMS)
-    assert both.name == "blocker@0.5,R=10,N=30"
-    assert players.resolve_adversaries("experts@0.9,R=1,N=15", PARAMS).name == "experts"
+    slow = players.resolve_adversaries("lqr-experts,R=1000", PARAMS)
+    assert slow.name == "lqr-experts@0.9,R=1000"
+    assert players.resolve_adversaries("lqr-experts,R=1000", PARAMS) is slow
+    assert players.adversary_labels("lqr-experts,R=1000", PARAMS) == ("blocker", "collider")
+    both = players.resolve_adversaries("lqr-blocker@0.5, R=10 ,N=30", PARAMS)
+    assert both.name == "lqr-blocker@0.5,R=10,N=30"
+    assert players.resolve_adversaries("lqr-experts@0.9,R=1,N=15", PARAMS).name == "lqr-experts"
 
     state, obs = stage2.reset(jax.random.key(5), PARAMS)
     key = jax.random.key(0)
@@ -276,7 +287,7 @@ def test_expert_variant_tracker_settings():
         15,
         TrackerConfig(thrust_weight=1000.0),
     )
-    default = players.resolve_adversaries("experts", PARAMS)
+    default = players.resolve_adversaries("lqr-experts", PARAMS)
     a_default, _ = default.act(key, obs["adversary"], state, default.init(key, state))
     np.testing.assert_array_equal(np.asarray(a_slow), np.asarray(a_ref))
     assert not np.allclose(np.asarray(a_slow), np.asarray(a_default))
@@ -290,24 +301,30 @@ def test_expert_variant_tracker_settings():
             s, o, *_ = stage2.step(jax.random.key(t), s, {"evader": zero, "adversary": a}, PARAMS)
         return int(carry.age)
 
-    assert ages(players.resolve_adversaries("experts,N=30", PARAMS)) == 20
+    assert ages(players.resolve_adversaries("lqr-experts,N=30", PARAMS)) == 20
     assert ages(default) < 15
 
 
 @pytest.mark.parametrize(
     "spec, message",
     [
-        ("experts,R=0", r"R \(the tracker thrust weight\) must be > 0, got '0'"),
-        ("experts,R=-1", r"must be > 0"),
-        ("experts,R=x", r"must be > 0, got 'x'"),
-        ("experts,R=inf", r"must be > 0"),
+        ("lqr-experts,R=0", r"R \(the tracker thrust weight\) must be > 0, got '0'"),
+        ("lqr-experts,R=-1", r"must be > 0"),
+        ("lqr-experts,R=x", r"must be > 0, got 'x'"),
+        ("lqr-experts,R=inf", r"must be > 0"),
+        ("lqr-experts,N=0", r"N \(the retarget interval\) must be an integer >= 1"),
+        ("lqr-blocker,N=1.5", r"must be an integer >= 1 \(steps\), got '1.5'"),
+        ("lqr-experts,Q=3", r"must be R=W .* or N=S .*, got 'Q=3'"),
+        ("lqr-experts,", r"must be R=W"),
+        ("lqr-collider@0.5,N", r"got 'N'"),
+        ("lqr-experts,R=1,R=2", r"R is given twice"),
+        ("lqr-experts@2,R=1", r"cruise fraction .* \(0, 1\]"),
+        ("lqr-experts,det", r"must be R=W"),
+        ("experts,R=1000", r"must be det or N=S .*got 'R=1000'.*allowed: .*lqr-experts"),
+        ("experts@0.5", r"'@F' \(cruise fraction\) applies to the LQR experts only"),
+        ("blocker,det,det", r"det is given twice"),
         ("experts,N=0", r"N \(the retarget interval\) must be an integer >= 1"),
-        ("blocker,N=1.5", r"must be an integer >= 1 \(steps\), got '1.5'"),
-        ("experts,Q=3", r"must be R=W .* or N=S .*, got 'Q=3'"),
-        ("experts,", r"must be R=W"),
-        ("collider@0.5,N", r"got 'N'"),
-        ("experts,R=1,R=2", r"R is given twice"),
-        ("experts@2,R=1", r"cruise fraction .* \(0, 1\]"),
+        ("collider,fast", r"must be det or N=S .*got 'fast'"),
     ],
 )
 def test_expert_variant_bad_settings(spec, message):

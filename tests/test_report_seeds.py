@@ -17,9 +17,9 @@ SUCCESS = {
     ("experts", "BE"): (10, 30, 20),
     ("experts", "DARL"): (40, 50, 60),
     ("experts", "MA"): (10, 36, 14),
-    ("experts@0.3", "BE"): (100, 120, 110),
-    ("experts@0.3", "DARL"): (150, 130, 170),
-    ("experts@0.3", "MA"): (90, 130, 110),
+    ("lqr-experts@0.3", "BE"): (100, 120, 110),
+    ("lqr-experts@0.3", "DARL"): (150, 130, 170),
+    ("lqr-experts@0.3", "MA"): (90, 130, 110),
 }
 
 
@@ -75,7 +75,7 @@ def test_pool_per_seed_and_t_interval(root):
 
 def test_paired_differences_vs_be(root):
     c = R.collect(*root)
-    for spec in ("experts", "experts@0.3"):
+    for spec in ("experts", "lqr-experts@0.3"):
         for m in ("DARL", "MA"):
             row = c["seeds"][spec][m]
             d = np.subtract(SUCCESS[(spec, m)], SUCCESS[(spec, "BE")]) / N
@@ -99,7 +99,7 @@ def test_report_files(root):
     out = R.write_report(*root)
     md = (out / "seeds.md").read_text()
     assert "| experts | DARL | 3 | 20.0, 25.0, 30.0 | 25.0 [" in md
-    assert "| experts@0.3 | MA | 3 |" in md
+    assert "| lqr-experts@0.3 | MA | 3 |" in md
     assert "+15.0 [" in md  # DARL - BE vs the experts, in percentage points
     assert "Across training seeds" in (out / "report.md").read_text()
     res = json.loads((out / "results.json").read_text())

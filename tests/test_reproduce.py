@@ -102,7 +102,12 @@ def test_failure_keeps_other_results_and_is_reported(passes):
     tb = passes["root"] / st["stage2/nsa/seed0"]["traceback"]
     assert "injected NSA failure" in tb.read_text() and "Traceback" in tb.read_text()
     dependents = (
-        {"eval/NSA/seed0", "sensitivity/NSA@0.5/seed0", "sensitivity/NSA,R=1000/seed0"}
+        {
+            "eval/NSA/seed0",
+            "sensitivity/NSA-vs-zero/seed0",
+            "sensitivity/NSA-vs-lqr-experts@0.5/seed0",
+            "sensitivity/NSA-vs-lqr-experts,R=1000/seed0",
+        }
         | {f"crossplay/{e}-vs-NSA/seed0" for e in rp.TRAINED_EVADERS}
         | {f"crossplay/NSA-vs-{a}/seed0" for a in rp.STAGE2_METHODS}
     )
@@ -199,7 +204,7 @@ def test_every_report_file(passes):
         assert f"| {m} |" in table
     assert "48.5" in table  # the paper's DARL success
     sens = res["sensitivity"]
-    assert list(sens) == ["experts@0.5", "experts,R=1000"]
+    assert list(sens) == ["zero", "lqr-experts@0.5", "lqr-experts,R=1000"]
     for spec in sens:
         assert set(sens[spec]) == set(rp.METHODS)
         for m, e in sens[spec].items():
@@ -208,7 +213,11 @@ def test_every_report_file(passes):
         r = json.loads((passes["root"] / f"seed0/sensitivity/{spec}/BE/result.json").read_text())
         assert r["adversaries"] == spec and r["name"] == f"BE vs {spec}"
     sens_md = (rep / "sensitivity.md").read_text()
-    assert "| DARL |" in sens_md and "experts,R=1000 success %" in sens_md
+    assert (
+        "| DARL |" in sens_md
+        and "lqr-experts,R=1000 success %" in sens_md
+        and "zero success %" in sens_md
+    )
     assert "Sensitivity to the experts' strength" in md
 
 
@@ -327,14 +336,17 @@ def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
         "stage1/seed0",
         "eval/EVADE/seed0",
         "eval/BE/seed0",
-        "sensitivity/EVADE@0.5/seed0",
-        "sensitivity/BE@0.5/seed0",
+        "sensitivity/EVADE-vs-zero/seed0",
+        "sensitivity/BE-vs-zero/seed0",
+        "sensitivity/EVADE-vs-lqr-experts@0.5/seed0",
+        "sensitivity/BE-vs-lqr-experts@0.5/seed0",
     }
     preset.write_text(src.replace("o_max = 2", "o_max = 3", 1))
     edited = plan()
     assert {k for k in base if base[k] == edited[k]} == {
         "eval/EVADE/seed0",
-        "sensitivity/EVADE@0.5/seed0",
+        "sensitivity/EVADE-vs-zero/seed0",
+        "sensitivity/EVADE-vs-lqr-experts@0.5/seed0",
     }
 
 
@@ -351,6 +363,8 @@ def test_fields_at_hash_neutral_defaults_leave_config_sha_unchanged():
     d.pop("preset")
     for section in ("sac", "adversary_sac"):
         assert d[section].pop("matmul_dtype") == "float32"
+    for section in ("controller", "controller_sac"):  # added later; Stage II does not read them
+        d.pop(section)
     older = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
     assert rp.config_sha(base, "stage2") == older
     assert rp.config_sha(load_config("smoke", ['sac.matmul_dtype="float32"']), "stage2") == older
@@ -371,7 +385,8 @@ def test_expert_speeds_option(capsys):
         with pytest.raises(ValueError, match=r"expert_speeds must be numbers in \(0, 1\]"):
             rp.eval_sizes("smoke", expert_speeds=[bad])
     jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=rp.eval_sizes("smoke", expert_speeds=()))
-    assert {j.kind for j in jobs} == {"stage1", "eval"}
+    assert {j.kind for j in jobs} == {"stage1", "eval", "sensitivity"}  # zero only
+    assert [j.inputs["adversaries"] for j in jobs if j.kind == "sensitivity"] == ["zero"]
     rc = cli.main(
         [
             "reproduce",
@@ -388,14 +403,19 @@ def test_expert_speeds_option(capsys):
     )
     assert rc == 0
     ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
-    assert ids == ["eval/EVADE/seed0", "sensitivity/EVADE@0.7/seed0", "sensitivity/EVADE@0.2/seed0"]
+    assert ids == [
+        "eval/EVADE/seed0",
+        "sensitivity/EVADE-vs-zero/seed0",
+        "sensitivity/EVADE-vs-lqr-experts@0.7/seed0",
+        "sensitivity/EVADE-vs-lqr-experts@0.2/seed0",
+    ]
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", "x", "--expert-speeds", "0.5,2"])
     assert "--expert-speeds takes cruise fractions in (0, 1]" in capsys.readouterr().err
 
 
 def test_expert_trackers_option(capsys):
-    """``expert_trackers`` / ``--expert-trackers``: sensitivity jobs against ``experts,R=W``."""
+    """``expert_trackers`` / ``--expert-trackers``: sensitivity jobs against ``lqr-experts,R=W``."""
     from darl import cli
 
     assert rp.eval_sizes("quick").expert_trackers == (1000.0,)
@@ -408,19 +428,28 @@ def test_expert_trackers_option(capsys):
     sizes = rp.eval_sizes("smoke", expert_speeds=(), expert_trackers=(1000.0,))
     jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=sizes)
     sens = [j for j in jobs if j.kind == "sensitivity"]
-    assert [j.id for j in sens] == ["sensitivity/BE,R=1000/seed0"]
-    assert sens[0].to_dict()["inputs"]["adversaries"] == "experts,R=1000"
+    assert [j.id for j in sens] == [
+        "sensitivity/BE-vs-zero/seed0",
+        "sensitivity/BE-vs-lqr-experts,R=1000/seed0",
+    ]
+    assert sens[1].to_dict()["inputs"]["adversaries"] == "lqr-experts,R=1000"
     argv = ["reproduce", "--preset", "quick", "--out", "x", "--list", "--methods", "EVADE"]
     assert cli.main(argv + ["--expert-speeds", "none", "--expert-trackers", "300,3000"]) == 0
     ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
     assert ids == [
         "eval/EVADE/seed0",
-        "sensitivity/EVADE,R=300/seed0",
-        "sensitivity/EVADE,R=3000/seed0",
+        "sensitivity/EVADE-vs-zero/seed0",
+        "sensitivity/EVADE-vs-lqr-experts,R=300/seed0",
+        "sensitivity/EVADE-vs-lqr-experts,R=3000/seed0",
     ]
     assert cli.main(argv + ["--expert-trackers", "none"]) == 0
     ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
-    assert ids == ["eval/EVADE/seed0", "sensitivity/EVADE@0.6/seed0", "sensitivity/EVADE@0.3/seed0"]
+    assert ids == [
+        "eval/EVADE/seed0",
+        "sensitivity/EVADE-vs-zero/seed0",
+        "sensitivity/EVADE-vs-lqr-experts@0.6/seed0",
+        "sensitivity/EVADE-vs-lqr-experts@0.3/seed0",
+    ]
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", "x", "--expert-trackers", "10,0"])
     assert "--expert-trackers takes LQR thrust weights > 0" in capsys.readouterr().err
@@ -443,3 +472,30 @@ def test_report_command_rewrites_the_report(passes, tmp_path, capsys):
     assert ours["methods"] == theirs["methods"] and ours["crossplay"] == theirs["crossplay"]
     assert cli.main(["report", str(tmp_path / "nothing")]) == 2
     assert "plan.json not found" in capsys.readouterr().err
+
+
+def test_evader_actions_and_controller_are_job_inputs(capsys, tmp_path):
+    """``--evader-actions`` (default sample, the paper's test) and ``--controller`` reach every
+    evaluation job's inputs, with the controller's sha256; a bad value fails before planning."""
+    import shutil
+
+    from darl import cli
+    from darl.agents.controller import shipped_controller, shipped_controller_dir
+
+    argv = ["reproduce", "--preset", "smoke", "--out", "x", "--list", "--methods", "BE"]
+    assert cli.main(argv) == 0
+    evals = [j for j in json.loads(capsys.readouterr().out) if j["kind"] != "stage1"]
+    assert {j["inputs"]["evader_actions"] for j in evals} == {"sample"}
+    assert {j["inputs"]["controller"] for j in evals} == {None}
+    assert {j["inputs"]["controller_sha256"] for j in evals} == {shipped_controller().sha256}
+    d = tmp_path / "ctl"
+    shutil.copytree(shipped_controller_dir(), d)
+    assert cli.main(argv + ["--evader-actions", "mean", "--controller", str(d)]) == 0
+    evals = [j for j in json.loads(capsys.readouterr().out) if j["kind"] != "stage1"]
+    assert {j["inputs"]["evader_actions"] for j in evals} == {"mean"}
+    assert {j["inputs"]["controller"] for j in evals} == {str(d.resolve())}
+    with pytest.raises(SystemExit):
+        cli.main(argv + ["--evader-actions", "greedy"])
+    assert "invalid choice: 'greedy'" in capsys.readouterr().err
+    assert cli.main(argv + ["--controller", str(tmp_path / "none")]) == 2
+    assert "controller.json not found" in capsys.readouterr().err

@@ -7,7 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from darl.agents.policy import expert_adversaries, scripted_evader, zero_policy
+from darl.agents.policy import (
+    expert_adversaries,
+    lqr_expert_adversaries,
+    scripted_evader,
+    zero_policy,
+)
 from darl.world import stage2
 from darl.world.common import COLLISION, GOAL, OUT_OF_BOUNDS, TIMEOUT
 from darl.world.rollout import auto_reset, jit_rollout_catmouse
@@ -219,13 +224,13 @@ def test_auto_reset_restarts_finished_episodes():
 
 @pytest.fixture(scope="module")
 def expert_games():
-    ev, adv = scripted_evader(T), expert_adversaries(T)
+    ev, adv = scripted_evader(T), lqr_expert_adversaries(T)
     return jit_rollout_catmouse(jax.random.key(2024), T, ev, adv, 128, False)
 
 
-def test_experts_stop_the_scripted_evader(expert_games):
-    """Measured (seed 2024, 128 episodes): the experts stop the go-to-goal evader in 100% of
-    episodes, by collision within ~55 steps; the bound below leaves room for tuning."""
+def test_lqr_experts_stop_the_scripted_evader(expert_games):
+    """Measured (seed 2024, 128 episodes): the LQR experts stop the go-to-goal evader in 100%
+    of episodes, by collision within ~55 steps; the bound below leaves room for tuning."""
     res = np.asarray(expert_games.result)
     assert np.mean(res == stage2.FAILURE) >= 0.8
     assert np.mean(np.asarray(expert_games.cause) == COLLISION) >= 0.8

@@ -1,11 +1,22 @@
 """Expert heuristic adversaries and the scripted go-to-goal evader (SPEC §5, paper Alg. 2).
 
-Each expert recomputes a target point h() every ``retarget_every`` (N = 15 [ref]) steps and,
-in between, steers to the held target with the tracking controller c()
-(:mod:`darl.agents.control`):
+The test protocol's experts (:func:`held_goal_actions`, the reference's semantics [ref]):
+every ``retarget_every`` (N = 15) steps adversary i computes a 6-value **relative goal**
 
-* blocker: h() = midpoint between the evader and the evader's current goal [ref];
-* collider: h() = the evader's position [ref].
+* blocker: g = (m - p_i, ½ v_e - v_i), m the midpoint of the evader and its current goal;
+* collider: g = (p_e - p_i, v_e - v_i)
+
+(m and m/s), rescaled to unit length when its norm exceeds 1.5 (:data:`RESCALE_ABOVE`), and
+**holds** it: every step its action is c(g) of the learned go-to-goal controller
+(:mod:`darl.agents.controller`), sampled by default, with no feedback from its own motion
+until the next retarget, so it thrusts along a stale direction and overshoots.
+
+The earlier experts (:func:`expert_actions`, the ``lqr-experts`` variant) hold a target
+*point* h() instead and steer to it every step with the LQR tracker of
+:mod:`darl.agents.control` (full state feedback):
+
+* blocker: h() = midpoint between the evader and the evader's current goal;
+* collider: h() = the evader's position.
 
 The experts are pure functions of the environment state ("expert knowledge") and a small memory
 (:class:`ExpertMemory`). ``roles`` assigns a role to every adversary slot, so either expert can
@@ -23,6 +34,50 @@ from darl.world.stage2 import CatMouseParams, Stage2State
 BLOCKER, COLLIDER = 0, 1
 ROLE_NAMES = ("blocker", "collider")
 RETARGET_EVERY = 15  # steps [ref]
+RESCALE_ABOVE = 1.5  # norm of the 6-value relative goal above which it becomes a unit vector [ref]
+
+
+@struct.dataclass
+class HeldGoalMemory:
+    goals: jnp.ndarray  # (K, 6) held relative goals (m, m/s)
+    age: jnp.ndarray  # int32 steps since the last retarget
+
+
+def relative_goals(state: Stage2State, roles: jnp.ndarray) -> jnp.ndarray:
+    """Fresh relative goals g (K, 6) for the given roles (K,), rescaled to unit length where
+    their norm exceeds :data:`RESCALE_ABOVE` (module docstring)."""
+    roles = jnp.asarray(roles, jnp.int32)
+    blocker = (roles == BLOCKER)[:, None]
+    mid = 0.5 * (state.evader_pos + state.goal)
+    dp = jnp.where(blocker, mid[None], state.evader_pos[None]) - state.adv_pos
+    dv = jnp.where(blocker, 0.5, 1.0) * state.evader_vel[None] - state.adv_vel
+    g = jnp.concatenate([dp, dv], axis=-1)
+    norm = jnp.linalg.norm(g, axis=-1, keepdims=True)
+    return jnp.where(norm > RESCALE_ABOVE, g / jnp.maximum(norm, 1e-12), g)
+
+
+def held_goal_init(state: Stage2State, roles) -> HeldGoalMemory:
+    """Memory at an episode start: relative goals computed from the initial state."""
+    return HeldGoalMemory(goals=relative_goals(state, roles), age=jnp.zeros((), jnp.int32))
+
+
+def held_goal_actions(
+    key,
+    state: Stage2State,
+    memory: HeldGoalMemory,
+    roles,
+    controller,
+    retarget_every: int = RETARGET_EVERY,
+    deterministic: bool = False,
+):
+    """Normalised thrust (K, 3) = c(g) of the held goals, and the updated memory. The goals
+    are recomputed when ``memory.age`` reaches ``retarget_every``; ``controller`` is a
+    :class:`darl.agents.controller.Controller`; ``key`` draws the sampled actions."""
+    refresh = memory.age >= retarget_every
+    goals = jnp.where(refresh, relative_goals(state, roles), memory.goals)
+    age = jnp.where(refresh, 0, memory.age)
+    u = controller.action(goals, key, deterministic)
+    return u, HeldGoalMemory(goals=goals, age=age + 1)
 
 
 @struct.dataclass

@@ -44,24 +44,7 @@ def scripted_evader(params: CatMouseParams) -> Policy:
     return Policy(_no_carry, act, "scripted")
 
 
-def expert_adversaries(
-    params: CatMouseParams,
-    roles=None,
-    tracker: TrackerConfig = TrackerConfig(),
-    retarget_every: int = experts.RETARGET_EVERY,
-) -> Policy:
-    """The expert heuristics; ``roles`` per slot (default: blocker, collider, blocker, ...).
-
-    ``tracker`` configures their controller c() (e.g. ``TrackerConfig(cruise_fraction=0.5)``
-    for experts that cruise at half the speed limit, ``TrackerConfig(thrust_weight=1000.0)``
-    for a slower-settling tracker) and ``retarget_every`` (steps, integer >= 1) how often they
-    recompute their target points; the defaults are the test protocol's (SPEC §5).
-
-    The name is ``experts`` for the defaults, otherwise ``experts@F`` followed by
-    ``,R=<thrust weight>`` / ``,N=<retarget interval>`` where those differ from the defaults
-    (the spec syntax of :mod:`darl.experiments.players`)."""
-    if not isinstance(tracker, TrackerConfig):
-        raise ValueError(f"tracker must be a TrackerConfig, got {tracker!r}")
+def _check_roles(params: CatMouseParams, roles, retarget_every) -> tuple[int, ...]:
     if (
         not isinstance(retarget_every, int)
         or isinstance(retarget_every, bool)
@@ -76,6 +59,62 @@ def expert_adversaries(
             f"roles must give one of {experts.ROLE_NAMES} indices (0 or 1) per adversary "
             f"({params.num_adversaries}), got {roles}"
         )
+    return roles
+
+
+def expert_adversaries(
+    params: CatMouseParams,
+    roles=None,
+    controller=None,
+    retarget_every: int = experts.RETARGET_EVERY,
+    deterministic: bool = False,
+) -> Policy:
+    """The test protocol's experts (SPEC §5): held relative goals fed to the learned
+    controller c(); ``roles`` per slot (default: blocker, collider, blocker, ...).
+
+    ``controller``: a :class:`darl.agents.controller.Controller` (default: the shipped one);
+    ``retarget_every``: steps between goal updates (integer >= 1); ``deterministic``: the
+    controller's mean action instead of a sample. Sampling uses the step keys of the rollout,
+    which derive from the episode key, so the same seed gives the same games. The name is
+    ``experts``, plus ``,det`` and ``,N=S`` where those differ from the defaults."""
+    from darl.agents.controller import shipped_controller
+
+    roles = _check_roles(params, roles, retarget_every)
+    ctrl = shipped_controller() if controller is None else controller
+    det = bool(deterministic)
+
+    def init(key, state):
+        return experts.held_goal_init(state, roles)
+
+    def act(key, obs, state, carry):
+        return experts.held_goal_actions(key, state, carry, roles, ctrl, retarget_every, det)
+
+    name = "experts" + (",det" if det else "")
+    if retarget_every != experts.RETARGET_EVERY:
+        name += f",N={retarget_every}"
+    return Policy(init, act, name)
+
+
+def lqr_expert_adversaries(
+    params: CatMouseParams,
+    roles=None,
+    tracker: TrackerConfig = TrackerConfig(),
+    retarget_every: int = experts.RETARGET_EVERY,
+) -> Policy:
+    """The earlier LQR experts (target points tracked with full state feedback; the
+    ``lqr-experts`` variant); ``roles`` per slot (default: blocker, collider, blocker, ...).
+
+    ``tracker`` configures their controller c() (e.g. ``TrackerConfig(cruise_fraction=0.5)``
+    for experts that cruise at half the speed limit, ``TrackerConfig(thrust_weight=1000.0)``
+    for a slower-settling tracker) and ``retarget_every`` (steps, integer >= 1) how often they
+    recompute their target points; the defaults are the test protocol's (SPEC §5).
+
+    The name is ``lqr-experts`` for the defaults, otherwise ``lqr-experts@F`` followed by
+    ``,R=<thrust weight>`` / ``,N=<retarget interval>`` where those differ from the defaults
+    (the spec syntax of :mod:`darl.experiments.players`)."""
+    if not isinstance(tracker, TrackerConfig):
+        raise ValueError(f"tracker must be a TrackerConfig, got {tracker!r}")
+    roles = _check_roles(params, roles, retarget_every)
 
     def init(key, state):
         return experts.expert_init(state, roles)
@@ -83,7 +122,7 @@ def expert_adversaries(
     def act(key, obs, state, carry):
         return experts.expert_actions(state, carry, params, roles, retarget_every, tracker)
 
-    return Policy(init, act, "experts" + expert_variant_suffix(tracker, retarget_every))
+    return Policy(init, act, "lqr-experts" + expert_variant_suffix(tracker, retarget_every))
 
 
 def expert_variant_suffix(

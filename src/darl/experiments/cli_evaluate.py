@@ -11,7 +11,7 @@ histogram), else the paper's (:data:`darl.world.stage2.TEST_PROTOCOL`). Writes
 ``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
 :mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
 ``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
-``random``, ``experts@F``, ``experts,R=W,N=S``, ``RUN_DIR#k`` (learned adversary policy k of
+``random``, ``experts,det,N=S``, ``lqr-experts@F,R=W,N=S``, ``RUN_DIR#k`` (learned adversary policy k of
 a Stage II run), a plugin).
 """
 
@@ -21,6 +21,7 @@ import argparse
 from pathlib import Path
 
 from darl.cli import positive_int
+from darl.experiments.cli_render import add_player_options
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -37,9 +38,9 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--adversaries",
         action="append",
         metavar="SPEC",
-        help="experts | blocker | collider | zero | random | experts@F (cruise fraction F) | "
-        "experts[@F],R=W,N=S (tracker thrust weight W, retarget interval S steps) | "
-        "RUN_DIR#k (learned policy k of a Stage II run) | module:callable (repeatable; "
+        help="experts | blocker | collider | zero | random | experts[,det][,N=S] (mean "
+        "controller action, retarget interval S steps) | lqr-experts[@F][,R=W][,N=S] (the "
+        "LQR experts: cruise fraction F, tracker thrust weight W) | RUN_DIR#k (learned policy k of a Stage II run) | module:callable (repeatable; "
         "default: experts)",
     )
     e.add_argument(
@@ -62,6 +63,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--batch", type=positive_int("--batch"), default=500, help="episodes per compiled call"
     )
     e.add_argument("--out", type=Path, default=Path("runs/evaluate"))
+    add_player_options(e)
     e.set_defaults(func=run)
     return e
 
@@ -76,8 +78,8 @@ def run(args) -> int:
     adversaries = args.adversaries or ["experts"]
     params = world_params(evaders, "test", args.preset, args.overrides)
     # resolve everything first, so a bad spec fails before any long run
-    ev = {s: resolve_evader(s, params) for s in evaders}
-    ad = {s: resolve_adversaries(s, params) for s in adversaries}
+    ev = {s: resolve_evader(s, params, args.evader_actions) for s in evaders}
+    ad = {s: resolve_adversaries(s, params, args.controller) for s in adversaries}
     console = Console()
     results = []
     for es, ep in ev.items():
@@ -87,6 +89,7 @@ def run(args) -> int:
                 ep, ap, params, args.episodes, args.seed, args.batch, name=f"{es} vs {as_}"
             )
             r["evader"], r["adversaries"] = es, as_
+            r["evader_actions"] = args.evader_actions if Path(es).is_dir() else "-"
             results.append(r)
     j, m = write_report(results, args.out)
     console.print(markdown_table(results))

@@ -18,7 +18,17 @@ from pathlib import Path
 # kept in sync with darl.experiments.players / render (tested); not imported here so that
 # building the ``darl`` parser stays cheap (no jax import)
 EVADER_SPECS = ("scripted", "evade")
-ADVERSARY_SPECS = ("experts", "blocker", "collider", "zero", "random")
+ADVERSARY_SPECS = (
+    "experts",
+    "blocker",
+    "collider",
+    "lqr-experts",
+    "lqr-blocker",
+    "lqr-collider",
+    "zero",
+    "random",
+)
+EVADER_ACTIONS = ("sample", "mean")
 PROTOCOLS = ("test", "train")
 MAX_FRAMES = 300
 
@@ -43,9 +53,11 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--adversaries",
         default="experts",
         metavar="SPEC",
-        help=f"{' | '.join(ADVERSARY_SPECS)} | experts@F | experts[@F],R=W,N=S | RUN_DIR#k "
-        "(learned policy k of a Stage II run) | module:callable (default: experts)",
+        help=f"{' | '.join(ADVERSARY_SPECS)} | experts[,det][,N=S] | "
+        "lqr-experts[@F][,R=W][,N=S] | RUN_DIR#k (learned policy k of a Stage II run) | "
+        "module:callable (default: experts)",
     )
+    add_player_options(r)
     r.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     r.add_argument("--out", type=Path, default=Path("runs/render"), help="output directory")
     r.add_argument(
@@ -72,6 +84,25 @@ def register(subparsers) -> argparse.ArgumentParser:
     return r
 
 
+def add_player_options(p) -> None:
+    """``--evader-actions`` and ``--controller`` (shared by render, evaluate, reproduce)."""
+    p.add_argument(
+        "--evader-actions",
+        choices=EVADER_ACTIONS,
+        default="sample",
+        help="how a learned evader acts: a sample of its policy (the paper's test, default) "
+        "or its mean action",
+    )
+    p.add_argument(
+        "--controller",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the experts' controller c(): a `darl train controller` run directory (default: "
+        "the shipped one)",
+    )
+
+
 def _render(args) -> int:
     from darl.experiments.render import render_episode
 
@@ -83,12 +114,14 @@ def _render(args) -> int:
         protocol=args.protocol,
         stride=args.stride,
         preset=args.preset,
+        evader_actions=args.evader_actions,
+        controller=args.controller,
     )
     if args.json:
         print(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in out.items()}))
     else:
         print(
-            f"{out['evader']} vs {out['adversaries']}, seed {out['seed']}, {out['protocol']} "
+            f"{out['evader']} ({out['evader_actions']} actions) vs {out['adversaries']}, seed {out['seed']}, {out['protocol']} "
             f"protocol: {out['result']} ({out['cause']}) after {out['length']} steps "
             f"({out['duration_s'] / 60:.1f} min), closest approach "
             f"{out['closest_approach']:.2f} m"

@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 
 from darl.cli import positive_int as _positive
+from darl.experiments.cli_render import add_player_options
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -72,7 +73,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         type=_speeds,
         default=None,
         metavar="F,F,...",
-        help="cruise fractions in (0, 1] of slower expert variants every method also meets "
+        help="cruise fractions in (0, 1] of slower LQR expert variants lqr-experts@F every method also meets "
         "(sensitivity table; default: smoke 0.5, quick/paper 0.6,0.3; 'none': no such jobs)",
     )
     r.add_argument(
@@ -80,10 +81,11 @@ def register(subparsers) -> argparse.ArgumentParser:
         type=_trackers,
         default=None,
         metavar="W,W,...",
-        help="LQR thrust weights W > 0 of slower-settling expert variants experts,R=W every "
+        help="LQR thrust weights W > 0 of slower-settling LQR expert variants lqr-experts,R=W every "
         "method also meets (sensitivity table; the test protocol's W is 1; default: smoke "
         "none, quick/paper 1000; 'none': no such jobs)",
     )
+    add_player_options(r)
     r.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
     r.add_argument(
         "--job",
@@ -138,6 +140,8 @@ def run(args) -> int:
             args.batch,
             args.expert_speeds,
             args.expert_trackers,
+            args.evader_actions,
+            args.controller,
         )
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
         print(json.dumps([j.to_dict() for j in jobs], indent=1))
@@ -154,6 +158,8 @@ def run(args) -> int:
         batch=args.batch,
         expert_speeds=args.expert_speeds,
         expert_trackers=args.expert_trackers,
+        evader_actions=args.evader_actions,
+        controller=args.controller,
         only=args.job,
         report=not (args.no_report or args.job),
         progress=args.progress,

@@ -5,6 +5,8 @@ Usage::
     darl train stage1 --preset quick --out runs/stage1 [--set sac.batch_size=512 ...] [--resume]
     darl train stage2 --method darl --evader runs/stage1 --out runs/darl \
         [--preset quick] [--set k=v ...] [--resume]
+    darl train controller --preset quick --out runs/controller [--resume]
+    darl controller [--controller DIR]      # c()'s response to held commands (SPEC §5 table)
 
 ``--set`` takes ``section.key=value`` (value a TOML literal), repeatable; ``--preset`` a
 packaged preset name (paper, quick, smoke) or a TOML file. Logs (TensorBoard + JSONL),
@@ -50,8 +52,28 @@ def _stage2(args) -> int:
     return 0
 
 
+def _controller(args) -> int:
+    from darl.experiments.train_config import load_config
+    from darl.experiments.train_controller import train_controller
+
+    overrides = list(args.set or [])
+    if args.no_progress:
+        overrides.append("run.progress=false")
+    config = load_config(args.preset, overrides)
+    result = train_controller(config, args.out, resume=args.resume)
+    print(_summary(result))
+    return 0
+
+
+def _controller_table(args) -> int:
+    from darl.experiments.report_controller import controller_report
+
+    print(controller_report(None if args.controller is None else str(args.controller)))
+    return 0
+
+
 def register(subparsers) -> None:
-    """Add ``darl train {stage1,stage2}`` to the top-level sub-parsers."""
+    """Add ``darl train {stage1,stage2,controller}`` and ``darl controller``."""
     t = subparsers.add_parser("train", help="train Stage I (obstacle avoidance) or Stage II")
     tsub = t.add_subparsers(dest="stage", required=True)
 
@@ -78,3 +100,18 @@ def register(subparsers) -> None:
     s2.add_argument("--method", required=True, type=str.lower, help="sa, ma, darl or nsa (SPEC §9)")
     s2.add_argument("--evader", type=Path, default=None, help="finished Stage I run directory")
     s2.set_defaults(func=_stage2)
+
+    c = tsub.add_parser("controller", help="the experts' go-to-goal controller c() (SPEC §5)")
+    common(c)
+    c.set_defaults(func=_controller)
+
+    r = subparsers.add_parser(
+        "controller", help="print a controller's response to held commands (SPEC §5 table)"
+    )
+    r.add_argument(
+        "--controller",
+        type=Path,
+        default=None,
+        help="a controller run directory (default: shipped)",
+    )
+    r.set_defaults(func=_controller_table)

@@ -111,12 +111,13 @@ def _protocol(params: stage2.CatMouseParams) -> dict:
 
 
 def markdown_table(results: list[dict]) -> str:
-    """One row per result: outcome rates (%) with 95% Wilson intervals, how the episodes
-    ended (collision / timeout %), length, closest approach (m), Δv (m/s)."""
+    """One row per result: how a learned evader acted (``sample`` / ``mean``; ``-`` for
+    rule-based evaders), outcome rates (%) with 95% Wilson intervals, how the episodes ended
+    (collision / timeout %), length, closest approach (m), Δv (m/s)."""
     head = (
-        "| evader | adversaries | episodes | failure % | partial % | success % "
+        "| evader | evader actions | adversaries | episodes | failure % | partial % | success % "
         "| ended by collision % | ended by timeout % | mean length "
-        "| closest approach (m) | evader Δv (m/s) |\n" + "|---" * 11 + "|\n"
+        "| closest approach (m) | evader Δv (m/s) |\n" + "|---" * 12 + "|\n"
     )
     rows = []
     for r in results:
@@ -132,7 +133,8 @@ def markdown_table(results: list[dict]) -> str:
             cells.append("-" if c is None or not n else f"{100 * c / n:.1f}")
         ca = r["closest_approach_m"]["mean"]
         rows.append(
-            f"| {r.get('evader', '')} | {r.get('adversaries', '')} | {r['episodes']} | "
+            f"| {r.get('evader', '')} | {r.get('evader_actions', '-')} | "
+            f"{r.get('adversaries', '')} | {r['episodes']} | "
             + " | ".join(cells)
             + f" | {r['mean_length']:.1f} | {'-' if ca is None else f'{ca:.2f}'} | "
             f"{r['delta_v_m_s']['evader']:.3f} |"

@@ -48,8 +48,20 @@ EVADER_KINDS = {"stage1_evader": "stage1", "stage2_evader": "stage2"}
 """Checkpoint kinds of the final evader files (``evader.json``) and the stage they come from."""
 
 
+EVADER_ACTIONS = ("sample", "mean")
+"""How a learned evader acts at test: a sample of its policy (the paper's test, the default)
+or the mean action ``tanh(mu(s))``."""
+
+
+def check_evader_actions(actions: str) -> bool:
+    """``True`` (deterministic) for ``"mean"``, ``False`` for ``"sample"``; else ValueError."""
+    if actions not in EVADER_ACTIONS:
+        raise ValueError(f"evader actions must be one of {EVADER_ACTIONS}, got {actions!r}")
+    return actions == "mean"
+
+
 class LearnedActor(NamedTuple):
-    """Hashable structure of a deterministic SAC actor (no parameters).
+    """Hashable structure of a SAC actor (no parameters).
 
     Attributes:
         config: the SAC hyperparameters that define the networks (widths, output activation).
@@ -57,21 +69,25 @@ class LearnedActor(NamedTuple):
         role: ``"evader"`` (observation (obs_dim,), action (3,)) or ``"adversaries"``
             (observation (K, obs_dim), action (K, 3), the same actor for every slot).
         name: display name of the player.
+        deterministic: act with ``tanh(mu(s))`` (True) or a sample of the policy (False);
+            the evader's is set by ``--evader-actions``, learned adversaries use the mean.
     """
 
     config: SACConfig
     obs_dim: int
     role: str
     name: str = "learned"
+    deterministic: bool = True
 
     def policy(self, actor_params: Any) -> Policy:
         """The :class:`Policy` of this actor with ``actor_params`` (concrete or traced)."""
         sac = _sac(self.config, self.obs_dim)
         acting = sac.acting_params(actor_params)  # cast once (bfloat16), not at every step
         if self.role == "evader":
+            det = self.deterministic
 
             def act(key, obs, env_state, carry):
-                return sac.act(acting, obs, key, True), carry
+                return sac.act(acting, obs, key, det), carry
 
         else:
 
@@ -211,14 +227,18 @@ def _method_label(config, stage: str) -> str:
 # evader
 
 
-def load_evader_actor(run_dir: str | Path, params: CatMouseParams) -> tuple[LearnedActor, Any]:
-    """``(structure, actor_params)`` of the final evader of a finished Stage I or II run.
+def load_evader_actor(
+    run_dir: str | Path, params: CatMouseParams, actions: str = "sample"
+) -> tuple[LearnedActor, Any]:
+    """``(structure, actor_params)`` of the final evader of a finished Stage I or II run,
+    acting with ``actions`` (:data:`EVADER_ACTIONS`: ``"sample"`` or ``"mean"``).
 
     The networks are rebuilt from the run's config (``sac`` section, evader observation size
     6 + m² of its world). Raises ``ValueError`` when the run's observation shape differs from
     ``params.evader_obs_dim``, for a corrupt checkpoint or an unfinished run, and
     ``FileNotFoundError`` when the directory or checkpoint is missing.
     """
+    det = check_evader_actions(actions)
     d = _run_dir(run_dir)
     meta = _finished_evader_meta(d)
     stage = EVADER_KINDS[meta["kind"]]
@@ -231,17 +251,20 @@ def load_evader_actor(run_dir: str | Path, params: CatMouseParams) -> tuple[Lear
     except ValueError as e:
         raise ValueError(f"cannot load the evader of run {d}: {e}") from None
     label = _method_label(config, stage)
-    actor = LearnedActor(config.sac, env.evader_obs_dim, "evader", f"{label} evader")
+    actor = LearnedActor(config.sac, env.evader_obs_dim, "evader", f"{label} evader", det)
     return actor, jax.device_put(learner.actor_params)
 
 
-def load_evader_policy(run_dir: str | Path, params: CatMouseParams) -> Policy:
-    """The deterministic evader Policy (``tanh(mu(s))``) of a finished Stage I or II run.
+def load_evader_policy(
+    run_dir: str | Path, params: CatMouseParams, actions: str = "sample"
+) -> Policy:
+    """The evader Policy of a finished Stage I or II run: a sample of its policy
+    (``actions="sample"``) or ``tanh(mu(s))`` (``"mean"``).
 
     See :func:`load_evader_actor` for the checks and errors. The Policy ignores ``env_state``
     and returns a (3,) action in [-1, 1] (normalised thrust) from the (6 + m²,) observation.
     """
-    actor, actor_params = load_evader_actor(run_dir, params)
+    actor, actor_params = load_evader_actor(run_dir, params, actions)
     return actor.policy(actor_params)
 
 

@@ -12,16 +12,18 @@ Evader specs (:func:`resolve_evader`):
 
 Adversary specs (:func:`resolve_adversaries`):
 
-* ``experts``: the expert heuristics, slots alternating blocker, collider (the test protocol);
+* ``experts``: the test protocol's expert heuristics (SPEC §5: held relative goals fed to the
+  learned controller c(), sampled actions), slots alternating blocker, collider;
 * ``blocker`` / ``collider``: every slot plays that expert role;
-* ``experts@F`` / ``blocker@F`` / ``collider@F``: the same with their controller's cruise speed
-  at the fraction F in (0, 1] of the speed limit (the default is 0.9, so ``experts@0.9`` is
-  ``experts``): slower, weaker experts, for a sensitivity study of the test protocol;
-* ``experts,R=W`` / ``experts,N=S`` (also after ``@F`` and for either role, e.g.
-  ``blocker@0.5,R=1000,N=30``): the LQR thrust weight W > 0 of their tracking controller
-  (default 1; larger means smaller gains, a tracker that settles more slowly) and their
-  retarget interval S, an integer >= 1 (SPEC §5: 15 steps); for the SPEC §5 question of how
-  strong the experts should be;
+* options after commas: ``,det`` (c()'s mean action instead of a sample) and ``,N=S`` (retarget
+  interval S, an integer >= 1; 15 steps by default), e.g. ``experts,det,N=30``. The controller
+  is the shipped one unless the command is given ``--controller DIR``
+  (:func:`resolve_adversaries`'s ``controller``);
+* ``lqr-experts`` / ``lqr-blocker`` / ``lqr-collider``: the earlier experts (target points
+  tracked by an LQR with full state feedback), for sensitivity studies, with
+  ``@F`` (their cruise speed at the fraction F in (0, 1] of the speed limit, default 0.9),
+  ``,R=W`` (the LQR thrust weight W > 0, default 1; larger settles more slowly) and ``,N=S``,
+  e.g. ``lqr-blocker@0.5,R=1000,N=30``;
 * ``zero``: no thrust; ``random``: uniform random thrust in [-1, 1] per axis and step;
 * ``RUN_DIR#k``: learned adversary policy ``k`` of a finished Stage II run directory
   (:func:`darl.experiments.loaders.load_adversary_policies`: its deterministic actor drives
@@ -90,6 +92,7 @@ from darl.agents.policy import (
     Policy,
     expert_adversaries,
     expert_variant_suffix,
+    lqr_expert_adversaries,
     random_policy,
     scripted_evader,
     zero_policy,
@@ -99,7 +102,16 @@ from darl.world.stage2 import CatMouseParams
 
 EVADER_SPECS = ("scripted", "evade")
 """Named evader specs; a checkpoint directory or ``module:callable`` are accepted too."""
-ADVERSARY_SPECS = ("experts", "blocker", "collider", "zero", "random")
+ADVERSARY_SPECS = (
+    "experts",
+    "blocker",
+    "collider",
+    "lqr-experts",
+    "lqr-blocker",
+    "lqr-collider",
+    "zero",
+    "random",
+)
 """Named adversary specs; ``module:callable`` is accepted too."""
 
 _EXPERT_ROLES = {"blocker": 0, "collider": 1}
@@ -114,9 +126,10 @@ def _allowed(role: str) -> str:
         names = ", ".join(EVADER_SPECS)
         return f"{names}, a checkpoint directory, or module:callable (a plugin)"
     return (
-        f"{', '.join(ADVERSARY_SPECS)}, experts@F / blocker@F / collider@F (cruise fraction F "
-        "in (0, 1]) with optional ,R=W (tracker thrust weight W > 0) and ,N=S (retarget "
-        "interval S >= 1 steps), RUN_DIR#k (learned policy k of a Stage II run), or "
+        f"{', '.join(ADVERSARY_SPECS)}; experts / blocker / collider with the options ,det "
+        "(mean controller action) and ,N=S (retarget interval S >= 1 steps); lqr-experts / "
+        "lqr-blocker / lqr-collider with @F (cruise fraction F in (0, 1]), ,R=W (tracker "
+        "thrust weight W > 0) and ,N=S; RUN_DIR#k (learned policy k of a Stage II run); or "
         "module:callable (a plugin)"
     )
 
@@ -171,20 +184,26 @@ def world_params(
     return stage2.TEST_PROTOCOL if protocol == "test" else CatMouseParams()
 
 
-def resolve_evader(spec: str, params: CatMouseParams) -> Policy:
+def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -> Policy:
     """The evader policy named by ``spec`` (see the module docstring), bound to ``params``.
+
+    ``actions``: how a learned evader (a checkpoint directory) acts, ``"sample"`` (the
+    paper's test, default) or ``"mean"``; named evaders and plugins ignore it.
 
     Named evaders are cached per ``(spec, params)``, so repeated calls return the same (hashable)
     Policy and ``jax.jit`` reuses its compiled rollout. Raises ValueError for an unknown spec or
     a non-conforming plugin / checkpoint, and FileNotFoundError for a path that does not exist.
     """
     spec = _check_spec(spec, "evader")
+    from darl.experiments.loaders import check_evader_actions
+
+    check_evader_actions(actions)
     if spec in EVADER_SPECS:
         return _named_evader(spec, params)
     path = Path(spec).expanduser()
     if path.is_dir():
         return validate_policy(
-            load_evader_checkpoint(path, params), params, "evader", f"checkpoint {spec!r}"
+            load_evader_checkpoint(path, params, actions), params, "evader", f"checkpoint {spec!r}"
         )
     if _is_plugin(spec):
         return load_plugin(spec, params, "evader")
@@ -211,17 +230,23 @@ def _named_evader(spec: str, params: CatMouseParams) -> Policy:
     return evade.evade_policy(params)
 
 
-def resolve_adversaries(spec: str, params: CatMouseParams) -> Policy:
+def resolve_adversaries(
+    spec: str, params: CatMouseParams, controller: str | os.PathLike | None = None
+) -> Policy:
     """The adversary policy (all K slots) named by ``spec``, bound to ``params``.
 
-    Named adversaries are cached per ``(spec, params)`` like named evaders. Raises ValueError
-    for an unknown spec or a non-conforming plugin.
+    ``controller``: a controller directory (``darl train controller``) for the ``experts``
+    family instead of the shipped one. Named adversaries are cached per ``(spec, params,
+    controller)`` like named evaders. Raises ValueError for an unknown spec (listing the
+    allowed forms) or a non-conforming plugin; FileNotFoundError / ValueError naming the
+    file for a missing or corrupt controller.
     """
     spec = _check_spec(spec, "adversaries")
+    ctrl = None if controller is None else str(Path(controller).expanduser())
     if spec in ADVERSARY_SPECS:
-        return _named_adversaries(spec, params=params)
+        return _named_adversaries(spec, params=params, controller=ctrl)
     if _is_expert_variant(spec):
-        return _named_adversaries(*_parse_expert_variant(spec), params=params)
+        return _named_adversaries(*_parse_expert_variant(spec), params=params, controller=ctrl)
     run = _learned_spec(spec)
     if run is not None:
         return _learned_adversaries(spec, *run, params)
@@ -271,13 +296,22 @@ def _learned_adversaries(spec: str, path: Path, index: str | None, params) -> Po
     return validate_policy(policies[k], params, "adversaries", label)
 
 
+_LQR = "lqr-"
+
+
 def _expert_base(spec: str) -> str:
-    """The name before any ``@`` or ``,`` of ``spec`` (``"experts@0.5,R=10"`` -> ``"experts"``)."""
+    """The name before any ``@`` or ``,`` of ``spec`` (``"lqr-experts@0.5,R=10"`` ->
+    ``"lqr-experts"``)."""
     return re.split(r"[@,]", spec, maxsplit=1)[0].strip()
 
 
+def _role_of(base: str) -> str:
+    return base.removeprefix(_LQR)
+
+
 def _is_expert_variant(spec: str) -> bool:
-    return spec != _expert_base(spec) and _expert_base(spec) in ("experts", *_EXPERT_ROLES)
+    base = _expert_base(spec)
+    return spec != base and _role_of(base) in ("experts", *_EXPERT_ROLES)
 
 
 #: Settings of an expert variant spec after a comma: name -> (what, parse, check, allowed).
@@ -287,11 +321,19 @@ _VARIANT_KEYS = {
 }
 
 
-def _parse_expert_variant(spec: str) -> tuple[str, float | None, float | None, int | None]:
-    """``"experts@0.5,R=1000,N=30"`` -> ``("experts", 0.5, 1000.0, 30)``; an omitted setting
-    is ``None`` (the default). ValueError naming the spec, the setting and its range."""
+def _parse_expert_variant(spec: str) -> tuple:
+    """``"lqr-experts@0.5,R=1000,N=30"`` -> ``("lqr-experts", 0.5, 1000.0, 30, False)``,
+    ``"experts,det,N=30"`` -> ``("experts", None, None, 30, True)``; an omitted setting is
+    ``None`` (the default). ValueError naming the spec, the setting and the allowed forms."""
     head, *settings = spec.split(",")
     base, at, frac = head.partition("@")
+    base = base.strip()
+    lqr = base.startswith(_LQR)
+    if at and not lqr:
+        raise ValueError(
+            f"adversaries {spec!r}: '@F' (cruise fraction) applies to the LQR experts only "
+            f"(lqr-{base}@F); allowed: {_allowed('adversaries')}"
+        )
     fraction = None
     if at:
         try:
@@ -304,12 +346,20 @@ def _parse_expert_variant(spec: str) -> tuple[str, float | None, float | None, i
                 f"(0, 1], got {frac.strip()!r}"
             )
     values: dict[str, float | int] = {}
+    det = False
+    options = "R=W (tracker thrust weight W > 0) or N=S" if lqr else "det or N=S"
     for item in settings:
         key, eq, raw = (t.strip() for t in item.partition("="))
-        if key not in _VARIANT_KEYS or not eq:
+        if not lqr and key == "det" and not eq:
+            if det:
+                raise ValueError(f"adversaries {spec!r}: det is given twice")
+            det = True
+            continue
+        if key not in _VARIANT_KEYS or not eq or (key == "R" and not lqr):
             raise ValueError(
-                f"adversaries {spec!r}: each setting after ',' must be R=W (tracker thrust "
-                f"weight W > 0) or N=S (retarget interval, integer S >= 1), got {item.strip()!r}"
+                f"adversaries {spec!r}: each option of {base} after ',' must be {options} "
+                f"(retarget interval, integer S >= 1), got {item.strip()!r}; allowed: "
+                f"{_allowed('adversaries')}"
             )
         if key in values:
             raise ValueError(f"adversaries {spec!r}: {key} is given twice")
@@ -321,7 +371,7 @@ def _parse_expert_variant(spec: str) -> tuple[str, float | None, float | None, i
         if value is None or not ok(value):
             raise ValueError(f"adversaries {spec!r}: {key} ({what}) must be {allowed}, got {raw!r}")
         values[key] = value
-    return base.strip(), fraction, values.get("R"), values.get("N")
+    return base, fraction, values.get("R"), values.get("N"), det
 
 
 @functools.lru_cache(maxsize=64)
@@ -330,22 +380,28 @@ def _named_adversaries(
     cruise: float | None = None,
     thrust_weight: float | None = None,
     retarget: int | None = None,
+    det: bool = False,
     *,
     params: CatMouseParams,
+    controller: str | None = None,
 ) -> Policy:
+    from darl.agents.controller import controller_from
+
     k = params.num_adversaries
-    tracker = TrackerConfig()
-    if cruise is not None:
-        tracker = dataclasses.replace(tracker, cruise_fraction=cruise)
-    if thrust_weight is not None:
-        tracker = dataclasses.replace(tracker, thrust_weight=thrust_weight)
     n = RETARGET_EVERY if retarget is None else retarget
-    if spec == "experts":
-        return expert_adversaries(params, tracker=tracker, retarget_every=n)
-    if spec in _EXPERT_ROLES:
-        roles = (_EXPERT_ROLES[spec],) * k
-        pol = expert_adversaries(params, roles, tracker, n)
+    role = _role_of(spec)
+    roles = None if role == "experts" else (_EXPERT_ROLES.get(role, 0),) * k
+    if spec.startswith(_LQR):
+        tracker = TrackerConfig()
+        if cruise is not None:
+            tracker = dataclasses.replace(tracker, cruise_fraction=cruise)
+        if thrust_weight is not None:
+            tracker = dataclasses.replace(tracker, thrust_weight=thrust_weight)
+        pol = lqr_expert_adversaries(params, roles, tracker, n)
         return pol._replace(name=spec + expert_variant_suffix(tracker, n))
+    if role in ("experts", *_EXPERT_ROLES):
+        pol = expert_adversaries(params, roles, controller_from(controller), n, det)
+        return pol._replace(name=role + pol.name.removeprefix("experts"))
     if spec == "zero":
         return zero_policy((k, 3))
     return random_policy((k, 3))
@@ -359,8 +415,8 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
     """
     k = params.num_adversaries
     spec = spec.strip() if isinstance(spec, str) else ""
-    if _is_expert_variant(spec):
-        spec = _expert_base(spec)
+    if _is_expert_variant(spec) or spec.startswith(_LQR):
+        spec = _role_of(_expert_base(spec))
     if spec == "experts":
         names = [("blocker", "collider")[i % 2] for i in range(k)]
         counts = {n: names.count(n) for n in names}
@@ -375,8 +431,10 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
     return tuple(f"adversary {i}" for i in range(k))
 
 
-def load_evader_checkpoint(path: str | os.PathLike, params: CatMouseParams) -> Policy:
-    """The deterministic evader Policy of a finished training run directory (Stage I or II).
+def load_evader_checkpoint(
+    path: str | os.PathLike, params: CatMouseParams, actions: str = "sample"
+) -> Policy:
+    """The evader Policy (sampled or mean ``actions``) of a finished training run directory.
 
     Delegates to :func:`darl.experiments.loaders.load_evader_policy`: the networks are rebuilt
     from the run's ``config.json`` and the weights read from its final ``evader.*``. Raises
@@ -385,7 +443,7 @@ def load_evader_checkpoint(path: str | os.PathLike, params: CatMouseParams) -> P
     """
     from darl.experiments.loaders import load_evader_policy
 
-    return load_evader_policy(Path(path), params)
+    return load_evader_policy(Path(path), params, actions)
 
 
 # --------------------------------------------------------------------------------------------

@@ -504,6 +504,8 @@ def render_episode(
     stride: int | None = None,
     params: stage2.CatMouseParams | None = None,
     preset: str | None = None,
+    evader_actions: str = "sample",
+    controller: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Play one episode and write ``episode.png`` and ``episode.html`` into ``out_dir``.
 
@@ -516,6 +518,8 @@ def render_episode(
         evader's run directory if it is one, else the paper's world
         (:func:`darl.experiments.players.world_params`).
       stride: steps per replay frame (default: the smallest giving <= 300 frames).
+      evader_actions: a learned evader's ``"sample"`` (default) or ``"mean"`` actions.
+      controller: a controller directory for the experts (default: the shipped one).
 
     Returns a dict: ``png`` and ``html`` (Paths), ``result`` (``success`` / ``partial`` /
     ``failure``), ``cause`` (end cause), ``length`` (steps), ``duration_s`` (s of simulated
@@ -528,8 +532,8 @@ def render_episode(
         params = players.world_params([evader_spec], protocol, preset)
     if stride is not None and (isinstance(stride, bool) or int(stride) != stride or stride < 1):
         raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
-    evader = players.resolve_evader(evader_spec, params)
-    adversaries = players.resolve_adversaries(adversary_spec, params)
+    evader = players.resolve_evader(evader_spec, params, evader_actions)
+    adversaries = players.resolve_adversaries(adversary_spec, params, controller)
     labels = players.adversary_labels(adversary_spec, params)
     out = Path(out_dir)
     episode = play_episode(evader, adversaries, params, int(seed))
@@ -540,7 +544,7 @@ def render_episode(
     if Path(evader_spec).is_dir():
         shown = "/".join(Path(evader_spec).resolve().parts[-2:])
     title = (
-        f"{shown} vs {adversary_spec} · seed {seed} · {protocol} protocol: "
+        f"{shown} ({evader_actions}) vs {adversary_spec} · seed {seed} · {protocol} protocol: "
         f"{episode['result']} ({episode['cause']}, {episode['length']} steps)"
     )
     png = trajectory_png(
@@ -572,4 +576,5 @@ def render_episode(
         "protocol": protocol,
         "evader": evader_spec,
         "adversaries": adversary_spec,
+        "evader_actions": evader_actions,
     }

@@ -19,7 +19,7 @@
   learned adversary policy (columns), pooled across seeds;
 * ``trajectories/<method>/episode.png`` (+ ``episode.html``): one test episode of a couple of
   methods against the experts (:func:`darl.experiments.render.render_episode`);
-* ``seeds.md``: per method and adversary set (the experts, each ``experts@F``), success per
+* ``seeds.md``: per method and adversary set (the experts, each sensitivity set: ``zero``, ``lqr-experts@F``), success per
   training seed, the mean over seeds with a Student-t 95% interval, and the difference from
   BE paired by seed (:func:`seed_comparison`);
 * ``report.md`` tying them together (relative links) and ``results.json`` (every number).
@@ -160,7 +160,7 @@ def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
     (:func:`~darl.experiments.stats.paired_differences`, clipped to [-1, 1]; ``None`` below
     two seeds). Returns
     ``{adversaries: {method: {"seeds", "success_per_seed", "mean", "ci95",
-    "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each ``experts@F``; rates and
+    "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each sensitivity spec; rates and
     differences as fractions (not %)."""
     sets = {"experts": {m: e for m, e in collected["methods"].items() if e.get("available")}}
     sets |= collected.get("sensitivity", {})
@@ -238,7 +238,7 @@ def collect(root: Path, plan: dict) -> dict:
 
 
 def _sensitivity(root: Path, plan: dict) -> dict:
-    """``{adversaries spec (experts@F, experts,R=W): {method: pooled results}}`` of the
+    """``{adversaries spec (zero, lqr-experts@F, lqr-experts,R=W): {method: pooled results}}`` of the
     sensitivity jobs, the cruise variants first (fastest first), then the tracker variants."""
     out: dict[str, dict] = {}
     for j in _jobs(plan, "sensitivity"):
@@ -255,6 +255,8 @@ def _sensitivity(root: Path, plan: dict) -> dict:
 
 
 def _speed(spec: str) -> float:
+    if spec == "zero":
+        return math.inf
     try:
         return float(spec.partition("@")[2])
     except ValueError:
@@ -316,7 +318,7 @@ def sensitivity_markdown(collected: dict) -> str:
     specs = list(collected.get("sensitivity", {}))
     if not specs:
         return ""
-    head = "| method | experts (0.9) success % | " + " | ".join(
+    head = "| method | experts success % | " + " | ".join(
         f"{s} success % [95% CI] | {s} failure %" for s in specs
     )
     head += " |\n" + "|---" * (2 + 2 * len(specs)) + "|\n"
@@ -650,6 +652,8 @@ def render_examples(root: Path, plan: dict, out: Path) -> tuple[list[dict], list
                 seed=int(inp["eval_seed"]),
                 out_dir=out / m,
                 params=params,
+                evader_actions=inp.get("evader_actions", "mean"),
+                controller=inp.get("controller"),
             )
         except Exception as e:  # a figure must not sink the report
             notes.append(f"trajectory {m}: {type(e).__name__}: {e}")
@@ -725,6 +729,15 @@ def write_report(
     return out
 
 
+def _controller_section(directory: str | None) -> str:
+    try:
+        from darl.experiments.report_controller import controller_report
+
+        return controller_report(directory, episodes=200)
+    except (OSError, ValueError) as e:
+        return f"(controller unavailable: {e})\n"
+
+
 def _report_md(plan, collected, table, trajectories, status, notes) -> str:
     sizes = plan.get("sizes", {})
     lines = [
@@ -734,7 +747,10 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         f"`{' '.join(plan.get('overrides') or []) or 'none'}`.",
         "",
         "Evaluation: test protocol (SPEC §5: 1 m collision, 3 m goal, no 60 m cut-off) against "
-        f"the expert blocker + collider, {sizes.get('episodes')} episodes per method and seed"
+        "the expert blocker + collider (held relative goals, the learned controller c(), "
+        "sampled actions), learned evaders acting with "
+        f"**{sizes.get('evader_actions', 'mean')}** actions, "
+        f"{sizes.get('episodes')} episodes per method and seed"
         + (
             f" (EVADE: {sizes.get('evade_episodes')})"
             if sizes.get("evade_episodes") != sizes.get("episodes")
@@ -748,6 +764,9 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         "## Table 1",
         "",
         table,
+        "## The experts' controller c()",
+        "",
+        _controller_section(sizes.get("controller")),
         "## Training curves (Fig. 4)",
         "",
         "![Fig. 4](fig4_training.png)",
@@ -783,11 +802,13 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         lines += [
             "## Sensitivity to the experts' strength",
             "",
-            "The same episode starts against weaker experts: `experts@F` cruise at F × v_max "
-            "(the test protocol's experts at 0.9); `experts,R=W` track with LQR thrust weight "
-            "W (the test protocol's is 1; a larger W settles more slowly, so the blocker lags "
-            "its target). Our experts track with an LQR; the paper's used a learned controller "
-            "(SPEC §5), so their strength is a free parameter of the comparison.",
+            "The same episode starts against other adversaries. `zero`: adversaries that "
+            "never move, so the column says whether an evader still flies to its goal at all. "
+            "`lqr-experts@F` / `lqr-experts,R=W`: the earlier experts, which steer to their "
+            "target point with an LQR and full state feedback (cruising at F × v_max, default "
+            "0.9; LQR thrust weight W, default 1, larger settles more slowly). The test "
+            "protocol's experts instead hold a relative goal and feed it to a learned "
+            "controller (SPEC §5).",
             "",
             sens,
         ]

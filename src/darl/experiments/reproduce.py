@@ -21,15 +21,18 @@ id                         kind               what
                                               expert blocker + collider, test protocol
 ``crossplay/<E>-vs-<A>/    ``crossplay``      trained evader E (BE, SA, ...) against every
 seed<s>``                                     learned adversary policy of Stage II run A
-``sensitivity/<M>@<F>/     ``sensitivity``    M against slower experts ``experts@F`` (their
-seed<s>``                                     controller cruising at F x v_max; the test
-                                              protocol's experts cruise at 0.9), for each F
-                                              in ``EvalSizes.expert_speeds``
-``sensitivity/<M>,R=<W>/   ``sensitivity``    M against slower-settling experts
-seed<s>``                                     ``experts,R=W`` (LQR thrust weight W; the test
-                                              protocol's is 1), for each W in
-                                              ``EvalSizes.expert_trackers``
+``sensitivity/<M>-vs-      ``sensitivity``    M against adversaries ``zero`` (never move:
+zero/seed<s>``                                does the evader still fly to its goal?)
+``sensitivity/<M>-vs-      ``sensitivity``    M against the LQR experts cruising at F x v_max,
+lqr-experts@<F>/seed<s>``                     for each F in ``EvalSizes.expert_speeds``
+``sensitivity/<M>-vs-      ``sensitivity``    M against the LQR experts with LQR thrust
+lqr-experts,R=<W>/                            weight W, for each W in
+seed<s>``                                     ``EvalSizes.expert_trackers``
 =========================  =================  ==============================================
+
+Learned evaders act with ``EvalSizes.evader_actions`` (``sample``, the paper's test, or
+``mean``); the experts' controller is the shipped one unless ``EvalSizes.controller`` names a
+directory (its sha256 is part of every evaluation's inputs).
 
 Every evaluation uses the test protocol (SPEC §5) on the run's world
 (:meth:`~darl.experiments.train_config.TrainConfig.stage2_test_env`) and the fixed evaluation
@@ -88,10 +91,11 @@ class EvalSizes:
         batch: episodes per compiled rollout call.
         expert_speeds: cruise fractions F of the slower expert variants every method also
             meets (``sensitivity`` jobs; same episode counts as the Table 1 evaluations).
-        expert_trackers: LQR thrust weights W of the slower-settling expert variants
-            ``experts,R=W`` every method also meets (``sensitivity`` jobs, as above). W = 1000
-            is where our experts' blocker starts to lag as the paper's seems to (BE's failure
-            rate near the paper's; ``docs/results.md``), so ``quick`` and ``paper`` include it.
+        expert_trackers: LQR thrust weights W of the slower-settling LQR expert variants
+            ``lqr-experts,R=W`` every method also meets (``sensitivity`` jobs, as above).
+        evader_actions: ``"sample"`` (default, the paper's test) or ``"mean"``: how learned
+            evaders act.
+        controller: a controller directory for the experts, or None (the shipped one).
     """
 
     episodes: int
@@ -100,6 +104,8 @@ class EvalSizes:
     batch: int = 500
     expert_speeds: tuple[float, ...] = ()
     expert_trackers: tuple[float, ...] = ()
+    evader_actions: str = "sample"
+    controller: str | None = None
 
 
 EVAL_DEFAULTS = {
@@ -173,6 +179,8 @@ def eval_sizes(
     batch: int | None = None,
     expert_speeds: Sequence[float] | None = None,
     expert_trackers: Sequence[float] | None = None,
+    evader_actions: str | None = None,
+    controller: str | None = None,
 ) -> EvalSizes:
     """The preset's :data:`EVAL_DEFAULTS` with the given counts replacing them (each >= 1).
 
@@ -203,7 +211,12 @@ def eval_sizes(
         lambda w: w > 0 and math.isfinite(w),
         "finite and > 0",
     )
-    return EvalSizes(e, ev, cp, batch or base.batch, speeds, trackers)
+    from darl.experiments.loaders import check_evader_actions
+
+    actions = evader_actions or base.evader_actions
+    check_evader_actions(actions)
+    ctrl = None if controller is None else str(Path(controller).expanduser().resolve())
+    return EvalSizes(e, ev, cp, batch or base.batch, speeds, trackers, actions, ctrl)
 
 
 def _numbers(name, values, default, ok, allowed: str) -> tuple[float, ...]:
@@ -221,11 +234,13 @@ def _numbers(name, values, default, ok, allowed: str) -> tuple[float, ...]:
 
 CONFIG_SECTIONS = {
     "stage1": ("run", "sac", "stage1", "env", "env1"),
+    "stage2": ("run", "sac", "adversary_sac", "stage1", "stage2", "env", "env1", "env2"),
     "eval": ("env", "env2"),
     "crossplay": ("env", "env2"),
     "sensitivity": ("env", "env2"),
 }
-"""The config sections each job kind reads (``config_sha`` covers only these; Stage II: all).
+"""The config sections each job kind reads (``config_sha`` covers only these; Stage II: all
+but the controller's, which no reproduction job trains).
 Evaluations read only the test world; the players they load are covered by ``upstream``."""
 
 
@@ -300,6 +315,10 @@ def plan_jobs(
     preset_s = str(preset)
     learned = [m for m in chosen if m in STAGE2_METHODS]
     trained = [m for m in chosen if m in TRAINED_EVADERS]
+    from darl.agents.controller import controller_from
+
+    ctrl_sha = controller_from(sizes.controller).sha256  # fails early on a bad controller
+    s_ = "sensitivity"
     jobs: list[Job] = []
     for i in range(seeds):
         seed = base.run.seed + i
@@ -325,12 +344,22 @@ def plan_jobs(
                 )
             )
         train_job = {"BE": s1} | {m: f"stage2/{m.lower()}/seed{seed}" for m in learned}
-        ev_common = dict(common, eval_seed=EVAL_SEED_BASE + seed, batch=sizes.batch)
-        # Table 1 evaluations vs the experts, then the same against each slower variant
+        ev_common = dict(
+            common,
+            eval_seed=EVAL_SEED_BASE + seed,
+            batch=sizes.batch,
+            evader_actions=sizes.evader_actions,
+            controller=sizes.controller,
+            controller_sha256=ctrl_sha,
+        )
+        # Table 1 evaluations vs the experts, then the same against zero and the LQR variants
         variants = (
-            [("eval", "experts", "")]
-            + [("sensitivity", f"experts@{f:g}", f"@{f:g}") for f in sizes.expert_speeds]
-            + [("sensitivity", f"experts,R={w:g}", f",R={w:g}") for w in sizes.expert_trackers]
+            [("eval", "experts", ""), ("sensitivity", "zero", "-vs-zero")]
+            + [(s_, f"lqr-experts@{f:g}", f"-vs-lqr-experts@{f:g}") for f in sizes.expert_speeds]
+            + [
+                (s_, f"lqr-experts,R={w:g}", f"-vs-lqr-experts,R={w:g}")
+                for w in sizes.expert_trackers
+            ]
         )
         for kind, adv, tag in variants:
             for m in chosen:
@@ -488,13 +517,18 @@ def train_stage2(config, out, evader_dir=None, resume=False):
     return f(config, out, evader_dir=evader_dir, resume=resume)
 
 
-def _evader_player(spec: str, root: Path, params) -> Player:
+def _evader_player(spec: str, root: Path, params, actions: str = "sample") -> Player:
     from darl.experiments import loaders, players
 
     if spec == "evade":
         return Player(FixedPolicy(players.resolve_evader("evade", params)), None, "EVADE")
-    actor, p = loaders.load_evader_actor(root / spec, params)
+    actor, p = loaders.load_evader_actor(root / spec, params, actions)
     return Player(actor, p, actor.name)
+
+
+def _actions(inp: dict) -> str:
+    """How the job's learned evader acts (jobs planned before the option: the mean)."""
+    return inp.get("evader_actions", "mean")
 
 
 def _eval(job: Job, root: Path) -> dict:
@@ -502,8 +536,9 @@ def _eval(job: Job, root: Path) -> dict:
 
     inp = job.inputs
     params = _config(inp).stage2_test_env()
-    evader = _evader_player(inp["evader"], root, params)
-    experts = Player(FixedPolicy(players.resolve_adversaries(inp["adversaries"], params)))
+    evader = _evader_player(inp["evader"], root, params, _actions(inp))
+    adv = players.resolve_adversaries(inp["adversaries"], params, inp.get("controller"))
+    experts = Player(FixedPolicy(adv))
     r = evaluate_players(
         evader,
         experts,
@@ -514,6 +549,7 @@ def _eval(job: Job, root: Path) -> dict:
         name=f"{inp['method']} vs {inp['adversaries']}",
     )
     r |= {"method": inp["method"], "evader": inp["method"], "adversaries": inp["adversaries"]}
+    r["evader_actions"] = "-" if inp["evader"] == "evade" else _actions(inp)
     r["training_seed"] = inp["seed"]
     atomic_write_text(root / job.out / "result.json", json.dumps(r, indent=1))
     return {k: r[k]["rate"] for k in ("failure", "partial", "success")}
@@ -524,7 +560,7 @@ def _crossplay(job: Job, root: Path) -> dict:
 
     inp = job.inputs
     params = _config(inp).stage2_test_env()
-    evader = _evader_player(inp["evader_dir"], root, params)
+    evader = _evader_player(inp["evader_dir"], root, params, _actions(inp))
     actor, plist = loaders.load_adversary_actors(root / inp["adversary_dir"], params)
     results = []
     for i, p in enumerate(plist):
@@ -539,6 +575,7 @@ def _crossplay(job: Job, root: Path) -> dict:
             name=f"{inp['evader_method']} vs {label}",
         )
         r |= {"evader": inp["evader_method"], "adversaries": label, "policy_index": i}
+        r["evader_actions"] = _actions(inp)
         results.append(r)
     out = {
         "evader": inp["evader_method"],
@@ -757,6 +794,8 @@ def reproduce(
     batch: int | None = None,
     expert_speeds: Sequence[float] | None = None,
     expert_trackers: Sequence[float] | None = None,
+    evader_actions: str | None = None,
+    controller: str | None = None,
     only: Sequence[str] | None = None,
     report: bool = True,
     progress: bool = False,
@@ -773,7 +812,15 @@ def reproduce(
     t0 = time.perf_counter()
     root = Path(out)
     sizes = eval_sizes(
-        preset, episodes, evade_episodes, crossplay_episodes, batch, expert_speeds, expert_trackers
+        preset,
+        episodes,
+        evade_episodes,
+        crossplay_episodes,
+        batch,
+        expert_speeds,
+        expert_trackers,
+        evader_actions,
+        controller,
     )
     jobs = plan_jobs(preset, seeds, overrides, methods, sizes, progress)
     for j in jobs:  # refuse before plan.json is rewritten: the root keeps its own plan

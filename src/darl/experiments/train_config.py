@@ -16,6 +16,9 @@ section             contents
 ``env``             world fields applied to BOTH stages (:class:`darl.world.common.WorldParams`)
 ``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`)
 ``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`)
+``controller``      the go-to-goal controller task's length and envs (:class:`ControllerConfig`,
+                    SPEC §5; its physics come from ``env``)
+``controller_sac``  the controller's SAC learner (the reference's settings by default)
 ==================  =========================================================================
 
 Presets are TOML files in ``darl/presets`` (``paper``, ``quick``, ``smoke``); see
@@ -219,6 +222,35 @@ class Stage2Config:
         return self.n_policies or self.spec.n_policies
 
 
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The go-to-goal controller task (SPEC §5 [decision]; :mod:`darl.world.controller`).
+
+    Attributes:
+        total_steps: env steps of controller training (the reference trained 20M).
+        num_envs: parallel envs of the controller run (its other run sizes are ``[run]``'s).
+        eval_interval: env steps between evaluations (the run keeps its best one's actor).
+        eval_episodes: closed-loop episodes of each evaluation.
+    """
+
+    total_steps: int = 20_000_000
+    num_envs: int = 16
+    eval_interval: int = 100_000
+    eval_episodes: int = 200
+
+    def __post_init__(self) -> None:
+        check_int("controller.total_steps", self.total_steps, low=1)
+        check_int("controller.num_envs", self.num_envs, low=1, high=65536)
+        check_int("controller.eval_interval", self.eval_interval, low=1)
+        check_int("controller.eval_episodes", self.eval_episodes, low=1)
+
+
+def controller_sac_default() -> SACConfig:
+    """SAC of the reference's controller (SPEC §5): 2 x 256, target entropy 0.1, intensity 3,
+    learning rates 3e-4, batch 256."""
+    return SACConfig(hidden=(256, 256), target_entropy=0.1, training_intensity=3.0)
+
+
 def _check_bool(name: str, value: Any) -> None:
     if not isinstance(value, bool):
         raise ValueError(f"{name} must be a boolean (true/false), got {value!r}")
@@ -243,6 +275,8 @@ class TrainConfig:
     env: tuple[tuple[str, Any], ...] = ()
     env1: tuple[tuple[str, Any], ...] = ()
     env2: tuple[tuple[str, Any], ...] = ()
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    controller_sac: SACConfig = field(default_factory=controller_sac_default)
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -289,6 +323,14 @@ class TrainConfig:
             collision_radius=1.0, goal_radius=3.0, out_of_bounds=None, leash_distance=None
         )
 
+    def controller_env(self):
+        """The controller task (:class:`darl.world.controller.ControllerTaskParams`) on this
+        run's physics (the ``env`` section's physics fields)."""
+        from darl.world.controller import PHYSICS_FIELDS, task_params
+
+        kw = {k: v for k, v in self.env if k in PHYSICS_FIELDS}
+        return _build_env(lambda **k: task_params(None, **k), kw, "env")
+
     def adversary_sac_resolved(self) -> SACConfig:
         """``adversary_sac`` with the actor output of the Stage II method (SPEC §9)."""
         return dataclasses.replace(self.adversary_sac, output=self.stage2.spec.output)
@@ -296,7 +338,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (the TOML layout)."""
         out: dict[str, Any] = {"preset": self.preset}
-        for name in ("run", "sac", "adversary_sac", "stage1", "stage2"):
+        for name in _SECTIONS:
             d = dataclasses.asdict(getattr(self, name))
             out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
         for name in ("env", "env1", "env2"):
@@ -334,6 +376,8 @@ _SECTIONS = {
     "adversary_sac": SACConfig,
     "stage1": Stage1Config,
     "stage2": Stage2Config,
+    "controller": ControllerConfig,
+    "controller_sac": SACConfig,
 }
 _ENV_SECTIONS = {"env": _WORLD_FIELDS, "env1": _ENV1_FIELDS, "env2": _ENV2_FIELDS}
 _ALL_SECTIONS = sorted([*_SECTIONS, *_ENV_SECTIONS])
@@ -387,12 +431,14 @@ def config_from_dict(data: dict[str, Any], preset: str = "custom") -> TrainConfi
                 f"{sorted(names)}"
             )
         typed = {k: _coerce(section, cls, k, v) for k, v in values.items()}
+        if section == "controller_sac":
+            typed = dataclasses.asdict(controller_sac_default()) | typed
         try:
             kwargs[section] = cls(**typed)
         except ValueError as e:
             msg = str(e)
-            if section == "adversary_sac" and msg.startswith("sac."):
-                msg = "adversary_" + msg
+            if section in ("adversary_sac", "controller_sac") and msg.startswith("sac."):
+                msg = section.removesuffix("sac") + msg
             raise ValueError(msg) from None
     for section in _ENV_SECTIONS:
         values = data.get(section, {})
