@@ -28,7 +28,9 @@ def test_rates_and_intervals(scripted_vs_experts):
 
 
 def test_fixed_seed_same_result_regardless_of_batching(scripted_vs_experts):
-    again = evaluate(scripted_evader(T), lqr_expert_adversaries(T), T, episodes=24, seed=3, batch=10)
+    again = evaluate(
+        scripted_evader(T), lqr_expert_adversaries(T), T, episodes=24, seed=3, batch=10
+    )
     for k in ("failure", "partial", "success", "mean_length", "closest_approach_m"):
         assert again[k] == scripted_vs_experts[k]
 

@@ -45,10 +45,10 @@ def _obs(params, key=0):
     return state, obs
 
 
-def test_evader_policies_act_deterministically(runs, params):
+def test_evader_policies_act_with_mean_or_sampled_actions(runs, params):
     state, obs = _obs(params)
     for d in (runs["stage1"], runs["stage2"]):
-        pol = loaders.load_evader_policy(d, params)
+        pol = loaders.load_evader_policy(d, params, "mean")
         players.validate_policy(pol, params, "evader", str(d))
         carry = pol.init(jax.random.key(1), state)
         a1, _ = pol.act(jax.random.key(2), obs["evader"], state, carry)
@@ -56,6 +56,14 @@ def test_evader_policies_act_deterministically(runs, params):
         assert a1.shape == (3,)
         np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
         assert np.all(np.abs(np.asarray(a1)) <= 1.0)
+        # the default samples (the paper's test): the key draws it, the same key repeats it
+        sam = loaders.load_evader_policy(d, params)
+        s1, _ = sam.act(jax.random.key(2), obs["evader"], state, carry)
+        s2, _ = sam.act(jax.random.key(3), obs["evader"], state, carry)
+        s1b, _ = sam.act(jax.random.key(2), obs["evader"], state, carry)
+        assert not np.allclose(np.asarray(s1), np.asarray(s2))
+        np.testing.assert_array_equal(np.asarray(s1), np.asarray(s1b))
+        assert np.all(np.abs(np.asarray(s1)) <= 1.0)
     assert loaders.load_evader_policy(runs["stage1"], params).name == "BE evader"
     assert loaders.load_evader_policy(runs["stage2"], params).name == "MA evader"
     assert loaders.run_kind(runs["stage1"]) == "stage1"

@@ -187,13 +187,14 @@ def test_cli_passes_options(tmp_path, capsys, monkeypatch):
             adversaries=adversaries,
             evader_return=1.0,
             evader_delta_v=0.1,
+            evader_actions=kw["evader_actions"],
         )
 
     monkeypatch.setattr(render, "render_episode", fake)
     argv = ["render", "--evader", "scripted", "--adversaries", "zero", "--seed", "7"]
     argv += ["--out", str(tmp_path), "--protocol", "train", "--stride", "2", "--preset", "smoke"]
     assert main(argv) == 0
-    assert seen == dict(
+    want = dict(
         evader="scripted",
         adversaries="zero",
         seed=7,
@@ -201,7 +202,12 @@ def test_cli_passes_options(tmp_path, capsys, monkeypatch):
         protocol="train",
         stride=2,
         preset="smoke",
+        evader_actions="sample",
+        controller=None,
     )
+    assert seen == want
+    assert main(argv + ["--evader-actions", "mean", "--controller", str(tmp_path)]) == 0
+    assert seen == want | dict(evader_actions="mean", controller=tmp_path)
     out = capsys.readouterr().out
     assert "success (goal) after 10 steps" in out and "episode.html" in out
 

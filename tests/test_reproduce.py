@@ -174,6 +174,8 @@ def test_every_report_file(passes):
     for f in REPORT_FILES:
         assert (rep / f).is_file() and (rep / f).stat().st_size > 0, f
     md = (rep / "report.md").read_text()
+    assert "## The experts' controller c()" in md and "| 0.5 |" in md  # the SPEC §5 table
+    assert "with **sample** actions" in md
     for link in re.findall(r"\]\(([^)]+)\)", md):
         assert (rep / link).is_file(), link
     res = json.loads((rep / "results.json").read_text())
@@ -200,6 +202,7 @@ def test_every_report_file(passes):
     ]
     assert all(v is not None for row in cp["success_rate"] for v in row)
     table = (rep / "table1.md").read_text()
+    assert "Learned evaders act with **sample** actions" in table
     for m in rp.METHODS:
         assert f"| {m} |" in table
     assert "48.5" in table  # the paper's DARL success
@@ -300,7 +303,8 @@ def test_cli(tmp_path, capsys):
     )
     assert args.func(args) == 0
     jobs = json.loads(capsys.readouterr().out)
-    assert len(jobs) == 2 * (1 + 4 + 6 + 5 * 4 + 6)  # smoke: one slower-expert variant
+    # smoke: zero and one slower LQR-expert variant
+    assert len(jobs) == 2 * (1 + 4 + 6 + 5 * 4 + 6 + 6)
     assert {j["inputs"]["seed"] for j in jobs} == {0, 1}
     by_id = {j["id"]: j for j in jobs}
     assert by_id["eval/DARL/seed1"]["deps"] == ["stage2/darl/seed1"]

@@ -696,7 +696,13 @@ def write_report(
     collected = collect(root, plan)
     notes: list[str] = []
     table = table1_markdown(collected)
-    atomic_write_text(out / "table1.md", "# Table 1 (test protocol vs the experts)\n\n" + table)
+    actions = plan.get("sizes", {}).get("evader_actions", "mean")
+    atomic_write_text(
+        out / "table1.md",
+        "# Table 1 (test protocol vs the experts)\n\n"
+        f"Learned evaders act with **{actions}** actions; the experts sample their controller "
+        "c() (SPEC §5).\n\n" + table,
+    )
     sens = sensitivity_markdown(collected)
     if sens:
         atomic_write_text(

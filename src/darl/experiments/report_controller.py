@@ -35,8 +35,9 @@ def controller_report(directory: str | None = None, episodes: int = 500) -> str:
     """Markdown: the response table, the bias at g = 0, closed-loop rates, provenance."""
     ctrl = controller_from(directory)
     t = response_table(ctrl)
+    where = "the shipped one (`darl/data/controller/`)" if directory is None else f"`{directory}`"
     lines = [
-        f"Controller c(): `{ctrl.source}` (sha256 {ctrl.sha256[:16]}…)",
+        f"Controller c(): {where}, sha256 {ctrl.sha256[:16]}…",
         "",
         "Response to held commands g = (Δp, 0), mean action over 2000 random directions:",
         "",
