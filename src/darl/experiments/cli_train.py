@@ -23,28 +23,26 @@ def _summary(result: dict) -> str:
     return json.dumps({k: v for k, v in result.items() if k != "final_state"}, indent=1)
 
 
-def _stage1(args) -> int:
+def _config(args, extra=()):
     from darl.experiments.train_config import load_config
-    from darl.experiments.train_stage1 import train_stage1
 
-    overrides = list(args.set or [])
+    overrides = list(args.set or []) + list(extra)
     if args.no_progress:
         overrides.append("run.progress=false")
-    config = load_config(args.preset, overrides)
-    result = train_stage1(config, args.out, resume=args.resume)
-    print(_summary(result))
+    return load_config(args.preset, overrides)
+
+
+def _stage1(args) -> int:
+    from darl.experiments.train_stage1 import train_stage1
+
+    print(_summary(train_stage1(_config(args), args.out, resume=args.resume)))
     return 0
 
 
 def _stage2(args) -> int:
-    from darl.experiments.train_config import load_config
     from darl.experiments.train_stage2 import train_stage2
 
-    overrides = list(args.set or [])
-    overrides.append(f'stage2.method="{args.method}"')
-    if args.no_progress:
-        overrides.append("run.progress=false")
-    config = load_config(args.preset, overrides)
+    config = _config(args, [f'stage2.method="{args.method}"'])
     if args.evader is None and not args.resume:
         raise ValueError("darl train stage2 needs --evader DIR (a finished Stage I run)")
     result = train_stage2(config, args.out, evader_dir=args.evader, resume=args.resume)
@@ -53,15 +51,9 @@ def _stage2(args) -> int:
 
 
 def _controller(args) -> int:
-    from darl.experiments.train_config import load_config
     from darl.experiments.train_controller import train_controller
 
-    overrides = list(args.set or [])
-    if args.no_progress:
-        overrides.append("run.progress=false")
-    config = load_config(args.preset, overrides)
-    result = train_controller(config, args.out, resume=args.resume)
-    print(_summary(result))
+    print(_summary(train_controller(_config(args), args.out, resume=args.resume)))
     return 0
 
 

@@ -268,6 +268,22 @@ class Trainer(NamedTuple):
     eval_key: jax.Array
 
 
+def jit_trainer(config, env, sac: SAC, ratio, max_n: int, init, chunk, evaluate, eval_tag_: int):
+    """The :class:`Trainer` of the pure ``init`` / ``chunk`` / ``evaluate`` (jitted; the chunk
+    donates its state); its evaluation key is ``fold_in(PRNGKey(run.seed), eval_tag_)``."""
+    return Trainer(
+        config=config,
+        env_params=env,
+        sac=sac,
+        ratio=ratio,
+        max_updates=max_n,
+        init=jax.jit(init),
+        chunk=jax.jit(chunk, donate_argnums=0),
+        evaluate=jax.jit(evaluate),
+        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), eval_tag_),
+    )
+
+
 def make_init(sac: SAC, n_envs: int, capacity: int, n_float: int, n_hist: int, reset0):
     """``init(key)`` of a run: a fresh learner, an empty buffer, ``n_envs`` envs from
     ``reset0(key) -> (env_state, obs)``."""

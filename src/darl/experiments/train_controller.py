@@ -39,6 +39,7 @@ from darl.experiments.driver import (
     FinalSave,
     Trainer,
     drive,
+    jit_trainer,
     make_chunk,
     make_init,
     max_updates_per_iteration,
@@ -119,17 +120,7 @@ def make_controller_trainer(config: TrainConfig) -> Trainer:
             out[f"{prefix}return_mean"] = jnp.mean(res["return"])
         return out
 
-    return Trainer(
-        config=config,
-        env_params=env,
-        sac=sac,
-        ratio=(p, q),
-        max_updates=max_n,
-        init=jax.jit(init),
-        chunk=jax.jit(chunk, donate_argnums=0),
-        evaluate=jax.jit(evaluate),
-        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0xC0DE),
-    )
+    return jit_trainer(config, env, sac, (p, q), max_n, init, chunk, evaluate, 0xC0DE)
 
 
 def train_controller(

@@ -61,6 +61,7 @@ from darl.experiments.driver import (  # noqa: F401  (the toolkit, re-exported f
     count_finished,
     drive,
     eval_tag,
+    jit_trainer,
     make_chunk,
     make_init,
     max_updates_per_iteration,
@@ -150,17 +151,7 @@ def make_stage1_trainer(config: TrainConfig) -> Trainer:
             out.update({f"stochastic/{k}": v for k, v in sto.items()})
         return out
 
-    return Trainer(
-        config=config,
-        env_params=env,
-        sac=sac,
-        ratio=(p, q),
-        max_updates=max_n,
-        init=jax.jit(init),
-        chunk=jax.jit(chunk, donate_argnums=0),
-        evaluate=jax.jit(evaluate),
-        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0x5EED),
-    )
+    return jit_trainer(config, env, sac, (p, q), max_n, init, chunk, evaluate, 0x5EED)
 
 
 def train_stage1(
