@@ -193,3 +193,24 @@ def test_held_goal_blocker_overshoots_where_the_lqr_blocker_holds(games):
     assert held >= 0.15 and held > lqr + 0.1, (held, lqr)
     r, _ = games(5, False)
     assert np.mean(r == stage2.FAILURE) >= 0.8
+
+
+def test_reactive_evader_beats_the_held_goal_experts_not_the_lqr_ones():
+    """The reactive rule (speed limit, sidestep within 9 m) is a probe of how beatable the
+    experts are. Measured 2026-12-15 (500 episodes, plugin form): 39% success against the
+    held-goal experts, 0% against the LQR experts, 100% against adversaries that never move."""
+    from darl.agents.policy import reactive_evader, zero_policy
+    from darl.world.rollout import jit_rollout_catmouse
+
+    ev = players.resolve_evader("reactive", T)
+    assert ev.name == "reactive" and ev is players.resolve_evader("reactive", T)
+
+    def success(adv):
+        s = jit_rollout_catmouse(jax.random.key(31), T, ev, adv, 64, False)
+        return float(np.mean(np.asarray(s.result) == stage2.SUCCESS))
+
+    held, lqr = success(expert_adversaries(T)), success(lqr_expert_adversaries(T))
+    assert held >= 0.15 and held > lqr + 0.1, (held, lqr)
+    assert success(zero_policy((2, 3))) >= 0.95
+    with pytest.raises(ValueError, match=r"radius must be a number > 0 \(m\)"):
+        reactive_evader(T, radius=0)

@@ -125,3 +125,26 @@ def go_to_goal(
 ):
     """The scripted evader: tracks its current goal with c(), ignoring the adversaries."""
     return track(state.evader_pos, state.evader_vel, state.goal, tracker_gains(params, tracker))
+
+
+REACTIVE_RADIUS = 9.0  # m: the reactive evader sidesteps adversaries closer than this [decision]
+
+
+def reactive(state: Stage2State, params: CatMouseParams, radius: float = REACTIVE_RADIUS):
+    """A rule-based evader (a probe of the test protocol, not a method of the paper): it flies
+    at the speed limit towards its current goal (slowing within 0.75 m per 0.015 m/s) and adds
+    a push away from every active adversary closer than ``radius`` (m), growing linearly from
+    0 at ``radius`` to 1.5 v_max at contact; thrust is a proportional velocity command. It
+    reads the adversaries' exact positions (privileged, like the experts); ``radius`` 9 m is
+    inside the 10 m sensor range."""
+    v_max = params.max_speed if params.max_speed is not None else params.velocity_scale
+    dv_step = params.max_thrust / params.mass * params.dt  # m/s per step at full thrust
+    to_goal = state.goal - state.evader_pos
+    d = jnp.linalg.norm(to_goal)
+    v_des = to_goal / jnp.maximum(d, 1e-6) * jnp.minimum(v_max, 0.02 * d)
+    rel = state.evader_pos[None] - state.adv_pos
+    r = jnp.linalg.norm(rel, axis=-1, keepdims=True)
+    near = (r < radius) & state.adv_active[:, None]
+    push = jnp.where(near, rel / jnp.maximum(r, 1e-6) * (radius - r) / radius, 0.0)
+    v_des = v_des + 1.5 * v_max * jnp.sum(push, axis=0)
+    return jnp.clip((v_des - state.evader_vel) / dv_step, -1.0, 1.0)

@@ -62,6 +62,18 @@ def _check_roles(params: CatMouseParams, roles, retarget_every) -> tuple[int, ..
     return roles
 
 
+def reactive_evader(params: CatMouseParams, radius: float = experts.REACTIVE_RADIUS) -> Policy:
+    """The rule-based reactive evader (:func:`darl.agents.experts.reactive`): flies at the
+    speed limit and sidesteps adversaries within ``radius`` m (> 0)."""
+    if isinstance(radius, bool) or not isinstance(radius, int | float) or not radius > 0:
+        raise ValueError(f"radius must be a number > 0 (m), got {radius!r}")
+
+    def act(key, obs, state, carry):
+        return experts.reactive(state, params, float(radius)), carry
+
+    return Policy(_no_carry, act, "reactive")
+
+
 def expert_adversaries(
     params: CatMouseParams,
     roles=None,

@@ -32,7 +32,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--evader",
         action="append",
         metavar="SPEC",
-        help="scripted | evade | CHECKPOINT_DIR | module:callable (repeatable; default: scripted)",
+        help="scripted | evade | reactive | CHECKPOINT_DIR | module:callable (repeatable; "
+        "default: scripted)",
     )
     e.add_argument(
         "--adversaries",

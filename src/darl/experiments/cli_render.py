@@ -17,7 +17,7 @@ from pathlib import Path
 
 # kept in sync with darl.experiments.players / render (tested); not imported here so that
 # building the ``darl`` parser stays cheap (no jax import)
-EVADER_SPECS = ("scripted", "evade")
+EVADER_SPECS = ("scripted", "evade", "reactive")
 ADVERSARY_SPECS = (
     "experts",
     "blocker",

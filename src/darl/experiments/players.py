@@ -7,6 +7,8 @@ Evader specs (:func:`resolve_evader`):
 
 * ``scripted``: the go-to-goal evader, blind to the adversaries;
 * ``evade``: the EVADE planner baseline (SPEC §6, :mod:`darl.agents.evade`);
+* ``reactive``: a rule-based evader that flies at the speed limit and sidesteps adversaries
+  within 9 m (:func:`darl.agents.experts.reactive`; a probe of how beatable adversaries are);
 * a checkpoint directory written by training (:func:`load_evader_checkpoint`);
 * ``module:callable``: a user plugin (below).
 
@@ -94,13 +96,14 @@ from darl.agents.policy import (
     expert_variant_suffix,
     lqr_expert_adversaries,
     random_policy,
+    reactive_evader,
     scripted_evader,
     zero_policy,
 )
 from darl.world import stage2
 from darl.world.stage2 import CatMouseParams
 
-EVADER_SPECS = ("scripted", "evade")
+EVADER_SPECS = ("scripted", "evade", "reactive")
 """Named evader specs; a checkpoint directory or ``module:callable`` are accepted too."""
 ADVERSARY_SPECS = (
     "experts",
@@ -218,6 +221,8 @@ def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -
 def _named_evader(spec: str, params: CatMouseParams) -> Policy:
     if spec == "scripted":
         return scripted_evader(params)
+    if spec == "reactive":
+        return reactive_evader(params)
     try:
         evade = importlib.import_module("darl.agents.evade")
     except ModuleNotFoundError as e:
