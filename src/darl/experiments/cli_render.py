@@ -121,7 +121,13 @@ def _render(args) -> int:
         print(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in out.items()}))
     else:
         print(
-            f"{out['evader']} ({out['evader_actions']} actions) vs {out['adversaries']}, seed {out['seed']}, {out['protocol']} "
+            f"{out['evader']}"
+            + (
+                ""
+                if out.get("evader_actions", "-") == "-"
+                else f" ({out['evader_actions']} actions)"
+            )
+            + f" vs {out['adversaries']}, seed {out['seed']}, {out['protocol']} "
             f"protocol: {out['result']} ({out['cause']}) after {out['length']} steps "
             f"({out['duration_s'] / 60:.1f} min), closest approach "
             f"{out['closest_approach']:.2f} m"

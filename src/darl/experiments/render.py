@@ -533,6 +533,8 @@ def render_episode(
     if stride is not None and (isinstance(stride, bool) or int(stride) != stride or stride < 1):
         raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
     evader = players.resolve_evader(evader_spec, params, evader_actions)
+    # how a learned evader acted; rule-based evaders and plugins have no such choice
+    shown_actions = evader_actions if Path(evader_spec).expanduser().is_dir() else "-"
     adversaries = players.resolve_adversaries(adversary_spec, params, controller)
     labels = players.adversary_labels(adversary_spec, params)
     out = Path(out_dir)
@@ -544,7 +546,8 @@ def render_episode(
     if Path(evader_spec).is_dir():
         shown = "/".join(Path(evader_spec).resolve().parts[-2:])
     title = (
-        f"{shown} ({evader_actions}) vs {adversary_spec} · seed {seed} · {protocol} protocol: "
+        f"{shown}{'' if shown_actions == '-' else f' ({shown_actions})'} vs {adversary_spec} · "
+        f"seed {seed} · {protocol} protocol: "
         f"{episode['result']} ({episode['cause']}, {episode['length']} steps)"
     )
     png = trajectory_png(
@@ -576,5 +579,5 @@ def render_episode(
         "protocol": protocol,
         "evader": evader_spec,
         "adversaries": adversary_spec,
-        "evader_actions": evader_actions,
+        "evader_actions": shown_actions,
     }
