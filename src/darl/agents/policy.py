@@ -44,7 +44,9 @@ def scripted_evader(params: CatMouseParams) -> Policy:
     return Policy(_no_carry, act, "scripted")
 
 
-def _check_roles(params: CatMouseParams, roles, retarget_every) -> tuple[int, ...]:
+def _check_expert_args(params: CatMouseParams, roles, retarget_every) -> tuple[int, ...]:
+    """``roles`` resolved (default: blocker, collider, ...) after checking it and the retarget
+    interval; ValueError naming the bad one."""
     if (
         not isinstance(retarget_every, int)
         or isinstance(retarget_every, bool)
@@ -91,7 +93,7 @@ def expert_adversaries(
     ``experts``, plus ``,det`` and ``,N=S`` where those differ from the defaults."""
     from darl.agents.controller import shipped_controller
 
-    roles = _check_roles(params, roles, retarget_every)
+    roles = _check_expert_args(params, roles, retarget_every)
     ctrl = shipped_controller() if controller is None else controller
     det = bool(deterministic)
 
@@ -126,7 +128,7 @@ def lqr_expert_adversaries(
     (the spec syntax of :mod:`darl.experiments.players`)."""
     if not isinstance(tracker, TrackerConfig):
         raise ValueError(f"tracker must be a TrackerConfig, got {tracker!r}")
-    roles = _check_roles(params, roles, retarget_every)
+    roles = _check_expert_args(params, roles, retarget_every)
 
     def init(key, state):
         return experts.expert_init(state, roles)

@@ -73,7 +73,12 @@ def run(args) -> int:
     from rich.console import Console
 
     from darl.experiments.evaluate import evaluate, markdown_table, write_report
-    from darl.experiments.players import resolve_adversaries, resolve_evader, world_params
+    from darl.experiments.players import (
+        actions_label,
+        resolve_adversaries,
+        resolve_evader,
+        world_params,
+    )
 
     evaders = args.evader or ["scripted"]
     adversaries = args.adversaries or ["experts"]
@@ -90,7 +95,7 @@ def run(args) -> int:
                 ep, ap, params, args.episodes, args.seed, args.batch, name=f"{es} vs {as_}"
             )
             r["evader"], r["adversaries"] = es, as_
-            r["evader_actions"] = args.evader_actions if Path(es).is_dir() else "-"
+            r["evader_actions"] = actions_label(es, args.evader_actions)
             results.append(r)
     j, m = write_report(results, args.out)
     console.print(markdown_table(results))

@@ -396,12 +396,12 @@ def make_chunk(
 
 class FinalSave(NamedTuple):
     """What a finished run saves: ``fn(state)`` as checkpoint ``name`` of ``kind``, with
-    ``extra(wall_s)`` (JSON-able) in its sidecar."""
+    ``extra(wall_s, env_steps)`` (JSON-able) in its sidecar."""
 
     name: str
     kind: str
     fn: Callable[[AgentRunState], Any]
-    extra: Callable[[float], dict] = lambda wall: {}
+    extra: Callable[[float, int], dict] = lambda wall, steps: {}
 
 
 def drive(
@@ -504,7 +504,7 @@ def drive(
             if stop:
                 break
         else:
-            extra = final.extra(time.perf_counter() - t0)
+            extra = final.extra(time.perf_counter() - t0, total_env_steps)
             ckpt.save_checkpoint(
                 out,
                 final.fn(state),

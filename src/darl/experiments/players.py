@@ -187,6 +187,12 @@ def world_params(
     return stage2.TEST_PROTOCOL if protocol == "test" else CatMouseParams()
 
 
+def actions_label(spec: str, actions: str) -> str:
+    """How the evader named by ``spec`` acts, for tables: ``actions`` for a learned evader (a
+    checkpoint directory), ``"-"`` for rule-based evaders and plugins, which have no choice."""
+    return actions if Path(spec).expanduser().is_dir() else "-"
+
+
 def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -> Policy:
     """The evader policy named by ``spec`` (see the module docstring), bound to ``params``.
 

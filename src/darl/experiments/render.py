@@ -533,8 +533,7 @@ def render_episode(
     if stride is not None and (isinstance(stride, bool) or int(stride) != stride or stride < 1):
         raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
     evader = players.resolve_evader(evader_spec, params, evader_actions)
-    # how a learned evader acted; rule-based evaders and plugins have no such choice
-    shown_actions = evader_actions if Path(evader_spec).expanduser().is_dir() else "-"
+    shown_actions = players.actions_label(evader_spec, evader_actions)
     adversaries = players.resolve_adversaries(adversary_spec, params, controller)
     labels = players.adversary_labels(adversary_spec, params)
     out = Path(out_dir)

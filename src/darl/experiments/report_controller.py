@@ -15,7 +15,7 @@ from darl.world.common import GOAL
 def closed_loop_rates(ctrl, episodes: int = 500, seed: int = 0) -> dict:
     """Closed-loop goal rates on the controller task (mean and sampled actions): the share of
     episodes reaching the 6-D tolerance within the episode, and the mean final distance (m)."""
-    env = task.task_params()
+    env = task.ControllerTaskParams()
     out = {}
     for name, det in (("mean", True), ("sampled", False)):
         res = jax.jit(

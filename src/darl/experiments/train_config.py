@@ -326,10 +326,10 @@ class TrainConfig:
     def controller_env(self):
         """The controller task (:class:`darl.world.controller.ControllerTaskParams`) on this
         run's physics (the ``env`` section's physics fields)."""
-        from darl.world.controller import PHYSICS_FIELDS, task_params
+        from darl.world.controller import PHYSICS_FIELDS, ControllerTaskParams
 
         kw = {k: v for k, v in self.env if k in PHYSICS_FIELDS}
-        return _build_env(lambda **k: task_params(None, **k), kw, "env")
+        return _build_env(ControllerTaskParams, kw, "env")
 
     def adversary_sac_resolved(self) -> SACConfig:
         """``adversary_sac`` with the actor output of the Stage II method (SPEC §9)."""

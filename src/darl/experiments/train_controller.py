@@ -159,9 +159,7 @@ def train_controller(
         params, _ = ckpt.load_checkpoint(out, template, kind="controller_best", name="best")
         return params
 
-    def extra(wall_s: float) -> dict:
-        steps = -(-config.controller.total_steps // (run.num_envs * run.chunk_iterations))
-        steps *= run.num_envs * run.chunk_iterations
+    def extra(wall_s: float, steps: int) -> dict:
         return controller_meta(
             hidden=config.controller_sac.hidden,
             output=config.controller_sac.output,

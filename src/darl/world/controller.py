@@ -144,14 +144,6 @@ def step(key: jax.Array, state: ControllerState, action: jnp.ndarray, params):
     return new, obs, reward.astype(jnp.float32), terminated, truncated, info
 
 
-def task_params(world: WorldParams | None = None, **overrides) -> ControllerTaskParams:
-    """The task on ``world``'s physics (:data:`PHYSICS_FIELDS`), with field ``overrides``."""
-    kw = {}
-    if world is not None:
-        kw = {f: getattr(world, f) for f in PHYSICS_FIELDS}
-    return ControllerTaskParams(**(kw | overrides))
-
-
 def closed_loop(key: jax.Array, params: ControllerTaskParams, act, n_episodes: int):
     """``n_episodes`` episodes of the task in one batch with ``act(key, obs) -> action``
     (``obs`` the (E, 6) raw ``goal - state``). Returns per-episode ``cause`` (end cause; GOAL
