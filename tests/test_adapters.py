@@ -12,7 +12,8 @@ from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import darl  # noqa: F401  (registers the gymnasium ids)
-from darl.envs import adapter_bench, catmouse_v0
+from darl.bench import adapters as adapter_bench
+from darl.envs import catmouse_v0
 from darl.envs.gym_envs import CatMouseVsExpertsEnv, ObstacleAvoidanceEnv
 from darl.world.common import CAUSE_NAMES
 from darl.world.stage2 import RESULT_NAMES, TEST_PROTOCOL

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from darl.agents import sac as S
+from darl.bench import learner as BL
 from darl.cli import main
-from darl.experiments import bench_learner as BL
 
 TINY = ["--hidden", "32,32", "--obs-dim", "20", "--batch", "16"]
 TINY_RUN = [*TINY, "--updates-per-call", "2", "--repeats", "2", "--peak-size", "64", "--gap-s", "0"]

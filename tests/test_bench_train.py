@@ -66,7 +66,7 @@ def test_bench_train_smoke(tmp_path, capsys):
 
 
 def test_bench_config_matmul_dtype():
-    from darl.experiments.bench_train import bench_config
+    from darl.bench.train import bench_config
 
     cfg = bench_config("smoke", 4, 8, matmul_dtype="bfloat16")
     assert cfg.sac.matmul_dtype == cfg.adversary_sac.matmul_dtype == "bfloat16"

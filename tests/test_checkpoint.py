@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from darl.experiments import checkpoint as ckpt
-from darl.experiments.logger import RunLogger, read_jsonl
+from darl.train import checkpoint as ckpt
+from darl.train.logger import RunLogger, read_jsonl
 
 
 def _state(width=4, scale=1.0):

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from darl.agents.policy import lqr_expert_adversaries, scripted_evader, zero_policy
-from darl.experiments.evaluate import evaluate, markdown_table, write_report
+from darl.evaluate.protocol import evaluate, markdown_table, write_report
 from darl.world import stage2
 
 T = stage2.TEST_PROTOCOL

@@ -9,7 +9,7 @@ from darl.agents import experts
 from darl.agents.control import TrackerConfig
 from darl.agents.controller import shipped_controller
 from darl.agents.policy import expert_adversaries, lqr_expert_adversaries
-from darl.experiments import players
+from darl.evaluate import players
 from darl.world import stage2
 
 T = stage2.TEST_PROTOCOL

@@ -18,9 +18,9 @@ import time
 import numpy as np
 import pytest
 
-from darl.experiments.logger import read_jsonl
-from darl.experiments.train_config import load_config
-from darl.experiments.train_stage1 import train_stage1
+from darl.train.config import load_config
+from darl.train.logger import read_jsonl
+from darl.train.stage1 import train_stage1
 
 TOTAL = 600_000
 OVERRIDES = [

@@ -1,4 +1,4 @@
-"""Learned players from training run directories (darl.experiments.loaders).
+"""Learned players from training run directories (darl.evaluate.loaders).
 
 One smoke-size Stage I run and one Stage II (MA: two adversary policies) run are made once for
 the module. Their configs equal those ``darl reproduce --preset smoke`` builds for seed 0, so
@@ -12,13 +12,13 @@ import jax
 import numpy as np
 import pytest
 
-from darl.experiments import checkpoint as ckpt
-from darl.experiments import loaders, players
-from darl.experiments.evaluate import evaluate
-from darl.experiments.reproduce import FixedPolicy, Player, evaluate_players
-from darl.experiments.train_config import load_config
-from darl.experiments.train_stage1 import train_stage1
-from darl.experiments.train_stage2 import train_stage2
+from darl.evaluate import loaders, players
+from darl.evaluate.protocol import evaluate
+from darl.reproduce.runner import FixedPolicy, Player, evaluate_players
+from darl.train import checkpoint as ckpt
+from darl.train.config import load_config
+from darl.train.stage1 import train_stage1
+from darl.train.stage2 import train_stage2
 
 OVERRIDES = ["run.seed=0", "run.progress=false"]
 
@@ -153,7 +153,7 @@ def test_learned_adversary_spec(runs, params, tmp_path, capsys):
 
 
 def test_evaluate_players_matches_evaluate(runs, params):
-    """Traced-parameter evaluation gives exactly the episodes of darl.experiments.evaluate."""
+    """Traced-parameter evaluation gives exactly the episodes of darl.evaluate.protocol."""
     experts = players.resolve_adversaries("experts", params)
     ref = evaluate(loaders.load_evader_policy(runs["stage1"], params), experts, params, 6, 3, 4)
     actor, p = loaders.load_evader_actor(runs["stage1"], params)

@@ -147,7 +147,7 @@ def test_bfloat16_updates_fit_a_q_target_like_float32():
 
 
 def test_acting_params_cast_once_same_actions():
-    from darl.experiments.train_stage1 import acting_cache, acting_from, refresh_acting
+    from darl.train.stage1 import acting_cache, acting_from, refresh_acting
 
     f32 = S.make_sac(S.SACConfig(hidden=HIDDEN), OBS_DIM, ACT_DIM)
     p32 = f32.init(jax.random.PRNGKey(9)).actor_params

@@ -1,4 +1,4 @@
-"""Resolving who plays (darl.experiments.players): named specs, plugins, clear errors."""
+"""Resolving who plays (darl.evaluate.players): named specs, plugins, clear errors."""
 
 import textwrap
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import pytest
 
 from darl.agents.policy import Policy
-from darl.experiments import players
+from darl.evaluate import players
 from darl.world.stage2 import TEST_PROTOCOL
 
 PARAMS = TEST_PROTOCOL
@@ -187,7 +187,7 @@ def test_checkpoint_paths(tmp_path):
 
 
 def test_checkpoint_hook_delegates(tmp_path, monkeypatch):
-    from darl.experiments import loaders
+    from darl.evaluate import loaders
 
     calls = []
 

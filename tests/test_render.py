@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from darl.experiments import render
+from darl.viz import render
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 # console lines that come from the software-WebGL browser itself, not from the page
@@ -87,7 +87,8 @@ def test_bad_arguments(tmp_path, kwargs, match):
 
 
 def test_cli_help_lists_match_the_modules():
-    from darl.experiments import cli_render, players
+    from darl.cli import render as cli_render
+    from darl.evaluate import players
 
     assert cli_render.EVADER_SPECS == players.EVADER_SPECS
     assert cli_render.ADVERSARY_SPECS == players.ADVERSARY_SPECS
@@ -214,7 +215,7 @@ def test_cli_passes_options(tmp_path, capsys, monkeypatch):
 
 def test_preset_world(tmp_path, monkeypatch):
     """``preset`` picks that config's world (smoke: 6 x 6 histogram) for either protocol."""
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
 
     seen = []
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from darl.experiments import report as R
+from darl.reproduce import report as R
 
 SEEDS = (0, 1, 2)
 # success counts out of N episodes, per (adversaries, method, seed)

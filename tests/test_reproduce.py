@@ -18,8 +18,8 @@ import time
 
 import pytest
 
-from darl.experiments import reproduce as rp
-from darl.experiments.logger import read_jsonl
+from darl.reproduce import runner as rp
+from darl.train.logger import read_jsonl
 
 EPISODES = dict(
     episodes=4, evade_episodes=2, crossplay_episodes=2, batch=4, expert_trackers=(1000.0,)
@@ -264,8 +264,8 @@ def test_single_job_mode(passes):
 
 def test_killed_training_job_resumes(tmp_path):
     """A Stage I job killed after 2 of 8 chunks resumes from its checkpoint."""
-    from darl.experiments.train_config import load_config
-    from darl.experiments.train_stage1 import train_stage1
+    from darl.train.config import load_config
+    from darl.train.stage1 import train_stage1
 
     jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=rp.eval_sizes("smoke", 4, batch=4))
     s1 = next(j for j in jobs if j.kind == "stage1")
@@ -294,7 +294,7 @@ def test_cli(tmp_path, capsys):
     import argparse
 
     from darl import cli
-    from darl.experiments import cli_reproduce
+    from darl.cli import reproduce as cli_reproduce
 
     parser = argparse.ArgumentParser(prog="darl")
     cli_reproduce.register(parser.add_subparsers(dest="command"))
@@ -321,7 +321,7 @@ def test_cli(tmp_path, capsys):
 def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
     """``config_sha`` + ``upstream``: a Stage II edit leaves Stage I (and its BE/EVADE
     evaluations) valid; a Stage I edit changes every job that depends on it."""
-    from darl.experiments.train_config import preset_path
+    from darl.train.config import preset_path
 
     src = preset_path("smoke").read_text()
     preset = tmp_path / "mine.toml"
@@ -360,7 +360,7 @@ def test_fields_at_hash_neutral_defaults_leave_config_sha_unchanged():
     import hashlib
     import json
 
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
 
     base = load_config("smoke")
     d = base.to_dict()

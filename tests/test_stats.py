@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from darl.experiments.stats import wilson_interval
+from darl.evaluate.stats import wilson_interval
 
 
 @pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (487, 1000), (1, 1)])
@@ -34,7 +34,7 @@ def test_wilson_contains_the_rate_exactly_at_the_ends(n):
 def test_t_interval_matches_scipy_and_needs_two_values():
     from scipy import stats
 
-    from darl.experiments.stats import t_interval
+    from darl.evaluate.stats import t_interval
 
     x = [0.468, 0.052, 0.152, 0.31]
     ref = stats.t.interval(0.95, len(x) - 1, loc=np.mean(x), scale=stats.sem(x))
@@ -51,7 +51,7 @@ def test_t_interval_matches_scipy_and_needs_two_values():
 def test_t_interval_coverage():
     """Over many draws of 3 normal values, the 95% interval holds the true mean ~95% of the
     time (binomial tolerance at 4000 draws: +-1.7 points at 5 sigma)."""
-    from darl.experiments.stats import t_interval
+    from darl.evaluate.stats import t_interval
 
     rng = np.random.default_rng(0)
     draws = rng.normal(0.4, 0.2, size=(4000, 3))
@@ -63,7 +63,7 @@ def test_t_interval_coverage():
 
 
 def test_paired_differences_pairs_by_key():
-    from darl.experiments.stats import paired_differences, t_interval
+    from darl.evaluate.stats import paired_differences, t_interval
 
     a = {"0": 0.5, "1": 0.2, "2": 0.4, "10": 0.9}
     b = {"0": 0.3, "1": 0.25, "10": 0.5, "7": 0.0}

@@ -2,7 +2,7 @@
 
 import pytest
 
-from darl.experiments.train_config import (
+from darl.train.config import (
     METHODS,
     PRESETS,
     config_from_json,

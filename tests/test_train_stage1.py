@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from darl import cli
-from darl.experiments import checkpoint as ckpt
-from darl.experiments.logger import read_jsonl
-from darl.experiments.train_config import load_config
-from darl.experiments.train_stage1 import (
+from darl.train import checkpoint as ckpt
+from darl.train.config import load_config
+from darl.train.logger import read_jsonl
+from darl.train.stage1 import (
     TrainingDiverged,
     check_finite,
     make_stage1_trainer,

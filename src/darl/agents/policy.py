@@ -125,7 +125,7 @@ def lqr_expert_adversaries(
 
     The name is ``lqr-experts`` for the defaults, otherwise ``lqr-experts@F`` followed by
     ``,R=<thrust weight>`` / ``,N=<retarget interval>`` where those differ from the defaults
-    (the spec syntax of :mod:`darl.experiments.players`)."""
+    (the spec syntax of :mod:`darl.evaluate.players`)."""
     if not isinstance(tracker, TrackerConfig):
         raise ValueError(f"tracker must be a TrackerConfig, got {tracker!r}")
     roles = _check_expert_args(params, roles, retarget_every)

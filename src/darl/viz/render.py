@@ -2,7 +2,7 @@
 
 Writes into the output directory
 
-* ``episode.png``: a static 3D figure (:func:`darl.experiments.plots.trajectory_png`):
+* ``episode.png``: a static 3D figure (:func:`darl.viz.plots.trajectory_png`):
   trajectories, start, goal, the collision spheres (body radius + collision radius) and the
   evader's sensing sphere;
 * ``episode.html``: a self-contained interactive replay that works offline (plotly.js and the
@@ -30,8 +30,8 @@ import jax
 import numpy as np
 
 from darl.agents.policy import Policy
-from darl.experiments import players
-from darl.experiments.files import atomic_write_text
+from darl.evaluate import players
+from darl.files import atomic_write_text
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse
@@ -510,13 +510,13 @@ def render_episode(
     """Play one episode and write ``episode.png`` and ``episode.html`` into ``out_dir``.
 
     Args:
-      evader_spec, adversary_spec: player specs (:mod:`darl.experiments.players`).
+      evader_spec, adversary_spec: player specs (:mod:`darl.evaluate.players`).
       seed: the episode's PRNG seed (reset and stochastic policies).
       protocol: ``"test"`` (default: 1 m collision, no cut-off, no leash) or ``"train"``
         (3 m collision, 60 m cut-off, 30 m leash); ignored when ``params`` is given.
       preset: play in this config's world (name or TOML path); default: the world of the
         evader's run directory if it is one, else the paper's world
-        (:func:`darl.experiments.players.world_params`).
+        (:func:`darl.evaluate.players.world_params`).
       stride: steps per replay frame (default: the smallest giving <= 300 frames).
       evader_actions: a learned evader's ``"sample"`` (default) or ``"mean"`` actions.
       controller: a controller directory for the experts (default: the shipped one).
@@ -526,7 +526,7 @@ def render_episode(
     time), ``evader_return``, ``closest_approach`` (m), ``evader_delta_v`` (m/s), ``frames``,
     ``stride``, ``seed``, ``protocol``, ``evader``, ``adversaries``.
     """
-    from darl.experiments.plots import trajectory_png
+    from darl.viz.plots import trajectory_png
 
     if params is None:
         params = players.world_params([evader_spec], protocol, preset)

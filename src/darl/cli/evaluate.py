@@ -9,7 +9,7 @@ Every evader meets every adversary set on the same fixed episode starts, in the 
 ``--preset`` if given, else of the evader run directories given (a ``quick`` run's 16 x 16
 histogram), else the paper's (:data:`darl.world.stage2.TEST_PROTOCOL`). Writes
 ``evaluation.json`` and ``evaluation.md`` into ``--out`` and prints the table. Specs: see
-:mod:`darl.experiments.players` (``scripted``, ``evade``, a checkpoint directory, or a
+:mod:`darl.evaluate.players` (``scripted``, ``evade``, a checkpoint directory, or a
 ``module:callable`` plugin; adversaries ``experts``, ``blocker``, ``collider``, ``zero``,
 ``random``, ``experts,det,N=S``, ``lqr-experts@F,R=W,N=S``, ``RUN_DIR#k`` (learned adversary policy k of
 a Stage II run), a plugin).
@@ -20,8 +20,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from darl.cli import positive_int
-from darl.experiments.cli_render import add_player_options
+from darl.cli.args import positive_int
+from darl.cli.render import add_player_options
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -72,13 +72,13 @@ def register(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from rich.console import Console
 
-    from darl.experiments.evaluate import evaluate, markdown_table, write_report
-    from darl.experiments.players import (
+    from darl.evaluate.players import (
         actions_label,
         resolve_adversaries,
         resolve_evader,
         world_params,
     )
+    from darl.evaluate.protocol import evaluate, markdown_table, write_report
 
     evaders = args.evader or ["scripted"]
     adversaries = args.adversaries or ["experts"]

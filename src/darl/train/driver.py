@@ -1,7 +1,7 @@
 """The single-agent SAC trainers' shared parts: one compiled chunk and one outer loop.
 
-Stage I (:mod:`darl.experiments.train_stage1`) and the controller task
-(:mod:`darl.experiments.train_controller`) differ only in their environment, their
+Stage I (:mod:`darl.train.stage1`) and the controller task
+(:mod:`darl.train.controller`) differ only in their environment, their
 evaluation and what they save at the end. Both use:
 
 * :func:`make_chunk`: ``chunk(state, arg)`` runs ``iters`` iterations in one ``lax.scan``
@@ -29,8 +29,8 @@ import jax.numpy as jnp
 
 from darl.agents import replay
 from darl.agents.sac import SAC, SACConfig, SACState
-from darl.experiments import checkpoint as ckpt
-from darl.experiments.logger import RunLogger
+from darl.train import checkpoint as ckpt
+from darl.train.logger import RunLogger
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import auto_reset
 
@@ -421,7 +421,7 @@ def drive(
     on_eval: Callable[[AgentRunState, dict, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) a single-agent training into ``out`` (``run``: a
-    :class:`~darl.experiments.train_config.RunConfig`). ``chunk_arg(fraction)`` gives the
+    :class:`~darl.train.config.RunConfig`). ``chunk_arg(fraction)`` gives the
     chunk's traced argument, extra scalars to log and a progress status text. Returns the
     summary dict of the trainers (``env_steps``, ``updates``, ``wall_s``, the last evaluation).
     ``on_eval(state, evaluation, env_steps)`` is called after every evaluation."""

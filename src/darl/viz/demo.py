@@ -11,7 +11,7 @@ import numpy as np
 
 from darl.agents.experts import ROLE_NAMES
 from darl.agents.policy import expert_adversaries, scripted_evader
-from darl.experiments.stats import wilson_interval
+from darl.evaluate.stats import wilson_interval
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse
@@ -50,7 +50,7 @@ def run_demo(episodes: int, seed: int, out: Path, console=None) -> dict:
     n = int(one.length[0]) + 1
     tr = jax.tree.map(lambda a: np.asarray(a[0, :n]), one.trajectory)
     out.mkdir(parents=True, exist_ok=True)
-    from darl.experiments.plots import trajectory_png
+    from darl.viz.plots import trajectory_png
 
     roles = tuple(ROLE_NAMES[i % 2] for i in range(params.num_adversaries))
     png = trajectory_png(

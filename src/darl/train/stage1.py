@@ -45,8 +45,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from darl.agents.sac import SAC, SACState, make_sac
-from darl.experiments import checkpoint as ckpt
-from darl.experiments.driver import (  # noqa: F401  (the toolkit, re-exported for Stage II)
+from darl.train import checkpoint as ckpt
+from darl.train.config import TrainConfig
+from darl.train.driver import (  # noqa: F401  (the toolkit, re-exported for Stage II)
     LOSS_KEYS,
     AgentRunState,
     FinalSave,
@@ -71,14 +72,13 @@ from darl.experiments.driver import (  # noqa: F401  (the toolkit, re-exported f
     run_updates,
     update_ratio,
 )
-from darl.experiments.train_config import TrainConfig
 from darl.world import stage1
 from darl.world.common import CAUSE_NAMES, GOAL
 from darl.world.rollout import rollout_stage1
 
 #: Stage I evader observation layout in the replay buffer: 6 floats + the histogram (uint8).
 N_FLOAT_OBS = 6
-#: The Stage I training state (the single-agent run state of :mod:`darl.experiments.driver`).
+#: The Stage I training state (the single-agent run state of :mod:`darl.train.driver`).
 Stage1State = AgentRunState
 Stage1Trainer = Trainer
 
@@ -89,7 +89,7 @@ def make_stage1_trainer(config: TrainConfig) -> Trainer:
     code) the jitted ``init``, ``chunk`` and ``evaluate`` of a Stage I run.
 
     ``chunk(state, num_obstacles)`` advances ``run.chunk_iterations`` iterations and returns
-    ``(state, stats)`` (:func:`darl.experiments.driver.make_chunk`). The state argument is
+    ``(state, stats)`` (:func:`darl.train.driver.make_chunk`). The state argument is
     donated (in-place buffer updates). ``evaluate(actor_params, key)`` returns outcome rates
     at ``o_max`` obstacles of the deterministic actor (and ``stochastic/*`` of the sampling
     one with ``run.eval_stochastic``).

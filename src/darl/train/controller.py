@@ -1,7 +1,7 @@
 """Controller trainer: SAC on the go-to-goal controller task (SPEC §5 [decision]).
 
 The experts' controller c() (:mod:`darl.agents.controller`) is this run's final actor. The
-run uses the single-agent machinery of Stage I (:mod:`darl.experiments.driver`: one compiled
+run uses the single-agent machinery of Stage I (:mod:`darl.train.driver`: one compiled
 chunk, progress bar, TensorBoard + JSONL logs, atomic checkpoints, ``--resume``, NaN stop):
 sections ``[controller]`` (length, envs) and ``[controller_sac]`` (the learner) of the
 preset, the rest of ``[run]`` (seed, chunking, evaluation and checkpoint intervals) and the
@@ -33,8 +33,9 @@ import jax.numpy as jnp
 
 from darl.agents.controller import controller_meta
 from darl.agents.sac import make_sac
-from darl.experiments import checkpoint as ckpt
-from darl.experiments.driver import (
+from darl.train import checkpoint as ckpt
+from darl.train.config import TrainConfig
+from darl.train.driver import (
     LOSS_KEYS,
     FinalSave,
     Trainer,
@@ -46,7 +47,6 @@ from darl.experiments.driver import (
     metric_template,
     update_ratio,
 )
-from darl.experiments.train_config import TrainConfig
 from darl.world import controller as task
 from darl.world.common import GOAL
 

@@ -24,7 +24,7 @@ def _summary(result: dict) -> str:
 
 
 def _config(args, extra=()):
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
 
     overrides = list(args.set or []) + list(extra)
     if args.no_progress:
@@ -33,14 +33,14 @@ def _config(args, extra=()):
 
 
 def _stage1(args) -> int:
-    from darl.experiments.train_stage1 import train_stage1
+    from darl.train.stage1 import train_stage1
 
     print(_summary(train_stage1(_config(args), args.out, resume=args.resume)))
     return 0
 
 
 def _stage2(args) -> int:
-    from darl.experiments.train_stage2 import train_stage2
+    from darl.train.stage2 import train_stage2
 
     config = _config(args, [f'stage2.method="{args.method}"'])
     if args.evader is None and not args.resume:
@@ -51,14 +51,14 @@ def _stage2(args) -> int:
 
 
 def _controller(args) -> int:
-    from darl.experiments.train_controller import train_controller
+    from darl.train.controller import train_controller
 
     print(_summary(train_controller(_config(args), args.out, resume=args.resume)))
     return 0
 
 
 def _controller_table(args) -> int:
-    from darl.experiments.report_controller import controller_report
+    from darl.evaluate.controller import controller_report
 
     print(controller_report(None if args.controller is None else str(args.controller)))
     return 0

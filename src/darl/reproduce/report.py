@@ -1,7 +1,7 @@
 """The reproduction report: Table 1, Fig. 4, Fig. 5, outcomes, cross-play, trajectories.
 
 :func:`write_report` reads the job outputs of a reproduction root (see
-:mod:`darl.experiments.reproduce`) and writes ``<root>/report/``:
+:mod:`darl.reproduce.runner`) and writes ``<root>/report/``:
 
 * ``table1.md``: per method, failure / partial / success % with the 95% Wilson interval of the
   episodes pooled across seeds, how the episodes ended (collision / timeout %) and the mean
@@ -18,7 +18,7 @@
 * ``crossplay.png``: success rate of every trained evader (rows) against the experts and every
   learned adversary policy (columns), pooled across seeds;
 * ``trajectories/<method>/episode.png`` (+ ``episode.html``): one test episode of a couple of
-  methods against the experts (:func:`darl.experiments.render.render_episode`);
+  methods against the experts (:func:`darl.viz.render.render_episode`);
 * ``seeds.md``: per method and adversary set (the experts, each sensitivity set: ``zero``, ``lqr-experts@F``), success per
   training seed, the mean over seeds with a Student-t 95% interval, and the difference from
   BE paired by seed (:func:`seed_comparison`);
@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from darl.experiments.evaluate import PAPER_TABLE1
-from darl.experiments.files import atomic_write_text
-from darl.experiments.stats import key_order, paired_differences, t_interval, wilson_interval
+from darl.evaluate.protocol import PAPER_TABLE1
+from darl.evaluate.stats import key_order, paired_differences, t_interval, wilson_interval
+from darl.files import atomic_write_text
 
 OUTCOMES = ("failure", "partial", "success")
 CURVE_METHODS = ("DARL", "MA", "SA")
@@ -121,7 +121,7 @@ def pool(results: list[dict]) -> dict:
     ``ci95`` over all episodes (episode noise only), and across the seeds: ``per_seed``
     (``{seed: rate}``), ``seed_mean``, ``seed_std`` (sample standard deviation, ddof 1) and
     ``seed_ci95``, the Student-t 95% interval of the mean over seeds
-    (:func:`~darl.experiments.stats.t_interval`, clipped to [0, 1]), which also covers the
+    (:func:`~darl.evaluate.stats.t_interval`, clipped to [0, 1]), which also covers the
     training variance between seeds; ``seed_std`` and ``seed_ci95`` are ``None`` below two
     seeds.
     """
@@ -157,7 +157,7 @@ def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
     Seed ``s`` of every learned method starts from the same Stage I evader (seed ``s``'s BE)
     and meets the same evaluation episodes, so the per-seed difference removes the Stage I
     variance and the episode draw; its mean gets a Student-t 95% interval over the seeds
-    (:func:`~darl.experiments.stats.paired_differences`, clipped to [-1, 1]; ``None`` below
+    (:func:`~darl.evaluate.stats.paired_differences`, clipped to [-1, 1]; ``None`` below
     two seeds). Returns
     ``{adversaries: {method: {"seeds", "success_per_seed", "mean", "ci95",
     "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each sensitivity spec; rates and
@@ -505,7 +505,7 @@ def fig5(root: Path, plan: dict, path: Path) -> list[str]:
 
 
 STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
-"""As :data:`darl.experiments.reproduce.STAGE2_METHODS` (not imported: that module imports jax,
+"""As :data:`darl.reproduce.runner.STAGE2_METHODS` (not imported: that module imports jax,
 which the report does not need)."""
 
 
@@ -627,8 +627,8 @@ def crossplay_png(cp: dict, path: Path) -> None:
 
 def render_examples(root: Path, plan: dict, out: Path) -> tuple[list[dict], list[str]]:
     """One test episode (seed = the evaluation seed) of each of :data:`RENDER_METHODS`."""
-    from darl.experiments.render import render_episode
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
+    from darl.viz.render import render_episode
 
     made, notes = [], []
     for m in RENDER_METHODS:
@@ -737,7 +737,7 @@ def write_report(
 
 def _controller_section(directory: str | None) -> str:
     try:
-        from darl.experiments.report_controller import controller_report
+        from darl.evaluate.controller import controller_report
 
         return controller_report(directory, episodes=200)
     except (OSError, ValueError) as e:

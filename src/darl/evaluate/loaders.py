@@ -1,8 +1,8 @@
 """Learned players from training run directories (Stage I and Stage II).
 
-A run directory written by :func:`darl.experiments.train_stage1.train_stage1` or
-:func:`darl.experiments.train_stage2.train_stage2` holds ``config.json`` (the resolved
-:class:`~darl.experiments.train_config.TrainConfig`), ``checkpoint.*`` (the full training state)
+A run directory written by :func:`darl.train.stage1.train_stage1` or
+:func:`darl.train.stage2.train_stage2` holds ``config.json`` (the resolved
+:class:`~darl.train.config.TrainConfig`), ``checkpoint.*`` (the full training state)
 and, once the run has finished, ``evader.*`` (the final evader SAC learner). This module turns
 them into :class:`darl.agents.policy.Policy` objects bound to a
 :class:`~darl.world.stage2.CatMouseParams`:
@@ -17,7 +17,7 @@ them into :class:`darl.agents.policy.Policy` objects bound to a
 For evaluating many learned players without recompiling, :func:`load_evader_actor` and
 :func:`load_adversary_actors` return the hashable network structure (:class:`LearnedActor`)
 and the actor parameters separately, so the parameters can be traced arguments of one compiled
-rollout (see :func:`darl.experiments.reproduce.evaluate_players`).
+rollout (see :func:`darl.reproduce.runner.evaluate_players`).
 
 Errors: ``FileNotFoundError`` for a missing directory or checkpoint; ``ValueError`` for a
 corrupt checkpoint, an unfinished run, a run of the wrong kind (e.g. adversaries asked from a
@@ -38,7 +38,7 @@ import numpy as np
 
 from darl.agents.policy import Policy
 from darl.agents.sac import SAC, SACConfig, make_sac
-from darl.experiments import checkpoint as ckpt
+from darl.train import checkpoint as ckpt
 from darl.world.stage2 import CatMouseParams
 
 ACT_DIM = 3
@@ -121,12 +121,12 @@ def _run_dir(run_dir: str | Path) -> Path:
 
 
 def read_run_config(run_dir: str | Path):
-    """The :class:`~darl.experiments.train_config.TrainConfig` of a run directory, from its
+    """The :class:`~darl.train.config.TrainConfig` of a run directory, from its
     ``config.json`` (falling back to the config stored in the evader or checkpoint sidecar).
 
     Raises ``FileNotFoundError`` / ``ValueError`` for a directory that is not a training run.
     """
-    from darl.experiments.train_config import config_from_dict, config_from_json
+    from darl.train.config import config_from_dict, config_from_json
 
     d = _run_dir(run_dir)
     path = d / "config.json"

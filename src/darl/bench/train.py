@@ -38,7 +38,6 @@ more updates are due), with its own no-update time.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
@@ -49,12 +48,11 @@ import jax
 import jax.numpy as jnp
 
 from darl.agents import replay
-from darl.agents.networks import MATMUL_DTYPES
-from darl.experiments.bench import machine_info
-from darl.experiments.files import atomic_write_text
-from darl.experiments.train_config import TrainConfig, load_config
-from darl.experiments.train_stage1 import N_FLOAT_OBS, update_ratio
-from darl.experiments.train_stage2 import make_stage2_trainer
+from darl.bench.envs import machine_info
+from darl.files import atomic_write_text
+from darl.train.config import TrainConfig, load_config
+from darl.train.stage1 import N_FLOAT_OBS, update_ratio
+from darl.train.stage2 import make_stage2_trainer
 
 #: RLlib 2.61 SAC, 16 vectorised envs, 2-core machine (env steps/s).
 RLLIB_ENV_STEPS_PER_S = 265.0
@@ -310,65 +308,3 @@ def bench_train(
     if out is not None:
         atomic_write_text(out, text)
     return result
-
-
-def _handler(args) -> int:
-    bench_train(
-        preset=args.preset,
-        num_envs=args.num_envs,
-        iterations=args.iterations,
-        repeats=args.repeats,
-        capacity=args.capacity,
-        update_every=args.update_every,
-        method=args.method,
-        seed=args.seed,
-        out=args.out,
-        matmul_dtype=args.matmul_dtype,
-    )
-    return 0
-
-
-def register_bench(subparsers) -> argparse.ArgumentParser:
-    """Add ``darl bench train`` to the ``darl bench`` sub-parsers."""
-    from darl.cli import positive_int
-
-    p = subparsers.add_parser(
-        "train", help="end-to-end Stage II training env steps/s and updates/s, both phases (JSON)"
-    )
-    p.add_argument("--preset", choices=("paper", "quick", "smoke"), default="paper")
-    p.add_argument("--num-envs", type=positive_int("--num-envs"), default=16)
-    p.add_argument(
-        "--iterations",
-        type=positive_int("--iterations"),
-        default=200,
-        help="iterations per timed chunk (each steps every env once)",
-    )
-    p.add_argument("--repeats", type=positive_int("--repeats"), default=3, help="best of")
-    p.add_argument(
-        "--capacity",
-        type=positive_int("--capacity"),
-        default=None,
-        help=f"replay capacity of every buffer (default: min({DEFAULT_CAPACITY}, preset's))",
-    )
-    p.add_argument(
-        "--update-every",
-        type=positive_int("--update-every"),
-        default=None,
-        help="run.update_every (default: the preset's)",
-    )
-    p.add_argument(
-        "--method",
-        choices=("sa", "ma", "darl", "nsa"),
-        default=None,
-        help="Stage II method (default: the preset's, darl)",
-    )
-    p.add_argument(
-        "--matmul-dtype",
-        choices=MATMUL_DTYPES,
-        default=None,
-        help="sac.matmul_dtype and adversary_sac.matmul_dtype (default: the preset's, float32)",
-    )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    p.set_defaults(func=_handler)
-    return p

@@ -6,7 +6,7 @@ Usage::
     darl report runs/quick --out DIR  # elsewhere
 
 It runs no job: it reads ``plan.json`` and ``status.json`` of a ``darl reproduce`` root and
-whatever finished job outputs are there (:func:`darl.experiments.report.write_report`), so it
+whatever finished job outputs are there (:func:`darl.reproduce.report.write_report`), so it
 works on a reproduction still in progress (the missing jobs are named in the report) and
 after an update of the report code. Exit status 0, or 2 when the root has no plan.
 """
@@ -47,7 +47,7 @@ def run(args) -> int:
     plan = _read(plan_path, "the plan")
     status_path = root / "status.json"
     status = _read(status_path, "the status") if status_path.is_file() else {}
-    from darl.experiments.report import write_report
+    from darl.reproduce.report import write_report
 
     out = write_report(root, plan, status=status, out=args.out)
     done = sum(v.get("state") in ("done", "ran") for v in status.values())

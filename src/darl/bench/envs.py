@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from darl.experiments.files import atomic_write_text
+from darl.files import atomic_write_text
 from darl.world import stage1, stage2
 from darl.world.rollout import auto_reset
 
@@ -102,7 +102,7 @@ def bench_envs(batch_sizes, steps, repeats, adapter_steps, out: Path | None = No
         best = max(result[k], key=result[k].get)
         result[k + "_best"] = {"batch": int(best), "steps_per_s": result[k][best]}
     try:
-        from darl.envs import adapter_bench
+        from darl.bench import adapters as adapter_bench
 
         result["adapters"] = {
             "gymnasium_ObstacleAvoidance": adapter_bench.gym_steps_per_second(

@@ -35,9 +35,9 @@ Learned evaders act with ``EvalSizes.evader_actions`` (``sample``, the paper's t
 directory (its sha256 is part of every evaluation's inputs).
 
 Every evaluation uses the test protocol (SPEC §5) on the run's world
-(:meth:`~darl.experiments.train_config.TrainConfig.stage2_test_env`) and the fixed evaluation
+(:meth:`~darl.train.config.TrainConfig.stage2_test_env`) and the fixed evaluation
 seed ``EVAL_SEED_BASE + s``: every method of seed ``s`` meets the same episode starts (the key
-scheme of :func:`darl.experiments.evaluate.evaluate`, so numbers agree with ``darl evaluate``).
+scheme of :func:`darl.evaluate.protocol.evaluate`, so numbers agree with ``darl evaluate``).
 
 Resume and failures: a finished job writes ``done.json`` into its directory (with a hash of its
 inputs) and is skipped afterwards. The inputs hold ``config_sha``, a hash of the resolved config
@@ -68,7 +68,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from darl.experiments.files import atomic_write_text
+from darl.files import atomic_write_text
 
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
 """The six methods of SPEC §9 / paper Table 1, in table order."""
@@ -211,7 +211,7 @@ def eval_sizes(
         lambda w: w > 0 and math.isfinite(w),
         "finite and > 0",
     )
-    from darl.experiments.loaders import check_evader_actions
+    from darl.evaluate.loaders import check_evader_actions
 
     actions = evader_actions or base.evader_actions
     check_evader_actions(actions)
@@ -266,7 +266,7 @@ def config_sha(config, kind: str) -> str:
 
 def _seal(jobs: list[Job]) -> list[Job]:
     """Add ``config_sha`` and ``upstream`` to every job's inputs (jobs in dependency order)."""
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
 
     done: dict[str, Job] = {}
     configs: dict[str, Any] = {}
@@ -304,7 +304,7 @@ def plan_jobs(
     Every config is built and validated here, so a bad preset, override or method fails before
     any job runs (``ValueError`` / ``FileNotFoundError``).
     """
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
@@ -447,7 +447,7 @@ def evaluate_players(
     batch: int = 500,
     name: str = "",
 ) -> dict:
-    """The test-protocol statistics of :func:`darl.experiments.evaluate.evaluate` for players
+    """The test-protocol statistics of :func:`darl.evaluate.protocol.evaluate` for players
     whose parameters are traced arguments (same key scheme, so the same episodes and results;
     equal network structures share one compiled rollout).
 
@@ -455,7 +455,7 @@ def evaluate_players(
     95% Wilson interval, ``count``), ``causes``, ``mean_length`` (steps),
     ``closest_approach_m``, ``delta_v_m_s`` (m/s per agent), ``mean_evader_return``, ``wall_s``.
     """
-    from darl.experiments.evaluate import summarize_episodes
+    from darl.evaluate.protocol import summarize_episodes
 
     if episodes < 1 or batch < 1:
         raise ValueError(f"episodes and batch must be >= 1, got {episodes}, {batch}")
@@ -477,13 +477,13 @@ def evaluate_players(
 
 
 def _config(inputs: dict):
-    from darl.experiments.train_config import load_config
+    from darl.train.config import load_config
 
     return load_config(inputs["preset"], inputs["overrides"])
 
 
 def _train(job: Job, root: Path) -> dict:
-    from darl.experiments import checkpoint as ckpt
+    from darl.train import checkpoint as ckpt
 
     out = root / job.out
     resume = ckpt.exists(out) or ckpt.exists(out, "checkpoint.prev")
@@ -504,21 +504,21 @@ def _train(job: Job, root: Path) -> dict:
 
 
 def train_stage1(config, out, resume=False):
-    """Indirection to :func:`darl.experiments.train_stage1.train_stage1` (patchable)."""
-    from darl.experiments.train_stage1 import train_stage1 as f
+    """Indirection to :func:`darl.train.stage1.train_stage1` (patchable)."""
+    from darl.train.stage1 import train_stage1 as f
 
     return f(config, out, resume=resume)
 
 
 def train_stage2(config, out, evader_dir=None, resume=False):
-    """Indirection to :func:`darl.experiments.train_stage2.train_stage2` (patchable)."""
-    from darl.experiments.train_stage2 import train_stage2 as f
+    """Indirection to :func:`darl.train.stage2.train_stage2` (patchable)."""
+    from darl.train.stage2 import train_stage2 as f
 
     return f(config, out, evader_dir=evader_dir, resume=resume)
 
 
 def _evader_player(spec: str, root: Path, params, actions: str = "sample") -> Player:
-    from darl.experiments import loaders, players
+    from darl.evaluate import loaders, players
 
     if spec == "evade":
         return Player(FixedPolicy(players.resolve_evader("evade", params)), None, "EVADE")
@@ -532,7 +532,7 @@ def _actions(inp: dict) -> str:
 
 
 def _eval(job: Job, root: Path) -> dict:
-    from darl.experiments import players
+    from darl.evaluate import players
 
     inp = job.inputs
     params = _config(inp).stage2_test_env()
@@ -556,7 +556,7 @@ def _eval(job: Job, root: Path) -> dict:
 
 
 def _crossplay(job: Job, root: Path) -> dict:
-    from darl.experiments import loaders
+    from darl.evaluate import loaders
 
     inp = job.inputs
     params = _config(inp).stage2_test_env()
@@ -805,7 +805,7 @@ def reproduce(
 
     Writes ``plan.json`` (every job description), ``status.json``, the job directories
     ``seed<s>/...`` and, with ``report``, the report in ``out/report``
-    (:func:`darl.experiments.report.write_report`; written even when jobs failed, from the
+    (:func:`darl.reproduce.report.write_report`; written even when jobs failed, from the
     results that exist). ``only``: run just these job ids (their dependencies must be done).
     Raises ``ValueError`` for an unknown preset or method or a bad override before any job runs.
     """
@@ -840,7 +840,7 @@ def reproduce(
     status = run_jobs(jobs, root, only=only, log=log, status_file=only is None)
     report_dir, report_error = None, None
     if report:
-        from darl.experiments.report import write_report
+        from darl.reproduce.report import write_report
 
         try:
             report_dir = write_report(root, plan, status)

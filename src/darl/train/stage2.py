@@ -56,10 +56,10 @@ import jax.numpy as jnp
 from darl.agents import replay
 from darl.agents.policy import expert_adversaries
 from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
-from darl.experiments import checkpoint as ckpt
-from darl.experiments.logger import RunLogger
-from darl.experiments.train_config import TrainConfig
-from darl.experiments.train_stage1 import (
+from darl.train import checkpoint as ckpt
+from darl.train.config import TrainConfig
+from darl.train.logger import RunLogger
+from darl.train.stage1 import (
     LOSS_KEYS,
     N_FLOAT_OBS,
     Progress,
@@ -525,7 +525,7 @@ def train_stage2(
     The evader starts from the finished Stage I run in ``evader_dir`` (``evader.*``; or from
     ``evader_learner`` directly); on ``resume`` it comes from ``out``'s checkpoint. Writes the
     same files as Stage I (``checkpoint.*`` of kind ``stage2`` tagged with the method, and the
-    final ``evader.*``). Raises :class:`darl.experiments.train_stage1.TrainingDiverged` on
+    final ``evader.*``). Raises :class:`darl.train.stage1.TrainingDiverged` on
     NaN/inf losses.
     """
     out = prepare_run_dir(out, resume)

@@ -5,8 +5,8 @@ Usage::
     darl render [--evader SPEC] [--adversaries SPEC] [--seed S] [--out DIR]
                 [--protocol test|train] [--preset P] [--stride N]
 
-See :mod:`darl.experiments.players` for the specs (including ``module:callable`` plugins) and
-:mod:`darl.experiments.render` for what is drawn.
+See :mod:`darl.evaluate.players` for the specs (including ``module:callable`` plugins) and
+:mod:`darl.viz.render` for what is drawn.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-# kept in sync with darl.experiments.players / render (tested); not imported here so that
+# kept in sync with darl.evaluate.players / render (tested); not imported here so that
 # building the ``darl`` parser stays cheap (no jax import)
 EVADER_SPECS = ("scripted", "evade", "reactive")
 ADVERSARY_SPECS = (
@@ -35,7 +35,7 @@ MAX_FRAMES = 300
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``render`` command to the ``darl`` sub-parsers."""
-    from darl.cli import positive_int
+    from darl.cli.args import positive_int
 
     r = subparsers.add_parser(
         "render",
@@ -104,7 +104,7 @@ def add_player_options(p) -> None:
 
 
 def _render(args) -> int:
-    from darl.experiments.render import render_episode
+    from darl.viz.render import render_episode
 
     out = render_episode(
         args.evader,

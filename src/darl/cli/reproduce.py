@@ -1,5 +1,5 @@
 """``darl reproduce``: the whole comparison (Stage I, Stage II x 4, evaluations, cross-play,
-report) as resumable jobs (:mod:`darl.experiments.reproduce`).
+report) as resumable jobs (:mod:`darl.reproduce.runner`).
 
 Usage::
 
@@ -20,8 +20,8 @@ import json
 import math
 from pathlib import Path
 
-from darl.cli import positive_int as _positive
-from darl.experiments.cli_render import add_player_options
+from darl.cli.args import positive_int as _positive
+from darl.cli.render import add_player_options
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -128,7 +128,7 @@ _trackers = _number_list(
 
 
 def run(args) -> int:
-    from darl.experiments import reproduce as rp
+    from darl.reproduce import runner as rp
 
     overrides = list(args.set or [])
     if args.list:

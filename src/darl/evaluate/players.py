@@ -28,7 +28,7 @@ Adversary specs (:func:`resolve_adversaries`):
   e.g. ``lqr-blocker@0.5,R=1000,N=30``;
 * ``zero``: no thrust; ``random``: uniform random thrust in [-1, 1] per axis and step;
 * ``RUN_DIR#k``: learned adversary policy ``k`` of a finished Stage II run directory
-  (:func:`darl.experiments.loaders.load_adversary_policies`: its deterministic actor drives
+  (:func:`darl.evaluate.loaders.load_adversary_policies`: its deterministic actor drives
   every slot); ``RUN_DIR`` alone names the run's only policy (SA), and is an error listing
   ``RUN_DIR#0 ...`` when the run has several;
 * ``module:callable``: a user plugin (below).
@@ -149,15 +149,15 @@ def world_params(
     """The Stage II world an evaluation or a rendering plays in.
 
     * ``preset`` (a preset name or TOML path, with ``overrides``): that config's test world
-      (:meth:`~darl.experiments.train_config.TrainConfig.stage2_test_env`) for
+      (:meth:`~darl.train.config.TrainConfig.stage2_test_env`) for
       ``protocol="test"``, its training world for ``"train"``;
     * otherwise, when an evader spec is a training run directory, the world of that run (so a
       ``quick`` evader with a 16 x 16 histogram plays in its own world); every run directory
       given must share one world, else a ``ValueError`` names the two that differ;
     * otherwise :data:`~darl.world.stage2.TEST_PROTOCOL` / ``CatMouseParams()``.
     """
-    from darl.experiments import loaders
-    from darl.experiments.train_config import load_config
+    from darl.evaluate import loaders
+    from darl.train.config import load_config
 
     if protocol not in ("test", "train"):
         raise ValueError(f"unknown protocol {protocol!r}; allowed: test, train")
@@ -204,7 +204,7 @@ def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -
     a non-conforming plugin / checkpoint, and FileNotFoundError for a path that does not exist.
     """
     spec = _check_spec(spec, "evader")
-    from darl.experiments.loaders import check_evader_actions
+    from darl.evaluate.loaders import check_evader_actions
 
     check_evader_actions(actions)
     if spec in EVADER_SPECS:
@@ -229,16 +229,9 @@ def _named_evader(spec: str, params: CatMouseParams) -> Policy:
         return scripted_evader(params)
     if spec == "reactive":
         return reactive_evader(params)
-    try:
-        evade = importlib.import_module("darl.agents.evade")
-    except ModuleNotFoundError as e:
-        if e.name != "darl.agents.evade":
-            raise
-        raise ValueError(
-            "evader 'evade' needs the EVADE planner (module darl.agents.evade), which is not "
-            "available in this installation"
-        ) from None
-    return evade.evade_policy(params)
+    from darl.agents.evade import evade_policy
+
+    return evade_policy(params)
 
 
 def resolve_adversaries(
@@ -280,7 +273,7 @@ def _learned_spec(spec: str) -> tuple[Path, str | None] | None:
 
 def _learned_adversaries(spec: str, path: Path, index: str | None, params) -> Policy:
     """Learned adversary policy ``index`` of the Stage II run in ``path`` (module docstring)."""
-    from darl.experiments.loaders import load_adversary_policies
+    from darl.evaluate.loaders import load_adversary_policies
 
     policies = load_adversary_policies(path, params)
     n = len(policies)
@@ -447,12 +440,12 @@ def load_evader_checkpoint(
 ) -> Policy:
     """The evader Policy (sampled or mean ``actions``) of a finished training run directory.
 
-    Delegates to :func:`darl.experiments.loaders.load_evader_policy`: the networks are rebuilt
+    Delegates to :func:`darl.evaluate.loaders.load_evader_policy`: the networks are rebuilt
     from the run's ``config.json`` and the weights read from its final ``evader.*``. Raises
     ``FileNotFoundError`` for a missing checkpoint and ``ValueError`` for a corrupt or
     unfinished one, or one trained for another observation shape than ``params`` implies.
     """
-    from darl.experiments.loaders import load_evader_policy
+    from darl.evaluate.loaders import load_evader_policy
 
     return load_evader_policy(Path(path), params, actions)
 

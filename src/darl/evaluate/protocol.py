@@ -15,8 +15,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from darl.experiments.files import atomic_write_text
-from darl.experiments.stats import wilson_interval
+from darl.evaluate.stats import wilson_interval
+from darl.files import atomic_write_text
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse

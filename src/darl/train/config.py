@@ -21,7 +21,7 @@ section             contents
 ``controller_sac``  the controller's SAC learner (the reference's settings by default)
 ==================  =========================================================================
 
-Presets are TOML files in ``darl/presets`` (``paper``, ``quick``, ``smoke``); see
+Presets are TOML files in ``darl/train/presets`` (``paper``, ``quick``, ``smoke``); see
 :func:`load_config`. Overrides are ``section.key=value`` strings whose value is a TOML literal
 (``sac.hidden=[128, 128]``, ``stage2.method="darl"``, ``run.seed=3``); a bare word that is not
 a TOML literal is taken as a string (``stage2.method=darl``).
@@ -452,7 +452,7 @@ def preset_path(name: str) -> Path:
     """Path of a packaged preset (``paper``, ``quick``, ``smoke``)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; allowed: {list(PRESETS)} or a .toml path")
-    return Path(str(resources.files("darl") / "presets" / f"{name}.toml"))
+    return Path(str(resources.files("darl.train") / "presets" / f"{name}.toml"))
 
 
 def _read_toml(path: Path) -> dict[str, Any]:

@@ -1,0 +1,199 @@
+"""``darl bench``: the env, learner and train benchmarks (JSON on stdout, optionally a file)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from darl.agents.networks import MATMUL_DTYPES
+from darl.bench.learner import TORCH_DEVICES, bench_learner
+from darl.bench.train import DEFAULT_CAPACITY, bench_train
+from darl.cli.args import positive_int
+
+
+def _envs(args):
+    from darl.bench.envs import bench_envs
+
+    try:
+        sizes = [int(s) for s in args.batch_sizes.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--batch-sizes must be comma-separated integers, got {args.batch_sizes!r}"
+        ) from None
+    bench_envs(sizes, args.steps, args.repeats, args.adapter_steps, args.out)
+
+
+def _add_envs(bsub) -> None:
+    be = bsub.add_parser("envs", help="vectorised env and adapter steps/s")
+    be.add_argument("--batch-sizes", type=str, default="1,4,16,64,256,1024,4096")
+    be.add_argument(
+        "--steps",
+        type=positive_int("--steps"),
+        default=64,
+        help="env steps per timed call and batch element",
+    )
+    be.add_argument("--repeats", type=positive_int("--repeats"), default=3)
+    be.add_argument("--adapter-steps", type=positive_int("--adapter-steps"), default=2000)
+    be.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    be.set_defaults(func=_envs)
+
+
+def register(sub) -> None:
+    """Add ``darl bench`` and its targets to the top-level sub-parsers."""
+    b = sub.add_parser("bench", help="benchmarks (JSON on stdout)")
+    bsub = b.add_subparsers(dest="target", required=True)
+    _add_envs(bsub)
+    _add_learner(bsub)
+    _add_train(bsub)
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        v = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--hidden must be comma-separated integers, got {text!r}"
+        ) from None
+    if not v or min(v) < 1:
+        raise argparse.ArgumentTypeError(f"--hidden entries must be >= 1, got {text!r}")
+    return v
+
+
+def _learner(args: argparse.Namespace) -> int:
+    bench_learner(
+        hidden=args.hidden,
+        obs_dim=args.obs_dim,
+        act_dim=args.act_dim,
+        batch=args.batch,
+        updates_per_call=args.updates_per_call,
+        repeats=args.repeats,
+        peak_size=args.peak_size,
+        torch=not args.no_torch,
+        torch_threads=args.torch_threads,
+        torch_device=args.torch_device,
+        out=args.out,
+        seed=args.seed,
+        gap_s=args.gap_s,
+        matmul_dtype=args.matmul_dtype,
+    )
+    return 0
+
+
+def _add_learner(subparsers) -> argparse.ArgumentParser:
+    """``darl bench learner``."""
+
+    p = subparsers.add_parser(
+        "learner",
+        help="SAC updates/s, FLOP/s vs matmul peak, PyTorch reference, replay bytes (JSON)",
+    )
+    p.add_argument("--hidden", type=_int_list, default=(512, 512), help="widths, e.g. 512,512")
+    p.add_argument("--obs-dim", type=positive_int("--obs-dim"), default=906)
+    p.add_argument("--act-dim", type=positive_int("--act-dim"), default=3)
+    p.add_argument("--batch", type=positive_int("--batch"), default=256)
+    p.add_argument(
+        "--updates-per-call",
+        type=positive_int("--updates-per-call"),
+        default=10,
+        help="SAC updates per timed call (lax.scan)",
+    )
+    p.add_argument(
+        "--repeats", type=positive_int("--repeats"), default=7, help="timed calls (best of)"
+    )
+    p.add_argument(
+        "--peak-size",
+        type=positive_int("--peak-size"),
+        default=2048,
+        help="square matmul size of the peak measurement",
+    )
+    p.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
+    p.add_argument(
+        "--torch-threads",
+        type=positive_int("--torch-threads"),
+        default=None,
+        help="torch.set_num_threads (default: the cores available)",
+    )
+    p.add_argument(
+        "--torch-device",
+        choices=TORCH_DEVICES,
+        default="auto",
+        help="device of the PyTorch reference (auto: cuda when JAX runs on a GPU and torch "
+        "sees CUDA, else cpu)",
+    )
+    p.add_argument(
+        "--gap-s",
+        type=float,
+        default=0.2,
+        help="pause between timed sections, so thread pools go idle (seconds)",
+    )
+    p.add_argument(
+        "--matmul-dtype",
+        choices=MATMUL_DTYPES,
+        default="float32",
+        help="precision of the hidden layers' products (sac.matmul_dtype); bfloat16 also "
+        "measures the bfloat16 peak and runs PyTorch under autocast",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.set_defaults(func=_learner)
+    return p
+
+
+def _train(args) -> int:
+    bench_train(
+        preset=args.preset,
+        num_envs=args.num_envs,
+        iterations=args.iterations,
+        repeats=args.repeats,
+        capacity=args.capacity,
+        update_every=args.update_every,
+        method=args.method,
+        seed=args.seed,
+        out=args.out,
+        matmul_dtype=args.matmul_dtype,
+    )
+    return 0
+
+
+def _add_train(subparsers) -> argparse.ArgumentParser:
+    """``darl bench train``."""
+
+    p = subparsers.add_parser(
+        "train", help="end-to-end Stage II training env steps/s and updates/s, both phases (JSON)"
+    )
+    p.add_argument("--preset", choices=("paper", "quick", "smoke"), default="paper")
+    p.add_argument("--num-envs", type=positive_int("--num-envs"), default=16)
+    p.add_argument(
+        "--iterations",
+        type=positive_int("--iterations"),
+        default=200,
+        help="iterations per timed chunk (each steps every env once)",
+    )
+    p.add_argument("--repeats", type=positive_int("--repeats"), default=3, help="best of")
+    p.add_argument(
+        "--capacity",
+        type=positive_int("--capacity"),
+        default=None,
+        help=f"replay capacity of every buffer (default: min({DEFAULT_CAPACITY}, preset's))",
+    )
+    p.add_argument(
+        "--update-every",
+        type=positive_int("--update-every"),
+        default=None,
+        help="run.update_every (default: the preset's)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("sa", "ma", "darl", "nsa"),
+        default=None,
+        help="Stage II method (default: the preset's, darl)",
+    )
+    p.add_argument(
+        "--matmul-dtype",
+        choices=MATMUL_DTYPES,
+        default=None,
+        help="sac.matmul_dtype and adversary_sac.matmul_dtype (default: the preset's, float32)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.set_defaults(func=_train)
+    return p

@@ -1,0 +1,117 @@
+"""The layer rule of the package, read from the source with ``ast``.
+
+``world`` <- ``agents`` <- ``train`` / ``evaluate`` <- ``reproduce`` / ``bench`` / ``viz`` <- ``cli``:
+a module may import only from its own layer or the layers below. Within a layer the order
+below fixes the direction (``evaluate`` reads training configs and checkpoints of ``train``,
+``reproduce`` draws with ``viz``), so there are no import cycles between packages either.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "darl"
+
+#: package -> rank; an import may only go to a rank <= the importer's.
+RANKS = {
+    "darl": 0,  # darl/__init__.py, darl.config, darl.files: plain helpers
+    "darl.config": 0,
+    "darl.files": 0,
+    "darl.world": 1,
+    "darl.agents": 2,
+    "darl.train": 3.0,
+    "darl.evaluate": 3.1,
+    "darl.envs": 3.2,  # Gymnasium / PettingZoo adapters
+    "darl.viz": 4.0,
+    "darl.bench": 4.0,
+    "darl.reproduce": 4.1,
+    "darl.cli": 5,
+}
+#: the package's ``__init__`` registers the Gymnasium ids on ``import darl`` (string entry
+#: points: nothing above ``world`` is imported until an env is made)
+ALLOWED = {("darl", "darl.envs")}  # `from darl.envs import registration`
+
+
+def _rank(module: str) -> float:
+    parts = module.split(".")
+    for n in range(len(parts), 0, -1):
+        name = ".".join(parts[:n])
+        if name in RANKS:
+            return RANKS[name]
+    raise KeyError(module)
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(SRC.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _imports(path: Path, module: str):
+    """(imported module, line) for every ``import darl...`` / ``from darl... import`` in the file,
+    function-level imports included; relative imports resolved against ``module``."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] == "darl":
+                    yield alias.name, node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            if name.split(".")[0] == "darl":
+                yield name, node.lineno
+        elif isinstance(node, ast.Call):
+            func = node.func
+            called = getattr(func, "attr", getattr(func, "id", ""))
+            if called in ("import_module", "spec_from_file_location") and node.args:
+                arg = node.args[0]
+                if isinstance(arg, ast.Constant) and str(arg.value).startswith("darl"):
+                    yield f"importlib:{arg.value}", node.lineno
+
+
+FILES = sorted(SRC.rglob("*.py"))
+
+
+def test_every_module_has_a_layer():
+    for path in FILES:
+        _rank(_module_name(path))
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(SRC)))
+def test_no_import_reaches_up(path):
+    module = _module_name(path)
+    own = _rank(module)
+    bad = []
+    for name, line in _imports(path, module):
+        if name.startswith("importlib:"):
+            bad.append(f"line {line}: importlib loads the package's own {name[10:]}")
+        elif _rank(name) > own and (module, name) not in ALLOWED:
+            bad.append(f"line {line}: {module} (rank {own}) imports {name} (rank {_rank(name)})")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_rule_catches_an_upward_import(tmp_path):
+    """The checker itself: upward imports and importlib loading are all found."""
+    path = tmp_path / "probe.py"
+    path.write_text(
+        "from darl.train.config import load_config\n"
+        "def f():\n"
+        "    import darl.cli\n"
+        "    importlib.import_module('darl.viz.render')\n"
+        "from darl.world import stage2\n"
+    )
+    found = sorted(name for name, _ in _imports(path, "darl.agents.probe"))
+    assert found == ["darl.cli", "darl.train.config", "darl.world", "importlib:darl.viz.render"]
+    own = _rank("darl.agents.probe")
+    upward = [n for n in found if not n.startswith("importlib:") and _rank(n) > own]
+    assert upward == ["darl.cli", "darl.train.config"]
