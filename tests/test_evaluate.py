@@ -93,3 +93,20 @@ def test_evaluate_command(tmp_path, capsys):
     assert data[0]["failure"]["rate"] >= data[1]["failure"]["rate"]
     rc = cli.main(["evaluate", "--evader", "nonsense", "--out", str(tmp_path)])
     assert rc == 2 and "unknown evader 'nonsense'" in capsys.readouterr().err
+
+
+def test_players_share_the_batch_loop(scripted_vs_experts):
+    """``evaluate_players`` (traced parameters, ``darl reproduce``) runs the same batch loop
+    and key scheme as ``evaluate``: the same episodes, so the same statistics."""
+    from darl.evaluate.engine import FixedPolicy, Player, evaluate_players
+
+    ev, adv = (
+        Player(FixedPolicy(scripted_evader(T))),
+        Player(FixedPolicy(lqr_expert_adversaries(T))),
+    )
+    got = evaluate_players(ev, adv, T, 24, 3, 10)
+    for k in ("failure", "partial", "success", "causes", "mean_length", "closest_approach_m"):
+        assert got[k] == scripted_vs_experts[k], k
+    assert got["delta_v_m_s"] == scripted_vs_experts["delta_v_m_s"]
+    with pytest.raises(ValueError, match="batch must be >= 1"):
+        evaluate_players(ev, adv, T, 3, 0, 0)

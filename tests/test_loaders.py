@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from darl.evaluate import loaders, players
+from darl.evaluate.engine import FixedPolicy, Player, evaluate_players
 from darl.evaluate.protocol import evaluate
-from darl.reproduce.runner import FixedPolicy, Player, evaluate_players
 from darl.train import checkpoint as ckpt
 from darl.train.config import load_config
 from darl.train.stage1 import train_stage1

@@ -18,6 +18,7 @@ import time
 
 import pytest
 
+from darl.reproduce import jobs as rj
 from darl.reproduce import runner as rp
 from darl.train.logger import read_jsonl
 
@@ -108,8 +109,8 @@ def test_failure_keeps_other_results_and_is_reported(passes):
             "sensitivity/NSA-vs-lqr-experts@0.5/seed0",
             "sensitivity/NSA-vs-lqr-experts,R=1000/seed0",
         }
-        | {f"crossplay/{e}-vs-NSA/seed0" for e in rp.TRAINED_EVADERS}
-        | {f"crossplay/NSA-vs-{a}/seed0" for a in rp.STAGE2_METHODS}
+        | {f"crossplay/{e}-vs-NSA/seed0" for e in rj.TRAINED_EVADERS}
+        | {f"crossplay/NSA-vs-{a}/seed0" for a in rj.STAGE2_METHODS}
     )
     for j in dependents:
         assert st[j]["state"] == "skipped", j
@@ -179,7 +180,7 @@ def test_every_report_file(passes):
     for link in re.findall(r"\]\(([^)]+)\)", md):
         assert (rep / link).is_file(), link
     res = json.loads((rep / "results.json").read_text())
-    assert list(res["methods"]) == list(rp.METHODS)
+    assert list(res["methods"]) == list(rj.METHODS)
     for m, e in res["methods"].items():
         assert e["available"], m
         n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
@@ -189,7 +190,7 @@ def test_every_report_file(passes):
         assert 0.0 <= e["success"]["ci95"][0] <= e["success"]["rate"] <= e["success"]["ci95"][1]
         assert "paper" in e
     cp = res["crossplay"]
-    assert cp["rows"] == list(rp.TRAINED_EVADERS)
+    assert cp["rows"] == list(rj.TRAINED_EVADERS)
     assert cp["columns"] == [
         "experts",
         "SA/0",
@@ -203,13 +204,13 @@ def test_every_report_file(passes):
     assert all(v is not None for row in cp["success_rate"] for v in row)
     table = (rep / "table1.md").read_text()
     assert "Learned evaders act with **sample** actions" in table
-    for m in rp.METHODS:
+    for m in rj.METHODS:
         assert f"| {m} |" in table
     assert "48.5" in table  # the paper's DARL success
     sens = res["sensitivity"]
     assert list(sens) == ["zero", "lqr-experts@0.5", "lqr-experts,R=1000"]
     for spec in sens:
-        assert set(sens[spec]) == set(rp.METHODS)
+        assert set(sens[spec]) == set(rj.METHODS)
         for m, e in sens[spec].items():
             n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
             assert e["episodes"] == n
@@ -231,7 +232,7 @@ def test_job_outputs_and_stage2_curves(passes):
     steps = [r["step"] for r in rows]
     assert steps == sorted(set(steps))
     plan = json.loads((root / "plan.json").read_text())
-    assert {j["kind"] for j in plan["jobs"]} == set(rp.KINDS)
+    assert {j["kind"] for j in plan["jobs"]} == set(rj.KINDS)
     for j in plan["jobs"]:
         assert (root / j["out"] / "done.json").is_file()
         assert json.loads((root / j["out"] / "job.json").read_text())["id"] == j["id"]
@@ -267,7 +268,7 @@ def test_killed_training_job_resumes(tmp_path):
     from darl.train.config import load_config
     from darl.train.stage1 import train_stage1
 
-    jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=rp.eval_sizes("smoke", 4, batch=4))
+    jobs = rj.plan_jobs("smoke", 1, methods="BE", sizes=rj.eval_sizes("smoke", 4, batch=4))
     s1 = next(j for j in jobs if j.kind == "stage1")
     cfg = load_config(s1.inputs["preset"], s1.inputs["overrides"])
     train_stage1(cfg, tmp_path / s1.out, stop_after_chunks=2)
@@ -286,7 +287,7 @@ def test_unknown_method_and_preset_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         rp.reproduce(tmp_path, "huge")
     with pytest.raises(ValueError, match="seeds must be"):
-        rp.plan_jobs("smoke", 0)
+        rj.plan_jobs("smoke", 0)
     assert not (tmp_path / "status.json").exists()
 
 
@@ -328,8 +329,8 @@ def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
     preset.write_text(src)
 
     def plan():
-        sizes = rp.eval_sizes("smoke")  # a TOML path gets quick's counts by default
-        return {j.id: j.inputs_sha for j in rp.plan_jobs(str(preset), 1, sizes=sizes)}
+        sizes = rj.eval_sizes("smoke")  # fixed sizes: only the config edits below matter
+        return {j.id: j.inputs_sha for j in rj.plan_jobs(str(preset), 1, sizes=sizes)}
 
     base = plan()
     assert plan() == base  # deterministic
@@ -367,28 +368,31 @@ def test_fields_at_hash_neutral_defaults_leave_config_sha_unchanged():
     d.pop("preset")
     for section in ("sac", "adversary_sac"):
         assert d[section].pop("matmul_dtype") == "float32"
-    for section in ("controller", "controller_sac"):  # added later; Stage II does not read them
+    for (section, key), neutral in rj.HASH_NEUTRAL_DEFAULTS.items():
+        if key != "matmul_dtype":  # every other neutral field: the preset's default, unhashed
+            assert d[section].pop(key) == neutral, (section, key)
+    for section in ("controller", "controller_sac", "eval"):  # added later; not read by Stage II
         d.pop(section)
     older = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
-    assert rp.config_sha(base, "stage2") == older
-    assert rp.config_sha(load_config("smoke", ['sac.matmul_dtype="float32"']), "stage2") == older
+    assert rj.config_sha(base, "stage2") == older
+    assert rj.config_sha(load_config("smoke", ['sac.matmul_dtype="float32"']), "stage2") == older
     b16 = load_config("smoke", ['sac.matmul_dtype="bfloat16"'])
-    assert rp.config_sha(b16, "stage1") != rp.config_sha(base, "stage1")
+    assert rj.config_sha(b16, "stage1") != rj.config_sha(base, "stage1")
     b16 = load_config("smoke", ['adversary_sac.matmul_dtype="bfloat16"'])
-    assert rp.config_sha(b16, "stage2") != older
-    assert rp.config_sha(b16, "stage1") == rp.config_sha(base, "stage1")
+    assert rj.config_sha(b16, "stage2") != older
+    assert rj.config_sha(b16, "stage1") == rj.config_sha(base, "stage1")
 
 
 def test_expert_speeds_option(capsys):
     from darl import cli
 
-    assert rp.eval_sizes("quick").expert_speeds == (0.6, 0.3)
-    assert rp.eval_sizes("quick", expert_speeds=()).expert_speeds == ()
-    assert rp.eval_sizes("smoke", expert_speeds=[0.25, 0.25, 1]).expert_speeds == (0.25, 1.0)
+    assert rj.eval_sizes("quick").expert_speeds == (0.6, 0.3)
+    assert rj.eval_sizes("quick", expert_speeds=()).expert_speeds == ()
+    assert rj.eval_sizes("smoke", expert_speeds=[0.25, 0.25, 1]).expert_speeds == (0.25, 1.0)
     for bad in (0.0, 1.5, "x", True):
         with pytest.raises(ValueError, match=r"expert_speeds must be numbers in \(0, 1\]"):
-            rp.eval_sizes("smoke", expert_speeds=[bad])
-    jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=rp.eval_sizes("smoke", expert_speeds=()))
+            rj.eval_sizes("smoke", expert_speeds=[bad])
+    jobs = rj.plan_jobs("smoke", 1, methods="BE", sizes=rj.eval_sizes("smoke", expert_speeds=()))
     assert {j.kind for j in jobs} == {"stage1", "eval", "sensitivity"}  # zero only
     assert [j.inputs["adversaries"] for j in jobs if j.kind == "sensitivity"] == ["zero"]
     rc = cli.main(
@@ -422,15 +426,15 @@ def test_expert_trackers_option(capsys):
     """``expert_trackers`` / ``--expert-trackers``: sensitivity jobs against ``lqr-experts,R=W``."""
     from darl import cli
 
-    assert rp.eval_sizes("quick").expert_trackers == (1000.0,)
-    assert rp.eval_sizes("paper").expert_trackers == (1000.0,)
-    assert rp.eval_sizes("smoke").expert_trackers == ()
-    assert rp.eval_sizes("smoke", expert_trackers=[10, 10, 3e3]).expert_trackers == (10.0, 3e3)
+    assert rj.eval_sizes("quick").expert_trackers == (1000.0,)
+    assert rj.eval_sizes("paper").expert_trackers == (1000.0,)
+    assert rj.eval_sizes("smoke").expert_trackers == ()
+    assert rj.eval_sizes("smoke", expert_trackers=[10, 10, 3e3]).expert_trackers == (10.0, 3e3)
     for bad in (0.0, -1.0, float("inf"), "x", True):
         with pytest.raises(ValueError, match=r"expert_trackers must be numbers finite and > 0"):
-            rp.eval_sizes("smoke", expert_trackers=[bad])
-    sizes = rp.eval_sizes("smoke", expert_speeds=(), expert_trackers=(1000.0,))
-    jobs = rp.plan_jobs("smoke", 1, methods="BE", sizes=sizes)
+            rj.eval_sizes("smoke", expert_trackers=[bad])
+    sizes = rj.eval_sizes("smoke", expert_speeds=(), expert_trackers=(1000.0,))
+    jobs = rj.plan_jobs("smoke", 1, methods="BE", sizes=sizes)
     sens = [j for j in jobs if j.kind == "sensitivity"]
     assert [j.id for j in sens] == [
         "sensitivity/BE-vs-zero/seed0",
@@ -503,3 +507,89 @@ def test_evader_actions_and_controller_are_job_inputs(capsys, tmp_path):
     assert "invalid choice: 'greedy'" in capsys.readouterr().err
     assert cli.main(argv + ["--controller", str(tmp_path / "none")]) == 2
     assert "controller.json not found" in capsys.readouterr().err
+
+
+def test_preset_file_gets_its_own_eval_sizes(tmp_path):
+    """A preset given as a TOML path gets the sizes of its own ``[eval]`` section; one
+    without the section gets the defaults (the quick sizes, as before the section existed)."""
+    from darl.train.config import preset_path
+
+    src = preset_path("smoke").read_text()
+    mine = tmp_path / "mine.toml"
+    mine.write_text(src.replace("episodes = 8 ", "episodes = 6 ", 1))
+    sizes = rj.eval_sizes(mine)
+    assert (sizes.episodes, sizes.evade_episodes, sizes.crossplay_episodes) == (6, 4, 4)
+    assert (sizes.batch, sizes.expert_speeds, sizes.expert_trackers) == (8, (0.5,), ())
+    assert rj.eval_sizes(mine, 3).evade_episodes == 3  # --episodes alone caps the others
+    assert rj.eval_sizes(mine, batch=2).episodes == 6
+    evals = [j for j in rj.plan_jobs(str(mine), 1, methods="BE") if j.kind != "stage1"]
+    assert {j.inputs["episodes"] for j in evals} == {6}
+    bare = tmp_path / "bare.toml"
+    bare.write_text(src[: src.index("[eval]")])
+    quick = rj.eval_sizes("quick")
+    assert rj.eval_sizes(bare) == quick
+    assert rj.eval_sizes("smoke", overrides=["eval.episodes=5"]).episodes == 5
+    with pytest.raises(ValueError, match=r"eval\.batch must be an integer in \[1, inf\]"):
+        rj.eval_sizes(bare, overrides=["eval.batch=0"])
+    with pytest.raises(ValueError, match=r"eval\.episodes must be an integer in \[1, inf\]"):
+        rj.eval_sizes("smoke", episodes=0)
+
+
+def test_eval_section_leaves_training_jobs_done(tmp_path):
+    """``[eval]`` is never part of ``config_sha``: editing the section (in the file or with
+    ``--set eval.*``) changes the evaluation jobs' episode counts, not the training jobs."""
+    from darl.train.config import load_config, preset_path
+
+    base = load_config("smoke")
+    other = load_config("smoke", ["eval.episodes=3", "eval.expert_speeds=[]"])
+    assert other.eval != base.eval
+    for kind in rj.KINDS:
+        assert rj.config_sha(other, kind) == rj.config_sha(base, kind), kind
+    src = preset_path("smoke").read_text()
+    mine = tmp_path / "mine.toml"
+    mine.write_text(src)
+    before = {j.id: j.inputs_sha for j in rj.plan_jobs(str(mine), 1)}
+    mine.write_text(src.replace("episodes = 8 ", "episodes = 6 ", 1))
+    after = {j.id: j.inputs_sha for j in rj.plan_jobs(str(mine), 1)}
+    same = {k for k in before if before[k] == after.get(k)}
+    assert {k for k in before if k.startswith("stage")} <= same
+    assert "eval/DARL/seed0" not in same and "eval/EVADE/seed0" in same  # EVADE: 4 episodes
+    # --set eval.* sizes the evaluations but is no job input (training jobs stay done)
+    plain = {j.id: j for j in rj.plan_jobs("smoke", 1)}
+    setted = {j.id: j for j in rj.plan_jobs("smoke", 1, ["eval.episodes=6"])}
+    for k in ("stage1/seed0", "stage2/darl/seed0"):
+        assert setted[k].inputs_sha == plain[k].inputs_sha
+    assert setted["eval/DARL/seed0"].inputs["episodes"] == 6
+    assert all("eval." not in o for j in setted.values() for o in j.inputs["overrides"])
+
+
+def test_sizes_are_built_once(tmp_path):
+    """``reproduce(sizes=...)`` takes the CLI's one EvalSizes; loose counts beside it are an
+    error (before anything is written)."""
+    sizes = rj.eval_sizes("smoke", 4)
+    with pytest.raises(ValueError, match=r"either sizes or \['episodes'\]"):
+        rp.reproduce(tmp_path, "smoke", sizes=sizes, episodes=4)
+    assert not any(tmp_path.iterdir())
+
+
+def test_cli_help_quotes_the_presets_eval_sections(capsys):
+    """The defaults in ``darl reproduce --help`` are read from the presets' ``[eval]``."""
+    from darl import cli
+    from darl.cli import reproduce as cli_reproduce
+    from darl.train.sections import preset_eval
+
+    smoke, quick, paper = (preset_eval(p) for p in ("smoke", "quick", "paper"))
+    assert cli_reproduce.preset_defaults("episodes") == (
+        f"smoke {smoke.episodes}, quick/paper {quick.episodes}"
+    )
+    assert cli_reproduce.preset_defaults("crossplay_episodes") == (
+        f"smoke {smoke.crossplay_episodes}, quick {quick.crossplay_episodes}, "
+        f"paper {paper.crossplay_episodes}"
+    )
+    assert cli_reproduce.preset_defaults("expert_trackers") == "smoke none, quick/paper 1000"
+    with pytest.raises(SystemExit):
+        cli.main(["reproduce", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for key in cli_reproduce.SIZE_OPTIONS[:-1]:
+        assert f"[eval] {key}: {cli_reproduce.preset_defaults(key)}" in text, key
+    assert "smoke 8, quick/paper 1000" in text

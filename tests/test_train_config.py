@@ -130,3 +130,64 @@ def test_methods_spec9():
     assert load_config("smoke", ["stage2.method=sa"]).stage2.num_policies == 1
     with pytest.raises(ValueError, match="n_policies"):
         load_config("smoke", ["stage2.method=darl", "stage2.n_policies=1"])
+
+
+def test_eval_section_of_the_presets_and_of_a_file(tmp_path):
+    """``[eval]``: the evaluation sizes of ``darl reproduce``, read from the preset file."""
+    from darl.train.config import EvalConfig
+    from darl.train.sections import preset_eval
+
+    smoke = load_config("smoke").eval
+    assert (smoke.episodes, smoke.evade_episodes, smoke.crossplay_episodes, smoke.batch) == (
+        8,
+        4,
+        4,
+        8,
+    )
+    assert smoke.expert_speeds == (0.5,) and smoke.expert_trackers == ()
+    assert load_config("paper").eval.crossplay_episodes == 1000
+    assert load_config("quick").eval == EvalConfig()  # the defaults are quick's sizes
+    for name in PRESETS:
+        assert preset_eval(name) == load_config(name).eval  # the JAX-free reader agrees
+    mine = tmp_path / "mine.toml"
+    mine.write_text(
+        "[eval]\nepisodes = 30\nbatch = 10\nexpert_speeds = [0.4, 0.4, 1]\n"
+        'expert_trackers = [300]\nevader_actions = "mean"\n'
+    )
+    cfg = load_config(mine)
+    assert (cfg.eval.episodes, cfg.eval.batch, cfg.eval.evader_actions) == (30, 10, "mean")
+    assert cfg.eval.expert_speeds == (0.4, 1.0) and cfg.eval.expert_trackers == (300.0,)
+    assert cfg.eval.crossplay_episodes == EvalConfig().crossplay_episodes  # not given
+    assert preset_eval(mine) == cfg.eval
+    assert config_from_json(cfg.to_json()) == cfg
+    assert load_config("smoke", ["eval.episodes=3"]).eval.episodes == 3
+
+
+@pytest.mark.parametrize(
+    "override, pattern",
+    [
+        ("eval.episodes=0", r"eval\.episodes must be an integer in \[1, inf\], got 0"),
+        ("eval.evade_episodes=-2", r"eval\.evade_episodes must be an integer in \[1, inf\]"),
+        ("eval.crossplay_episodes=2.5", r"eval\.crossplay_episodes must be an integer"),
+        ("eval.batch=true", r"eval\.batch must be an integer"),
+        ("eval.expert_speeds=[1.5]", r"eval\.expert_speeds must be numbers in \(0, 1\], got 1.5"),
+        ("eval.expert_speeds=0.5", r"eval\.expert_speeds must be a list"),
+        ('eval.expert_speeds=["x"]', r"eval\.expert_speeds must be numbers in \(0, 1\]"),
+        ("eval.expert_trackers=[0]", r"eval\.expert_trackers must be numbers finite and > 0"),
+        ("eval.evader_actions=greedy", r"eval\.evader_actions must be one of \['sample', 'mean'\]"),
+        ("eval.nosuch=1", r"unknown key\(s\) \['eval\.nosuch'\]; allowed in \[eval\]"),
+    ],
+)
+def test_bad_eval_values_name_the_field(override, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        load_config("smoke", [override])
+
+
+def test_bad_eval_section_in_a_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[eval]\nbatch = 0\n")
+    with pytest.raises(ValueError, match=r"eval\.batch must be an integer in \[1, inf\], got 0"):
+        load_config(bad)
+    bad.write_text("eval = 3\n")
+    with pytest.raises(ValueError, match=r"\[eval\] must be a table"):
+        load_config(bad)

@@ -11,12 +11,11 @@ from darl import cli
 from darl.train import checkpoint as ckpt
 from darl.train.config import load_config
 from darl.train.logger import read_jsonl
-from darl.train.stage1 import (
+from darl.train.stage1 import make_stage1_trainer, train_stage1
+from darl.train.toolkit import (
     TrainingDiverged,
     check_finite,
-    make_stage1_trainer,
     max_updates_per_iteration,
-    train_stage1,
     update_ratio,
 )
 

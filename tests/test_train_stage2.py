@@ -136,7 +136,7 @@ def test_adversary_updates_exact_per_policy_and_flush_at_t_update(evader):
     each of its due updates at the group end where it falls due: updates x q + credit = p x
     (transitions routed to its buffer while it learns), with credit < q after every group
     end; the last adversary iteration runs every due update; none after t_update."""
-    from darl.train.stage1 import update_ratio
+    from darl.train.toolkit import update_ratio
 
     config = load_config("smoke", [*OVERRIDES, "adversary_sac.training_intensity=0.2"])
     tr = make_stage2_trainer(config)
@@ -254,7 +254,7 @@ def test_policy_updates_equal_masked_vmapped_rounds(trainer):
     policies of a round update simultaneously (each sees the others' actors of the round's
     start), and a policy with no due update is unchanged bit for bit."""
     from darl.agents.sac import stack_others
-    from darl.train.stage2 import policy_updates, restack, unstack
+    from darl.train.stage2_trainer import policy_updates, restack, unstack
 
     sac = trainer.adversary_sac
     n, m, b, d = 2, 3, 8, sac.obs_dim
@@ -310,7 +310,7 @@ def test_policy_updates_equal_masked_vmapped_rounds(trainer):
 
 def test_bfloat16_run_independent_of_chunking():
     """With ``matmul_dtype="bfloat16"`` acting uses kernels cast once per update round
-    (:func:`darl.train.stage1.refresh_acting`); 40 one-iteration chunks and 5
+    (:func:`darl.train.toolkit.refresh_acting`); 40 one-iteration chunks and 5
     eight-iteration chunks (both phases, evader and adversary updates) give the same state bit
     for bit, so the cast kernels are never stale (a cache that skipped refreshing fails this)."""
     base = [

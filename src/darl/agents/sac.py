@@ -315,6 +315,26 @@ def divergent_kl_loss(
     return loss, kl_pairs
 
 
+def anchor_kl_loss(
+    mean: jax.Array,
+    log_std: jax.Array,
+    mean_0: jax.Array,
+    log_std_0: jax.Array,
+    weight: jax.Array | float,
+) -> tuple[jax.Array, jax.Array]:
+    """Trust-region loss to a fixed anchor policy: ``w * KL(pi || pi_0)`` and the KL.
+
+    ``KL`` is the mean over batch and action dimensions of :func:`gaussian_kl` of the
+    pre-squash Gaussians (tanh is a bijection, so it equals the KL of the squashed policies).
+    The anchor's outputs are stop-gradiented. Not in the paper: a Stage II option (darl's
+    ``stage2.anchor_kl``) that keeps the evader near its Stage I policy (issue 17).
+    """
+    mean_0 = jax.lax.stop_gradient(mean_0)
+    log_std_0 = jax.lax.stop_gradient(log_std_0)
+    kl = jnp.mean(gaussian_kl(mean, log_std, mean_0, log_std_0))
+    return weight * kl, kl
+
+
 def kl_schedule(
     t: jax.Array | float,
     alpha: float = DEFAULT_KL_ALPHA,
@@ -501,8 +521,11 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         key: jax.Array,
         kl_weight: jax.Array | float = 0.0,
         other_actor_params: Params | None = None,
+        anchor_actor_params: Params | None = None,
+        anchor_weight: jax.Array | float = 0.0,
     ) -> tuple[jax.Array, dict]:
-        """``J_pi = mean_B[alpha log pi(a~|s) - min_k Q_k(s, a~)]`` (eq. 7) + ``L_KL`` if given.
+        """``J_pi = mean_B[alpha log pi(a~|s) - min_k Q_k(s, a~)]`` (eq. 7) + ``L_KL`` if given
+        + the anchor term :func:`anchor_kl_loss` if ``anchor_actor_params`` is given.
 
         ``alpha`` and the critic are held fixed (only ``actor_params`` is differentiated by
         :meth:`update`). ``other_actor_params``: the n-1 other policies stacked on axis 0
@@ -524,6 +547,11 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             loss = loss + kl_loss
             aux["kl_loss"] = kl_loss
             aux["kl_pairs"] = kl_pairs
+        if anchor_actor_params is not None:
+            mean_0, log_std_0 = actor.apply(anchor_actor_params, obs)
+            a_loss, a_kl = anchor_kl_loss(mean, log_std, mean_0, log_std_0, anchor_weight)
+            loss = loss + a_loss
+            aux["anchor_kl"] = a_kl
         return loss, aux
 
     def bound_alpha_loss(log_alpha: jax.Array, log_prob: jax.Array) -> jax.Array:
@@ -536,6 +564,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         key: jax.Array,
         kl_weight: jax.Array | float = 0.0,
         other_actor_params: Params | None = None,
+        anchor_actor_params: Params | None = None,
+        anchor_weight: jax.Array | float = 0.0,
     ) -> tuple[SACState, dict]:
         """One simultaneous gradient step on critic (eq. 5), actor (eq. 7 [+ L_KL]) and
         temperature (eq. 18), each through ``clip_by_global_norm(grad_clip) -> adam``, then the
@@ -546,7 +576,9 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         Metrics (jnp scalars): critic_loss, actor_loss (total), sac_actor_loss, alpha_loss,
         temperature (alpha before the step), entropy (-mean log pi), q_mean, td_target_mean,
         {critic,actor,alpha}_grad_norm (global norms BEFORE clipping); with other policies:
-        kl_loss, kl_weight, kl_mean and kl_{k} for k < n-1.
+        kl_loss, kl_weight, kl_mean and kl_{k} for k < n-1; with an anchor policy
+        (``anchor_actor_params``, a fixed actor such as the Stage I evader): anchor_kl (nats
+        per action dimension) and anchor_weight.
         """
         k_critic, k_actor = jax.random.split(key)
         (c_loss, c_aux), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
@@ -565,6 +597,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             k_actor,
             kl_weight,
             other_actor_params,
+            anchor_actor_params,
+            anchor_weight,
         )
         t_loss, t_grad = jax.value_and_grad(bound_alpha_loss)(state.log_alpha, a_aux["log_prob"])
 
@@ -608,6 +642,9 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             metrics["kl_mean"] = jnp.mean(kl_pairs)
             for k in range(kl_pairs.shape[0]):
                 metrics[f"kl_{k}"] = kl_pairs[k]
+        if anchor_actor_params is not None:
+            metrics["anchor_kl"] = a_aux["anchor_kl"]
+            metrics["anchor_weight"] = jnp.asarray(anchor_weight, jnp.float32)
         return new_state, metrics
 
     return SAC(

@@ -1,5 +1,5 @@
 """``darl reproduce``: the whole comparison (Stage I, Stage II x 4, evaluations, cross-play,
-report) as resumable jobs (:mod:`darl.reproduce.runner`).
+report) as resumable jobs (:mod:`darl.reproduce.jobs`, :mod:`darl.reproduce.runner`).
 
 Usage::
 
@@ -11,6 +11,9 @@ Usage::
 Rerunning the same command skips finished jobs and resumes killed training runs. The exit
 status is 0 when every job is done, 1 when a job failed (the summary names it, why, and its
 traceback file) or was skipped because a dependency failed, 2 for a usage error.
+
+The evaluation sizes default to the preset's ``[eval]`` section (a preset file gets its own;
+the help text quotes the packaged presets' values); the options replace them.
 """
 
 from __future__ import annotations
@@ -22,6 +25,39 @@ from pathlib import Path
 
 from darl.cli.args import positive_int as _positive
 from darl.cli.render import add_player_options
+
+SIZE_OPTIONS = (
+    "episodes",
+    "evade_episodes",
+    "crossplay_episodes",
+    "batch",
+    "expert_speeds",
+    "expert_trackers",
+    "evader_actions",
+)
+"""The ``[eval]`` keys the command's options of the same name (``--evade-episodes``, ...)
+replace."""
+
+
+def _fmt(value) -> str:
+    if isinstance(value, tuple):
+        return ",".join(f"{v:g}" for v in value) if value else "none"
+    return str(value)
+
+
+def preset_defaults(key: str) -> str:
+    """``"smoke 8, quick/paper 1000"``: the packaged presets' ``[eval]`` value of ``key``
+    (presets with equal values joined by ``/``), read from the preset files."""
+    from darl.train.sections import PRESETS, preset_eval
+
+    groups: dict[str, list[str]] = {}
+    for name in sorted(PRESETS, key=("smoke", "quick", "paper").index):
+        groups.setdefault(_fmt(getattr(preset_eval(name), key)), []).append(name)
+    return ", ".join(f"{'/'.join(names)} {v}" for v, names in groups.items())
+
+
+def _default(key: str) -> str:
+    return f"default: the preset's [eval] {key}: {preset_defaults(key)}"
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -40,7 +76,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--set",
         action="append",
         metavar="SECTION.KEY=VALUE",
-        help="override a config value (TOML literal) for every run, repeatable",
+        help="override a config value (TOML literal) for every run, repeatable; eval.KEY "
+        "sets an evaluation size of the preset's [eval] (as the options below do)",
     )
     r.add_argument(
         "--methods",
@@ -51,41 +88,49 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--episodes",
         type=_positive("--episodes"),
         default=None,
-        help="test episodes per method and seed (default: smoke 8, quick/paper 1000)",
+        help=f"test episodes per method and seed ({_default('episodes')})",
     )
     r.add_argument(
         "--evade-episodes",
         type=_positive("--evade-episodes"),
         default=None,
-        help="test episodes for EVADE (default: smoke 4, quick and paper 1000)",
+        help=f"test episodes for EVADE ({_default('evade_episodes')}; capped at --episodes "
+        "when that is given)",
     )
     r.add_argument(
         "--crossplay-episodes",
         type=_positive("--crossplay-episodes"),
         default=None,
-        help="episodes per cross-play pair and seed (default: smoke 4, quick 200, paper 1000)",
+        help="episodes per cross-play pair and seed "
+        f"({_default('crossplay_episodes')}; capped at --episodes when that is given)",
     )
     r.add_argument(
-        "--batch", type=_positive("--batch"), default=None, help="episodes per compiled call"
+        "--batch",
+        type=_positive("--batch"),
+        default=None,
+        help=f"episodes per compiled call ({_default('batch')})",
     )
     r.add_argument(
         "--expert-speeds",
         type=_speeds,
         default=None,
         metavar="F,F,...",
-        help="cruise fractions in (0, 1] of slower LQR expert variants lqr-experts@F every method also meets "
-        "(sensitivity table; default: smoke 0.5, quick/paper 0.6,0.3; 'none': no such jobs)",
+        help="cruise fractions in (0, 1] of slower LQR expert variants lqr-experts@F every "
+        f"method also meets (sensitivity table; {_default('expert_speeds')}; 'none': no such "
+        "jobs)",
     )
     r.add_argument(
         "--expert-trackers",
         type=_trackers,
         default=None,
         metavar="W,W,...",
-        help="LQR thrust weights W > 0 of slower-settling LQR expert variants lqr-experts,R=W every "
-        "method also meets (sensitivity table; the test protocol's W is 1; default: smoke "
-        "none, quick/paper 1000; 'none': no such jobs)",
+        help="LQR thrust weights W > 0 of slower-settling LQR expert variants lqr-experts,R=W "
+        "every method also meets (sensitivity table; the test protocol's W is 1; "
+        f"{_default('expert_trackers')}; 'none': no such jobs)",
     )
     add_player_options(r)
+    # the evader actions default to the preset's [eval] evader_actions, not the option's own
+    r.set_defaults(evader_actions=None)
     r.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
     r.add_argument(
         "--job",
@@ -127,22 +172,21 @@ _trackers = _number_list(
 )
 
 
+def eval_sizes_from_args(args):
+    """The :class:`~darl.reproduce.jobs.EvalSizes` of the command: the preset's ``[eval]``
+    (with the ``--set`` overrides) and the size options given."""
+    from darl.reproduce.jobs import eval_sizes
+
+    given = {k: getattr(args, k) for k in SIZE_OPTIONS}
+    return eval_sizes(args.preset, **given, controller=args.controller, overrides=args.set or [])
+
+
 def run(args) -> int:
     from darl.reproduce import runner as rp
 
     overrides = list(args.set or [])
+    sizes = eval_sizes_from_args(args)
     if args.list:
-        sizes = rp.eval_sizes(
-            args.preset,
-            args.episodes,
-            args.evade_episodes,
-            args.crossplay_episodes,
-            args.batch,
-            args.expert_speeds,
-            args.expert_trackers,
-            args.evader_actions,
-            args.controller,
-        )
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
         print(json.dumps([j.to_dict() for j in jobs], indent=1))
         return 0
@@ -152,14 +196,7 @@ def run(args) -> int:
         seeds=args.seeds,
         overrides=overrides,
         methods=args.methods,
-        episodes=args.episodes,
-        evade_episodes=args.evade_episodes,
-        crossplay_episodes=args.crossplay_episodes,
-        batch=args.batch,
-        expert_speeds=args.expert_speeds,
-        expert_trackers=args.expert_trackers,
-        evader_actions=args.evader_actions,
-        controller=args.controller,
+        sizes=sizes,
         only=args.job,
         report=not (args.no_report or args.job),
         progress=args.progress,

@@ -17,7 +17,7 @@ them into :class:`darl.agents.policy.Policy` objects bound to a
 For evaluating many learned players without recompiling, :func:`load_evader_actor` and
 :func:`load_adversary_actors` return the hashable network structure (:class:`LearnedActor`)
 and the actor parameters separately, so the parameters can be traced arguments of one compiled
-rollout (see :func:`darl.reproduce.runner.evaluate_players`).
+rollout (see :func:`darl.evaluate.engine.evaluate_players`).
 
 Errors: ``FileNotFoundError`` for a missing directory or checkpoint; ``ValueError`` for a
 corrupt checkpoint, an unfinished run, a run of the wrong kind (e.g. adversaries asked from a

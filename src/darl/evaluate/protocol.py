@@ -3,22 +3,19 @@
 ``evaluate(evader, adversary, params, episodes, seed)`` plays ``episodes`` test-protocol
 episodes (vectorised, fixed seeds: episode i of seed s always gets the same start) and returns
 failure / partial / success rates with 95% Wilson intervals, mean episode length, closest
-approach and Δv used per agent. ``write_report`` writes the result as JSON and Markdown.
+approach and Δv used per agent, through the one batch loop of :mod:`darl.evaluate.engine`
+(which ``darl reproduce``'s traced-parameter evaluation shares). ``write_report`` writes the
+results as JSON and Markdown.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
-import jax
-import numpy as np
-
-from darl.evaluate.stats import wilson_interval
+from darl.evaluate.engine import play_batches
 from darl.files import atomic_write_text
 from darl.world import stage2
-from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse
 
 PAPER_TABLE1 = {
@@ -41,73 +38,17 @@ def evaluate(
     batch: int = 500,
     name: str = "",
 ) -> dict:
-    """Play ``episodes`` episodes in batches of ``batch`` (each batch one compiled call).
+    """Play ``episodes`` episodes in batches of ``batch`` (each batch one compiled call of
+    :func:`~darl.world.rollout.jit_rollout_catmouse`, through :func:`play_batches`).
 
     Episode starts depend only on ``seed`` and the episode index, so every evader meets the
-    same starts. Returns a JSON-ready dict.
+    same starts. Returns a JSON-ready dict (:func:`~darl.evaluate.engine.summarize_episodes`).
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if batch < 1:
-        raise ValueError(f"batch must be >= 1, got {batch}")
-    t0 = time.perf_counter()
-    keys = jax.random.split(jax.random.key(seed), -(-episodes // batch))
-    parts = []
-    for i, k in enumerate(keys):
-        n = min(batch, episodes - i * batch)
-        s = jit_rollout_catmouse(k, params, evader, adversary, n, False)
-        parts.append(jax.tree.map(np.asarray, s._replace(trajectory=None)))
-    out = summarize_episodes(parts, params, episodes, seed, name)
-    out["wall_s"] = time.perf_counter() - t0
-    return out
 
+    def rollout(key, n):
+        return jit_rollout_catmouse(key, params, evader, adversary, n, False)
 
-def summarize_episodes(
-    parts: list, params: stage2.CatMouseParams, episodes: int, seed: int, name: str = ""
-) -> dict:
-    """The JSON-ready statistics of batches of :class:`~darl.world.rollout.EpisodeSummary`
-    (NumPy arrays; trajectories ignored): outcome rates with 95% Wilson intervals, end causes,
-    mean length (steps), closest approach (m), mean Δv per agent (m/s), mean evader return."""
-    cat = {
-        f: np.concatenate([getattr(p, f) for p in parts])
-        for f in parts[0]._fields
-        if f != "trajectory"
-    }
-    res = cat["result"]
-    out = {"name": name, "episodes": episodes, "seed": seed, "protocol": _protocol(params)}
-    for code, label in enumerate(stage2.RESULT_NAMES):
-        k = int(np.sum(res == code))
-        lo, hi = wilson_interval(k, episodes)
-        out[label] = {"rate": k / episodes, "ci95": [lo, hi], "count": k}
-    out["causes"] = {
-        CAUSE_NAMES[c]: int(np.sum(cat["cause"] == c)) for c in range(len(CAUSE_NAMES))
-    }
-    out["mean_length"] = float(np.mean(cat["length"]))
-    closest = cat["closest_approach"]
-    finite = np.isfinite(closest)
-    out["closest_approach_m"] = {
-        "mean": float(np.mean(closest[finite])) if finite.any() else None,
-        "min": float(np.min(closest[finite])) if finite.any() else None,
-    }
-    out["delta_v_m_s"] = {
-        "evader": float(np.mean(cat["evader_delta_v"])),
-        **{
-            f"adversary_{j}": float(np.mean(cat["adversary_delta_v"][:, j]))
-            for j in range(cat["adversary_delta_v"].shape[1])
-        },
-    }
-    out["mean_evader_return"] = float(np.mean(cat["evader_return"]))
-    return out
-
-
-def _protocol(params: stage2.CatMouseParams) -> dict:
-    return {
-        "collision_radius_m": params.collision_radius,
-        "goal_radius_m": params.goal_radius,
-        "max_steps": params.max_steps,
-        "out_of_bounds_m": params.out_of_bounds,
-        "num_adversaries": params.num_adversaries,
-    }
+    return play_batches(rollout, params, episodes, seed, batch, name)
 
 
 def markdown_table(results: list[dict]) -> str:

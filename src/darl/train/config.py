@@ -19,10 +19,13 @@ section             contents
 ``controller``      the go-to-goal controller task's length and envs (:class:`ControllerConfig`,
                     SPEC §5; its physics come from ``env``)
 ``controller_sac``  the controller's SAC learner (the reference's settings by default)
+``eval``            episode counts of a reproduction's evaluations (:class:`EvalConfig`,
+                    SPEC §5; read by ``darl reproduce``, never by training)
 ==================  =========================================================================
 
 Presets are TOML files in ``darl/train/presets`` (``paper``, ``quick``, ``smoke``); see
-:func:`load_config`. Overrides are ``section.key=value`` strings whose value is a TOML literal
+:func:`load_config` (file helpers, typed-value checks and ``[eval]``: :mod:`darl.train.sections`).
+Overrides are ``section.key=value`` strings whose value is a TOML literal
 (``sac.hidden=[128, 128]``, ``stage2.method="darl"``, ``run.seed=3``); a bare word that is not
 a TOML literal is taken as a string (``stage2.method=darl``).
 
@@ -34,21 +37,26 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from darl.agents.sac import SACConfig
 from darl.config import check_float, check_int
+from darl.train.sections import PRESETS as PRESETS  # re-exported: the preset names
+from darl.train.sections import (
+    EvalConfig,
+    build_section,
+    check_bool,
+    freeze,
+    read_toml,
+    resolve_preset,
+)
+from darl.train.sections import preset_path as preset_path  # re-exported
 from darl.world.common import WorldParams
 from darl.world.stage1 import ObstacleAvoidanceParams
 from darl.world.stage2 import CatMouseParams
-
-PRESETS = ("paper", "quick", "smoke")
-
 
 # --------------------------------------------------------------------------------------
 # Methods (SPEC §9)
@@ -137,9 +145,9 @@ class RunConfig:
         check_int("run.eval_interval", self.eval_interval, low=1)
         check_int("run.eval_episodes", self.eval_episodes, low=1)
         check_int("run.checkpoint_interval", self.checkpoint_interval, low=1)
-        _check_bool("run.eval_stochastic", self.eval_stochastic)
-        _check_bool("run.checkpoint_buffers", self.checkpoint_buffers)
-        _check_bool("run.progress", self.progress)
+        check_bool("run.eval_stochastic", self.eval_stochastic)
+        check_bool("run.checkpoint_buffers", self.checkpoint_buffers)
+        check_bool("run.progress", self.progress)
 
 
 @dataclass(frozen=True)
@@ -183,6 +191,19 @@ class Stage2Config:
         kl_alpha: alpha of the divergent-loss weight w(t) = alpha * schedule(t) (paper 100).
         kl_c: c_KL, target KL in nats per action dimension (1.0).
         kl_t_start, kl_t_stop: linear decay window of schedule(t), env steps (0, 10M).
+        handover_win_rate: not in the paper (issue 17; 0 = off, the paper's fixed
+            ``t_update``). In (0, 1): the adversary phase ends at the first chunk end where
+            the evader's training success rate over the chunk is at or below this value, or
+            at ``t_update`` at the latest; the evader phase then runs to ``total_steps``.
+        anchor_kl: not in the paper (0 = off). Weight of a trust-region term ``w *
+            KL(pi || pi_BE)`` in the evader's actor loss, ``pi_BE`` the Stage I evader
+            (:func:`darl.agents.sac.anchor_kl_loss`).
+        anchor_kl_decay: env steps after the handover over which the anchor weight falls
+            linearly from ``anchor_kl`` to 0 (0 = it stays ``anchor_kl``).
+        unopposed_fraction: not in the paper (0 = off). In the evader phase each training
+            episode is, with this probability, played against adversaries that do not thrust
+            (as the ``zero`` adversaries of the test), so that the evader keeps flying to its
+            goal around bodies that stand still.
     """
 
     method: str = "darl"
@@ -193,6 +214,10 @@ class Stage2Config:
     kl_c: float = 1.0
     kl_t_start: float = 0.0
     kl_t_stop: float = 10_000_000.0
+    handover_win_rate: float = 0.0
+    anchor_kl: float = 0.0
+    anchor_kl_decay: int = 0
+    unopposed_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -205,6 +230,14 @@ class Stage2Config:
         check_float("stage2.kl_c", self.kl_c)
         check_float("stage2.kl_t_start", self.kl_t_start, low=0.0)
         check_float("stage2.kl_t_stop", self.kl_t_stop, low=self.kl_t_start)
+        check_float(
+            "stage2.handover_win_rate", self.handover_win_rate, low=0.0, high=1.0, high_open=True
+        )
+        check_float("stage2.anchor_kl", self.anchor_kl, low=0.0)
+        check_int("stage2.anchor_kl_decay", self.anchor_kl_decay, low=0)
+        check_float(
+            "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
+        )
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(
@@ -251,11 +284,6 @@ def controller_sac_default() -> SACConfig:
     return SACConfig(hidden=(256, 256), target_entropy=0.1, training_intensity=3.0)
 
 
-def _check_bool(name: str, value: Any) -> None:
-    if not isinstance(value, bool):
-        raise ValueError(f"{name} must be a boolean (true/false), got {value!r}")
-
-
 _WORLD_FIELDS = {f.name for f in dataclasses.fields(WorldParams)}
 _ENV1_FIELDS = {f.name for f in dataclasses.fields(ObstacleAvoidanceParams)} - _WORLD_FIELDS
 _ENV2_FIELDS = {f.name for f in dataclasses.fields(CatMouseParams)} - _WORLD_FIELDS
@@ -277,6 +305,7 @@ class TrainConfig:
     env2: tuple[tuple[str, Any], ...] = ()
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     controller_sac: SACConfig = field(default_factory=controller_sac_default)
+    eval: EvalConfig = field(default_factory=EvalConfig)
     preset: str = "custom"
 
     def __post_init__(self) -> None:
@@ -287,7 +316,7 @@ class TrainConfig:
         ):
             items = getattr(self, name)
             if isinstance(items, dict):
-                items = tuple(sorted((k, _freeze(v)) for k, v in items.items()))
+                items = tuple(sorted((k, freeze(v)) for k, v in items.items()))
                 object.__setattr__(self, name, items)
             unknown = sorted(k for k, _ in items if k not in allowed)
             if unknown:
@@ -349,14 +378,6 @@ class TrainConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
-def _freeze(v: Any) -> Any:
-    """Lists become tuples (hashable); the string ``"none"`` becomes ``None`` (TOML has no
-    null: ``env.out_of_bounds="none"`` turns the 60 m cut-off off)."""
-    if isinstance(v, str) and v.lower() == "none":
-        return None
-    return tuple(v) if isinstance(v, list) else v
-
-
 def _build_env(cls, kw: dict[str, Any], section: str):
     try:
         return cls(**kw)
@@ -378,36 +399,10 @@ _SECTIONS = {
     "stage2": Stage2Config,
     "controller": ControllerConfig,
     "controller_sac": SACConfig,
+    "eval": EvalConfig,
 }
 _ENV_SECTIONS = {"env": _WORLD_FIELDS, "env1": _ENV1_FIELDS, "env2": _ENV2_FIELDS}
 _ALL_SECTIONS = sorted([*_SECTIONS, *_ENV_SECTIONS])
-
-
-def _coerce(section: str, cls, key: str, value: Any) -> Any:
-    """Type-check one value against the dataclass field annotation (ints accepted for floats)."""
-    f = {f.name: f for f in dataclasses.fields(cls)}[key]
-    default = f.default if f.default is not dataclasses.MISSING else None
-    name = f"{section}.{key}"
-    if isinstance(default, bool):
-        _check_bool(name, value)
-    elif isinstance(default, float):
-        if isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if not isinstance(value, float):
-            raise ValueError(f"{name} must be a number, got {value!r}")
-    elif isinstance(default, int):
-        if isinstance(value, float) and value.is_integer() and math.isfinite(value):
-            value = int(value)  # 3e7 written as a float literal
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise ValueError(f"{name} must be an integer, got {value!r}")
-    elif isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"{name} must be a string, got {value!r}")
-    elif isinstance(default, tuple):
-        if not isinstance(value, list | tuple):
-            raise ValueError(f"{name} must be a list, got {value!r}")
-        value = tuple(value)
-    return value
 
 
 def config_from_dict(data: dict[str, Any], preset: str = "custom") -> TrainConfig:
@@ -421,20 +416,10 @@ def config_from_dict(data: dict[str, Any], preset: str = "custom") -> TrainConfi
     kwargs: dict[str, Any] = {}
     for section, cls in _SECTIONS.items():
         values = data.get(section, {})
-        if not isinstance(values, dict):
-            raise ValueError(f"[{section}] must be a table, got {values!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = sorted(set(values) - names)
-        if bad:
-            raise ValueError(
-                f"unknown key(s) {[f'{section}.{k}' for k in bad]}; allowed in [{section}]: "
-                f"{sorted(names)}"
-            )
-        typed = {k: _coerce(section, cls, k, v) for k, v in values.items()}
-        if section == "controller_sac":
-            typed = dataclasses.asdict(controller_sac_default()) | typed
+        if section == "controller_sac" and isinstance(values, dict):
+            values = dataclasses.asdict(controller_sac_default()) | values
         try:
-            kwargs[section] = cls(**typed)
+            kwargs[section] = build_section(section, cls, values)
         except ValueError as e:
             msg = str(e)
             if section in ("adversary_sac", "controller_sac") and msg.startswith("sac."):
@@ -446,22 +431,6 @@ def config_from_dict(data: dict[str, Any], preset: str = "custom") -> TrainConfi
             raise ValueError(f"[{section}] must be a table, got {values!r}")
         kwargs[section] = values
     return TrainConfig(**kwargs, preset=preset)
-
-
-def preset_path(name: str) -> Path:
-    """Path of a packaged preset (``paper``, ``quick``, ``smoke``)."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; allowed: {list(PRESETS)} or a .toml path")
-    return Path(str(resources.files("darl.train") / "presets" / f"{name}.toml"))
-
-
-def _read_toml(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise FileNotFoundError(f"config file not found: {path}")
-    try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"invalid TOML in {path}: {e}") from None
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -491,14 +460,8 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 def load_config(preset: str | Path = "quick", overrides: list[str] | tuple[str, ...] = ()):
     """Load a preset by name (``paper``, ``quick``, ``smoke``) or a TOML file path, apply
     ``section.key=value`` overrides in order, validate, and return a :class:`TrainConfig`."""
-    text = str(preset)
-    if text in PRESETS:
-        path, name = preset_path(text), text
-    else:
-        path, name = Path(text), Path(text).stem
-        if path.suffix != ".toml" and not path.exists():
-            raise ValueError(f"unknown preset {text!r}; allowed: {list(PRESETS)} or a .toml path")
-    data = _read_toml(path)
+    path, name = resolve_preset(preset)
+    data = read_toml(path)
     for ov in overrides:
         section, key, value = parse_override(ov)
         data.setdefault(section, {})

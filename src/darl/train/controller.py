@@ -1,11 +1,11 @@
 """Controller trainer: SAC on the go-to-goal controller task (SPEC §5 [decision]).
 
 The experts' controller c() (:mod:`darl.agents.controller`) is this run's final actor. The
-run uses the single-agent machinery of Stage I (:mod:`darl.train.driver`: one compiled
-chunk, progress bar, TensorBoard + JSONL logs, atomic checkpoints, ``--resume``, NaN stop):
-sections ``[controller]`` (length, envs) and ``[controller_sac]`` (the learner) of the
-preset, the rest of ``[run]`` (seed, chunking, evaluation and checkpoint intervals) and the
-physics of ``[env]``.
+run uses the single-agent machinery of Stage I (one compiled chunk of
+:mod:`darl.train.single`; the loop of :mod:`darl.train.driver`: progress bar, TensorBoard +
+JSONL logs, atomic checkpoints, ``--resume``, NaN stop): sections ``[controller]`` (length,
+envs) and ``[controller_sac]`` (the learner) of the preset, the rest of ``[run]`` (seed,
+chunking, evaluation and checkpoint intervals) and the physics of ``[env]``.
 
 The network sees :func:`darl.world.controller.controller_input` of the task's observation
 (positions in m, velocities / v_max). Evaluation: ``controller.eval_episodes`` closed-loop
@@ -15,8 +15,9 @@ SAC on this task is not monotone: a run can reach every goal and lose it again a
 thousand steps later (``docs/results.md``). So the run keeps the actor of its best evaluation
 (the sum of the mean-action and sampled-action goal rates; ties go to the later one) in
 ``best.*`` and, **[decision]**, that actor is the run's controller. At the end the run writes
-``controller.msgpack`` + ``controller.json``: the selected actor's parameters and a sidecar with their shapes, sha256, the network settings and how it was
-trained (command, steps, wall time, seed). That pair is what ``--controller DIR`` reads and
+``controller.msgpack`` + ``controller.json``: the selected actor's parameters and a sidecar
+with their shapes, sha256, the network settings and how it was trained (command, steps, wall
+time, seed). That pair is what ``--controller DIR`` reads and
 what ships in ``darl/data/controller/``.
 """
 
@@ -35,14 +36,10 @@ from darl.agents.controller import controller_meta
 from darl.agents.sac import make_sac
 from darl.train import checkpoint as ckpt
 from darl.train.config import TrainConfig
-from darl.train.driver import (
+from darl.train.driver import FinalSave, drive
+from darl.train.single import Trainer, jit_trainer, make_chunk, make_init
+from darl.train.toolkit import (
     LOSS_KEYS,
-    FinalSave,
-    Trainer,
-    drive,
-    jit_trainer,
-    make_chunk,
-    make_init,
     max_updates_per_iteration,
     metric_template,
     update_ratio,
@@ -187,7 +184,7 @@ def train_controller(
         label="controller",
         chunk_arg=lambda frac: (0, {}, ""),
         final=FinalSave("controller", "controller", selected, extra),
-        loss_keys=LOSS_KEYS,
+        loss_tags=[f"train/{k}" for k in LOSS_KEYS],
         stop_after_chunks=stop_after_chunks,
         on_eval=on_eval,
     )

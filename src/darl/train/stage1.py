@@ -47,24 +47,25 @@ import numpy as np
 from darl.agents.sac import SAC, SACState, make_sac
 from darl.train import checkpoint as ckpt
 from darl.train.config import TrainConfig
-from darl.train.driver import (  # noqa: F401  (the toolkit, re-exported for Stage II)
-    LOSS_KEYS,
+from darl.train.driver import FinalSave, drive
+from darl.train.single import (  # noqa: F401  (re-exported: the Stage I names of the run state)
     AgentRunState,
-    FinalSave,
-    Progress,
     Trainer,
+    jit_trainer,
+    make_chunk,
+    make_init,
+)
+from darl.train.toolkit import (  # noqa: F401  (the toolkit, re-exported for older imports)
+    LOSS_KEYS,
+    EvalPolicy,
+    Progress,
     TrainingDiverged,
-    _EvalPolicy,
     acting_cache,
     acting_from,
     check_finite,
     chunk_summary,
     count_finished,
-    drive,
     eval_tag,
-    jit_trainer,
-    make_chunk,
-    make_init,
     max_updates_per_iteration,
     metric_template,
     prepare_run_dir,
@@ -78,7 +79,7 @@ from darl.world.rollout import rollout_stage1
 
 #: Stage I evader observation layout in the replay buffer: 6 floats + the histogram (uint8).
 N_FLOAT_OBS = 6
-#: The Stage I training state (the single-agent run state of :mod:`darl.train.driver`).
+#: The Stage I training state (the single-agent run state of :mod:`darl.train.single`).
 Stage1State = AgentRunState
 Stage1Trainer = Trainer
 
@@ -89,7 +90,7 @@ def make_stage1_trainer(config: TrainConfig) -> Trainer:
     code) the jitted ``init``, ``chunk`` and ``evaluate`` of a Stage I run.
 
     ``chunk(state, num_obstacles)`` advances ``run.chunk_iterations`` iterations and returns
-    ``(state, stats)`` (:func:`darl.train.driver.make_chunk`). The state argument is
+    ``(state, stats)`` (:func:`darl.train.single.make_chunk`). The state argument is
     donated (in-place buffer updates). ``evaluate(actor_params, key)`` returns outcome rates
     at ``o_max`` obstacles of the deterministic actor (and ``stochastic/*`` of the sampling
     one with ``run.eval_stochastic``).
@@ -132,7 +133,7 @@ def make_stage1_trainer(config: TrainConfig) -> Trainer:
         def act(k, obs, env_state, carry):
             return sac.act(acting, obs, k, deterministic), carry
 
-        policy = _EvalPolicy(lambda k, s: (), act)
+        policy = EvalPolicy(lambda k, s: (), act)
         res = rollout_stage1(key, env, policy, config.run.eval_episodes, o_max)
         out = {
             f"{name}_rate": jnp.mean(res["cause"] == i)
@@ -194,7 +195,7 @@ def train_stage1(
         label="stage I",
         chunk_arg=chunk_arg,
         final=FinalSave("evader", "stage1_evader", lambda st: st.learner),
-        loss_keys=LOSS_KEYS,
+        loss_tags=[f"train/{k}" for k in LOSS_KEYS],
         stop_after_chunks=stop_after_chunks,
     )
 

@@ -1,475 +1,38 @@
-"""Stage II trainer: divergent adversaries, then the evader (SPEC §8, paper Alg. 1).
+"""Stage II run: divergent adversaries, then the evader, into a run directory (SPEC §8).
 
-State: one evader SAC learner (initialised from a finished Stage I run), ``n`` adversary SAC
-learners stacked on a leading axis (``vmap`` over policies), one evader replay buffer
-(columns = ``num_envs``) and ``n`` stacked adversary buffers (columns = ``num_envs * K``, one
-per (env, adversary slot)).
-
-One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
-
-1. the evader acts with its stochastic SAC actor; every adversary policy acts on every env's
-   adversary observations and env ``e`` takes the actions of its drawn policy ``k_e`` for
-   both adversaries (uniform random actions during ``adversary_sac.warmup_steps``);
-2. the envs step (auto-reset); an env whose episode ended draws a new ``k_e`` uniformly in
-   ``[0, n)`` (per-episode policy draw, SPEC §8);
-3. routing: the evader transition goes to the evader buffer (always, from the start of
-   Stage II); adversary slot ``(e, j)`` goes to column ``e * K + j`` of buffer ``k`` iff
-   ``k_e == k`` and adversary ``j`` was still in the game (masked insertion). Each column of
-   buffer ``k`` thus receives whole episodes; every episode's last row is terminal (capture,
-   goal, leash: an adversary leaving terminates alone) or truncated (time limit), so the next
-   episode routed to that column never needs :func:`darl.agents.replay.break_streams`;
-4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
-   updates run every ``run.update_every`` iterations from one sampling pass):
-   before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
-   updates per transition inserted into ITS buffer (SPEC §7), each policy running all of
-   its due updates at the group end where they fall due (so the count is exact at every
-   group end) and the last iteration before ``t_update`` running every due update (flush);
-   in update round ``u`` every policy with a ``u``-th due update updates, as if
-   simultaneously: the divergent loss of each sees the other policies' actors as they are
-   at the start of the round, with the weight ``w(t) = kl_alpha * schedule(t)`` (0 for
-   SA/MA; for MA the KL pairs are still computed, with weight 0, for logging). Inside a
-   chunk the policies' learners are a tuple, one state per policy, updated one after the
-   other (:func:`policy_updates`): on the 2-core CPU at 512 x 512, batch 256, a vmapped
-   round of two costs about two single updates, and an earlier stacked layout paid a gather
-   / scatter of the whole stacked state whenever one policy alone was due (20-23 vs 13-15
-   ms per such round), which made it defer updates to pair the policies.
-   From ``t_update`` the adversaries are frozen and the evader learns at ``p / q`` per
-   inserted evader transition.
-
-Evaluation (the paper's validation curve): the deterministic evader against the expert
-blocker + collider under the test protocol (:meth:`TrainConfig.stage2_test_env`), on a fixed
-key; success / partial / failure rates.
+:func:`train_stage2` plugs the compiled trainer of :mod:`darl.train.stage2_trainer` into the
+one outer loop (:func:`darl.train.driver.drive`): the evader comes from a finished Stage I
+run, the Stage I evader (BE) starts the validation curve (its evaluation against the expert
+blocker + collider at step 0), every chunk logs :func:`chunk_summary` (losses per policy, KL
+per pair, outcome rates, the phase), and the run writes the files of Stage I: ``checkpoint.*``
+of kind ``stage2`` tagged with the method (without the two replay buffers unless
+``run.checkpoint_buffers``) and the final ``evader.*`` (kind ``stage2_evader``).
 """
 
 from __future__ import annotations
 
-import functools
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
-import flax
 import jax
 import jax.numpy as jnp
 
-from darl.agents import replay
-from darl.agents.policy import expert_adversaries
-from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
-from darl.train import checkpoint as ckpt
+from darl.agents.sac import SACState
 from darl.train.config import TrainConfig
-from darl.train.logger import RunLogger
-from darl.train.stage1 import (
-    LOSS_KEYS,
-    N_FLOAT_OBS,
-    Progress,
-    acting_cache,
-    acting_from,
-    check_finite,
-    count_finished,
-    eval_tag,
-    load_stage1_evader,
-    max_updates_per_iteration,
-    metric_template,
-    prepare_run_dir,
-    refresh_acting,
-    run_updates,
-    update_ratio,
+from darl.train.driver import FinalSave, RunView, drive
+from darl.train.stage1 import load_stage1_evader
+from darl.train.stage2_eval import END_CAUSES
+from darl.train.stage2_trainer import (  # noqa: F401  (re-exported: the compiled trainer)
+    Stage2Trainer,
+    Stage2TrainState,
+    make_stage2_trainer,
+    policy_updates,
+    restack,
+    unstack,
 )
+from darl.train.toolkit import LOSS_KEYS
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
-from darl.world.rollout import auto_reset, rollout_catmouse
-
-END_CAUSES = ("collision", "out_of_bounds", "timeout")
-"""How a failed or partial episode ended; logged as ``train/<cause>_rate`` (training episodes
-that ended in the chunk) and ``eval/<cause>_rate`` (a success ends by ``goal``)."""
-
-
-@flax.struct.dataclass
-class Stage2TrainState:
-    """Whole Stage II training state (a pytree). ``adversaries`` / ``adversary_buffers`` /
-    ``adversary_credit`` / ``adversary_updates`` are stacked over the ``n`` policies;
-    ``draw`` ``[num_envs]`` is the policy index driving each env's current episode."""
-
-    evader: SACState
-    adversaries: SACState
-    evader_buffer: replay.ReplayBuffer | None
-    adversary_buffers: replay.ReplayBuffer | None
-    env_state: stage2.Stage2State
-    obs: dict
-    draw: jax.Array
-    key: jax.Array
-    iteration: jax.Array
-    evader_credit: jax.Array
-    adversary_credit: jax.Array
-    evader_updates: jax.Array
-    adversary_updates: jax.Array
-    ep_return_e: jax.Array
-    ep_return_a: jax.Array
-
-
-class Stage2Trainer(NamedTuple):
-    config: TrainConfig
-    env_params: stage2.CatMouseParams
-    test_params: stage2.CatMouseParams
-    evader_sac: SAC
-    adversary_sac: SAC
-    n_policies: int
-    init: Callable[[jax.Array, SACState], Stage2TrainState]
-    chunk: Callable[[Stage2TrainState], tuple[Stage2TrainState, dict]]
-    evaluate: Callable[[Any, jax.Array], dict]
-    eval_key: jax.Array
-    kl_weight: Callable[[jax.Array], jax.Array]
-
-
-def unstack(tree, n: int) -> tuple:
-    """A pytree stacked on a leading axis of size ``n`` -> a tuple of ``n`` pytrees."""
-    return tuple(jax.tree.map(lambda x, i=i: x[i], tree) for i in range(n))
-
-
-def restack(trees: tuple):
-    """Inverse of :func:`unstack`."""
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def policy_updates(
-    sac: SAC, learners: tuple, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
-) -> tuple[tuple, dict]:
-    """``n_eff[i]`` SAC updates of each of the ``n`` adversary learners ``learners[i]`` (a
-    tuple: one state per policy, so that a policy's update reads and writes only its arrays).
-
-    ``batches`` leaves are ``[n, M, batch, ...]`` with ``M >= max(n_eff)``; update ``u`` of
-    policy ``i`` uses ``batches[i, u]``, the key ``split(fold_in(key, u), n)[i]`` and, for
-    ``n >= 2``, the other policies' actors as they are at the start of update round ``u``
-    (the divergent loss, weight ``kl_weight``), so the policies of a round update
-    simultaneously, as a ``vmap`` over a stack would, but each one only when due (``u <
-    n_eff[i]``; the others keep their state bit for bit). The updates run one policy after
-    the other: on this 2-core CPU a vmapped round of two 512 x 512 updates costs about two
-    single updates, and a single policy's update inside a vmapped stack paid a gather /
-    scatter of the stacked state (one update alone in a round: 20-23 ms vs 13-15 ms here).
-    Returns the learners and ``zeros`` (``{metric: [n]}``) plus each policy's summed update
-    metrics.
-    """
-    n_pol = len(learners)
-
-    def body(u, carry):
-        learners, sums = carry
-        keys = jax.random.split(jax.random.fold_in(key, u), n_pol)
-        actors = [s.actor_params for s in learners]
-        new, per = [], []
-        for i in range(n_pol):
-            batch = jax.tree.map(lambda x, i=i: x[i, u], batches)
-            others = None
-            if n_pol >= 2:
-                others = jax.tree.map(
-                    lambda *a: jnp.stack(a), *[actors[j] for j in range(n_pol) if j != i]
-                )
-
-            def do(s, batch=batch, k=keys[i], others=others):
-                s, m = sac.update(s, batch, k, kl_weight, others)
-                return s, {name: m[name] for name in zeros}
-
-            def keep(s):
-                return s, {name: jnp.zeros((), jnp.float32) for name in zeros}
-
-            s, m = jax.lax.cond(u < n_eff[i], do, keep, learners[i])
-            new.append(s)
-            per.append(m)
-        sums = {k: sums[k] + jnp.stack([m[k] for m in per]) for k in sums}
-        return tuple(new), sums
-
-    return jax.lax.fori_loop(0, jnp.max(n_eff), body, (tuple(learners), zeros))
-
-
-def _stack(tree, n: int):
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)).copy(), tree)
-
-
-@functools.lru_cache(maxsize=8)
-def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
-    """Build (and cache per config, so that repeated runs in one process share compiled
-    code) the jitted ``init(key, evader_learner)``, ``chunk(state)`` and
-    ``evaluate(evader_actor_params, key)`` of a Stage II run of ``config.stage2.method``.
-
-    ``chunk`` returns per-chunk sums: ``episodes``, ``results`` ``[3]`` (failure, partial,
-    success), ``draws`` ``[n]`` (episodes started per policy), ``evader_return_sum``,
-    ``adversary_return_sum`` ``[n]`` (summed over slots, per drawn policy),
-    ``evader_updates``, ``evader_metric_sums``, ``adversary_updates`` ``[n]``,
-    ``adversary_metric_sums`` (each ``[n]``), ``kl_weight`` (at the chunk's last iteration).
-    """
-    env = config.stage2_env()
-    test_env = config.stage2_test_env()
-    s2 = config.stage2
-    spec = s2.spec
-    n_pol = s2.num_policies
-    n_envs = config.run.num_envs
-    k_adv = env.num_adversaries
-    if k_adv < 1:
-        raise ValueError("env2.num_adversaries must be >= 1 for Stage II training")
-    ecfg = config.sac
-    acfg = config.adversary_sac_resolved()
-    obs_e, obs_a, act_dim = env.evader_obs_dim, env.adversary_obs_dim, 3
-    sac_e = make_sac(ecfg, obs_e, act_dim)
-    sac_a = make_sac(acfg, obs_a, act_dim, c_kl=s2.kl_c)
-    pe, qe = update_ratio(ecfg)
-    pa, qa = update_ratio(acfg)
-    every = config.run.update_every
-    max_e = max_updates_per_iteration(n_envs * every, pe, qe)
-    # due updates per group <= (credit + inserted * p) // q with credit <= q - 1
-    max_a = max(1, (qa - 1 + n_envs * k_adv * every * pa) // qa)
-    zeros_e = metric_template(sac_e, obs_e, act_dim)
-    with_others = n_pol - 1 if n_pol >= 2 else 0
-    zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
-    cols = n_envs * k_adv
-    iters = config.run.chunk_iterations
-
-    def kl_weight(t):
-        if not spec.divergent:
-            return jnp.float32(0.0)
-        return kl_schedule(t, s2.kl_alpha, s2.kl_t_start, s2.kl_t_stop)
-
-    step_auto = auto_reset(lambda k, p: stage2.reset(k, p), stage2.step, stage2.observe)
-    vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
-
-    def init(key: jax.Array, evader: SACState) -> Stage2TrainState:
-        k_adv_init, k_env, k_draw, k_run = jax.random.split(key, 4)
-        adversaries = jax.vmap(sac_a.init)(jax.random.split(k_adv_init, n_pol))
-        eb = replay.init_buffer(ecfg.buffer_capacity, n_envs, N_FLOAT_OBS, obs_e - 6, act_dim)
-        ab = replay.init_buffer(acfg.buffer_capacity, cols, obs_a, 0, act_dim)
-        env_state, obs = jax.vmap(lambda k: stage2.reset(k, env))(jax.random.split(k_env, n_envs))
-        return Stage2TrainState(
-            evader=evader,
-            adversaries=adversaries,
-            evader_buffer=eb,
-            adversary_buffers=_stack(ab, n_pol),
-            env_state=env_state,
-            obs=obs,
-            draw=jax.random.randint(k_draw, (n_envs,), 0, n_pol, dtype=jnp.int32),
-            key=k_run,
-            iteration=jnp.zeros((), jnp.int32),
-            evader_credit=jnp.zeros((), jnp.int32),
-            adversary_credit=jnp.zeros((n_pol,), jnp.int32),
-            evader_updates=jnp.zeros((), jnp.int32),
-            adversary_updates=jnp.zeros((n_pol,), jnp.int32),
-            ep_return_e=jnp.zeros((n_envs,), jnp.float32),
-            ep_return_a=jnp.zeros((n_envs, k_adv), jnp.float32),
-        )
-
-    def adversary_updates(learners, buffers, key, n_k, t):
-        """``n_k[i]`` updates of policy ``i`` (:func:`policy_updates`), from one sampling pass
-        of ``max_a`` batches per policy; nothing runs when no policy is due."""
-
-        def do(operand):
-            learners, key = operand
-            k_s, k_u = jax.random.split(key)
-            batches = replay.sample_many_stacked(buffers, k_s, max_a, acfg.batch_size)
-            nonempty = batches.pop("nonempty")
-            n_eff = jnp.where(nonempty, n_k, 0).astype(jnp.int32)
-            w = kl_weight(t)
-
-            zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
-            learners, sums = policy_updates(sac_a, learners, batches, k_u, n_eff, w, zeros)
-            return learners, sums, n_eff
-
-        def skip(operand):
-            zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
-            return operand[0], zeros, jnp.zeros((n_pol,), jnp.int32)
-
-        return jax.lax.cond(jnp.any(n_k > 0), do, skip, (learners, key))
-
-    def chunk(state: Stage2TrainState):
-        def body(carry, _):
-            st, advs, acc, acting_e, acting_a = carry
-            key, k_ae, k_aa, k_rand, k_env, k_draw, k_ue, k_ua = jax.random.split(st.key, 8)
-            t = st.iteration * n_envs
-            adv_phase = t < s2.t_update
-            adv_warm = t < acfg.warmup_steps
-            a_e = sac_e.act(
-                acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
-            )
-            k_pol = jax.random.split(k_aa, n_pol)
-            a_all = jnp.stack(
-                [
-                    sac_a.act(
-                        acting_from(sac_a, acting_a[i], advs[i].actor_params),
-                        st.obs["adversary"],
-                        k_pol[i],
-                        False,
-                    )
-                    for i in range(n_pol)
-                ]
-            )  # [n, N, K, 3]
-            a_a = a_all[st.draw, jnp.arange(n_envs)]
-            a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
-            a_a = jnp.where(adv_warm, a_rand, a_a)
-            env_state, obs, rew, term, trunc, info = vstep(
-                jax.random.split(k_env, n_envs),
-                st.env_state,
-                {"evader": a_e, "adversary": a_a},
-            )
-            done = info["done"]
-            # evader buffer: every env, from the start of Stage II
-            eb = replay.insert(
-                st.evader_buffer,
-                st.obs["evader"],
-                a_e,
-                rew["evader"],
-                term["evader"],
-                trunc,
-                jnp.ones((n_envs,), bool),
-            )
-            # adversary routing: slot (e, j) -> column e*K + j of buffer draw[e], if active
-            active = st.env_state.adv_active  # [N, K] before the step
-            route = (st.draw[None, :, None] == jnp.arange(n_pol)[:, None, None]) & active[None]
-            route = route.reshape(n_pol, cols)
-            trunc_a = jnp.broadcast_to(trunc[:, None], (n_envs, k_adv)).reshape(cols)
-            ab = jax.vmap(
-                lambda b, m: replay.insert(
-                    b,
-                    st.obs["adversary"].reshape(cols, obs_a),
-                    a_a.reshape(cols, act_dim),
-                    rew["adversary"].reshape(cols),
-                    term["adversary"].reshape(cols),
-                    trunc_a,
-                    m,
-                )
-            )(st.adversary_buffers, route)
-            inserted = jnp.sum(route, axis=1, dtype=jnp.int32)  # [n]
-            # adversary updates (before t_update, after their warm-up)
-            a_learn = adv_phase & ~adv_warm
-            group_end = (st.iteration + 1) % every == 0
-            # the last iteration of the adversary phase runs every due update (flush)
-            last_adv = adv_phase & ((st.iteration + 1) * n_envs >= s2.t_update)
-            a_credit = st.adversary_credit + jnp.where(a_learn, inserted * pa, 0)
-            due = jnp.where(group_end | last_adv, a_credit // qa, 0)
-            n_a = due.astype(jnp.int32)
-            a_credit = a_credit - n_a * qa
-            advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t)
-            # evader updates (from t_update)
-            e_credit = st.evader_credit + jnp.where(adv_phase, 0, n_envs * pe)
-            n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
-            e_credit = jnp.where(group_end, e_credit % qe, e_credit)
-            evader, e_sums, e_done = run_updates(
-                sac_e.update, st.evader, eb, k_ue, n_e, max_e, ecfg.batch_size, zeros_e
-            )
-            acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e)
-            acting_a = tuple(
-                refresh_acting(sac_a, a_done[i] > 0, advs[i].actor_params, acting_a[i])
-                for i in range(n_pol)
-            )
-            # episode bookkeeping and the per-episode policy draw
-            ret_e = st.ep_return_e + rew["evader"]
-            ret_a = st.ep_return_a + rew["adversary"]
-            new_draw = jax.random.randint(k_draw, (n_envs,), 0, n_pol, dtype=jnp.int32)
-            draw = jnp.where(done, new_draw, st.draw)
-            one_pol = jax.nn.one_hot(st.draw, n_pol, dtype=jnp.float32) * done[:, None]
-            acc = dict(
-                episodes=acc["episodes"] + jnp.sum(done, dtype=jnp.int32),
-                results=acc["results"] + count_finished(info["result"], 3, done),
-                causes=acc["causes"] + count_finished(info["cause"], len(CAUSE_NAMES), done),
-                draws=acc["draws"] + count_finished(new_draw, n_pol, done),
-                ended_per_policy=acc["ended_per_policy"] + jnp.sum(one_pol, axis=0),
-                evader_return_sum=acc["evader_return_sum"] + jnp.sum(jnp.where(done, ret_e, 0.0)),
-                adversary_return_sum=acc["adversary_return_sum"]
-                + jnp.sum(one_pol * jnp.sum(ret_a, axis=1)[:, None], axis=0),
-                evader_updates=acc["evader_updates"] + e_done,
-                evader_metric_sums={k: acc["evader_metric_sums"][k] + e_sums[k] for k in e_sums},
-                adversary_updates=acc["adversary_updates"] + a_done,
-                adversary_metric_sums={
-                    k: acc["adversary_metric_sums"][k] + a_sums[k] for k in a_sums
-                },
-                kl_weight=kl_weight(t),
-            )
-            new = st.replace(
-                evader=evader,
-                evader_buffer=eb,
-                adversary_buffers=ab,
-                env_state=env_state,
-                obs=obs,
-                draw=draw,
-                key=key,
-                iteration=st.iteration + 1,
-                evader_credit=e_credit.astype(jnp.int32),
-                adversary_credit=a_credit.astype(jnp.int32),
-                evader_updates=st.evader_updates + e_done,
-                adversary_updates=st.adversary_updates + a_done,
-                ep_return_e=jnp.where(done, 0.0, ret_e),
-                ep_return_a=jnp.where(done[:, None], 0.0, ret_a),
-            )
-            return (new, advs, acc, acting_e, acting_a), None
-
-        acc0 = dict(
-            episodes=jnp.zeros((), jnp.int32),
-            results=jnp.zeros((3,), jnp.int32),
-            causes=jnp.zeros((len(CAUSE_NAMES),), jnp.int32),
-            draws=jnp.zeros((n_pol,), jnp.int32),
-            ended_per_policy=jnp.zeros((n_pol,), jnp.float32),
-            evader_return_sum=jnp.zeros((), jnp.float32),
-            adversary_return_sum=jnp.zeros((n_pol,), jnp.float32),
-            evader_updates=jnp.zeros((), jnp.int32),
-            evader_metric_sums=zeros_e,
-            adversary_updates=jnp.zeros((n_pol,), jnp.int32),
-            adversary_metric_sums={k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a},
-            kl_weight=jnp.zeros((), jnp.float32),
-        )
-        # inside the chunk the policies' learners are a tuple (one state per policy, see
-        # policy_updates); the state keeps them stacked
-        advs = unstack(state.adversaries, n_pol)
-        carry0 = (
-            state.replace(adversaries=None),
-            advs,
-            acc0,
-            acting_cache(sac_e, state.evader.actor_params),
-            tuple(acting_cache(sac_a, a.actor_params) for a in advs),
-        )
-        (state, advs, acc, _, _), _ = jax.lax.scan(body, carry0, None, length=iters)
-        return state.replace(adversaries=restack(advs)), acc
-
-    experts = expert_adversaries(test_env)
-
-    def evaluate_mode(evader_actor_params, key, deterministic):
-        acting = sac_e.acting_params(evader_actor_params)
-
-        def act(k, obs, env_state, carry):
-            return sac_e.act(acting, obs, k, deterministic), carry
-
-        policy = _Policy(lambda k, s: (), act, "evader")
-        res = rollout_catmouse(key, test_env, policy, experts, config.run.eval_episodes)
-        return {
-            "failure_rate": jnp.mean(res.result == stage2.FAILURE),
-            "partial_rate": jnp.mean(res.result == stage2.PARTIAL),
-            "success_rate": jnp.mean(res.result == stage2.SUCCESS),
-            **{f"{c}_rate": jnp.mean(res.cause == CAUSE_NAMES.index(c)) for c in END_CAUSES},
-            "evader_return_mean": jnp.mean(res.evader_return),
-            "length_mean": jnp.mean(res.length),
-        }
-
-    def evaluate(evader_actor_params, key):
-        out = evaluate_mode(evader_actor_params, key, True)
-        if config.run.eval_stochastic:
-            sto = evaluate_mode(evader_actor_params, key, False)
-            out.update({f"stochastic/{k}": v for k, v in sto.items()})
-        return out
-
-    return Stage2Trainer(
-        config=config,
-        env_params=env,
-        test_params=test_env,
-        evader_sac=sac_e,
-        adversary_sac=sac_a,
-        n_policies=n_pol,
-        init=jax.jit(init),
-        chunk=jax.jit(chunk, donate_argnums=0),
-        evaluate=jax.jit(evaluate),
-        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0xE7A1),
-        kl_weight=jax.jit(kl_weight),
-    )
-
-
-class _Policy(NamedTuple):
-    init: Callable
-    act: Callable
-    name: str = "sac"
 
 
 def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
@@ -498,6 +61,8 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
         out[f"adversary_{i}/episodes_drawn"] = int(acc["draws"][i])
     eps = int(acc["episodes"])
     out["train/episodes"] = eps
+    if int(acc["unopposed_episodes"]):
+        out["train/unopposed_episodes"] = int(acc["unopposed_episodes"])
     if eps:
         out["train/evader_return_mean"] = float(acc["evader_return_sum"]) / eps
         for i, name in enumerate(stage2.RESULT_NAMES):
@@ -505,10 +70,6 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
         for c in END_CAUSES:
             out[f"train/{c}_rate"] = float(acc["causes"][CAUSE_NAMES.index(c)]) / eps
     return out
-
-
-def _strip(state: Stage2TrainState, keep: bool) -> Stage2TrainState:
-    return state if keep else state.replace(evader_buffer=None, adversary_buffers=None)
 
 
 def train_stage2(
@@ -525,122 +86,93 @@ def train_stage2(
     The evader starts from the finished Stage I run in ``evader_dir`` (``evader.*``; or from
     ``evader_learner`` directly); on ``resume`` it comes from ``out``'s checkpoint. Writes the
     same files as Stage I (``checkpoint.*`` of kind ``stage2`` tagged with the method, and the
-    final ``evader.*``). Raises :class:`darl.train.stage1.TrainingDiverged` on
-    NaN/inf losses.
+    final ``evader.*``). Returns ``env_steps``, ``evader_updates``, ``adversary_updates`` (per
+    policy), ``wall_s``, ``final_state`` and the last evaluation. Raises
+    :class:`darl.train.toolkit.TrainingDiverged` on NaN/inf losses.
     """
-    out = prepare_run_dir(out, resume)
     if trainer is None:
         trainer = make_stage2_trainer(config)
     elif trainer.config != config:
         raise ValueError("trainer was built for another config")
     run = config.run
-    n_envs = run.num_envs
-    chunk_steps = n_envs * run.chunk_iterations
-    n_chunks = -(-config.stage2.total_steps // chunk_steps)
-    total_env_steps = n_chunks * chunk_steps
-    method = config.stage2.method
-    cfg_dict = config.to_dict()
-
-    if evader_learner is None:
-        if evader_dir is None and not resume:
-            raise ValueError("Stage II needs the Stage I run directory (--evader DIR)")
-        if evader_dir is not None:
-            evader_learner, _ = load_stage1_evader(evader_dir, trainer.evader_sac)
-        else:  # resuming: the checkpoint holds the evader; any same-shape learner will do
-            evader_learner = trainer.evader_sac.init(jax.random.PRNGKey(0))
-    logger = RunLogger(out)
-    logger.write_config(config.to_json())
-    state = trainer.init(jax.random.PRNGKey(run.seed), evader_learner)
-    if resume:
-        loaded, meta = ckpt.load_checkpoint(
-            out, _strip(state, run.checkpoint_buffers), kind="stage2", method=method
-        )
-        if not run.checkpoint_buffers:
-            loaded = loaded.replace(
-                evader_buffer=state.evader_buffer, adversary_buffers=state.adversary_buffers
-            )
-        state = loaded
-        logger.truncate(int(meta["step"]))
-    start_chunk = int(state.iteration) // run.chunk_iterations
+    s2 = config.stage2
+    method = s2.method
     n_pol = trainer.n_policies
-    loss_keys = {f"evader/{k}" for k in LOSS_KEYS} | {
+    chunk_steps = run.num_envs * run.chunk_iterations
+
+    def init() -> Stage2TrainState:
+        learner = evader_learner
+        if learner is None:
+            if evader_dir is None and not resume:
+                raise ValueError("Stage II needs the Stage I run directory (--evader DIR)")
+            if evader_dir is not None:
+                learner, _ = load_stage1_evader(evader_dir, trainer.evader_sac)
+            else:  # resuming: the checkpoint holds the evader; any same-shape learner will do
+                learner = trainer.evader_sac.init(jax.random.PRNGKey(0))
+        return trainer.init(jax.random.PRNGKey(run.seed), learner)
+
+    def updates(state: Stage2TrainState) -> int:
+        return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
+
+    def advance(state: Stage2TrainState, scalars: dict, env_steps: int) -> Stage2TrainState:
+        """The adaptive handover (``stage2.handover_win_rate``): the adversary phase ends at
+        the first chunk end, after the adversaries' warm-up, where the evader's training
+        success rate is at or below the target (at least 20 episodes ended in the chunk)."""
+        if s2.handover_win_rate <= 0 or env_steps >= int(state.t_switch):
+            return state
+        if env_steps <= trainer.adversary_sac.config.warmup_steps:
+            return state
+        if scalars.get("train/episodes", 0) < 20:
+            return state
+        if scalars.get("train/success_rate", 1.0) > s2.handover_win_rate:
+            return state
+        return state.replace(t_switch=jnp.asarray(env_steps, jnp.int32))
+
+    def scalars(state: Stage2TrainState, env_steps: int) -> dict:
+        t_switch = int(state.t_switch)
+        out = {"train/phase_evader": float(env_steps > t_switch)}
+        if env_steps - chunk_steps < t_switch <= env_steps:  # the chunk that ends the phase
+            hand = jax.device_get(
+                trainer.handover(
+                    state.evader.actor_params,
+                    state.adversaries.actor_params,
+                    jax.random.fold_in(trainer.eval_key, 0x4A7D),
+                )
+            )
+            out.update({f"handover/{k}": float(v) for k, v in hand.items()})
+            out["handover/t_switch"] = float(t_switch)
+        return out
+
+    view = RunView(
+        buffers=("evader_buffer", "adversary_buffers"),
+        actor=lambda state: state.evader.actor_params,
+        updates=updates,
+        summary=lambda acc: chunk_summary(acc, n_pol),
+        scalars=scalars,
+        checkpoint_extra=lambda state: None,
+        counters=lambda state: {
+            "evader_updates": int(state.evader_updates),
+            "adversary_updates": [int(x) for x in state.adversary_updates],
+        },
+        steps_per_s=False,
+        advance=advance,
+    )
+    loss_tags = {f"evader/{k}" for k in LOSS_KEYS} | {
         f"adversary_{i}/{k}" for i in range(n_pol) for k in (*LOSS_KEYS, "kl_loss")
     }
-
-    progress = Progress(run.progress, total_env_steps, f"stage II {method.upper()}")
-    last_eval: dict[str, float] = {}
-    t0 = time.perf_counter()
-    try:
-        if start_chunk == 0:  # the Stage I evader (BE) starts the validation curve
-            ev = jax.device_get(trainer.evaluate(state.evader.actor_params, trainer.eval_key))
-            last_eval = {eval_tag(k): float(v) for k, v in ev.items()}
-            logger.log(0, last_eval)
-        for c in range(start_chunk, n_chunks):
-            tc = time.perf_counter()
-            upd0 = int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
-            state, acc = trainer.chunk(state)
-            scalars = chunk_summary(acc, n_pol)
-            dt = time.perf_counter() - tc
-            check_finite(scalars, loss_keys)
-            env_steps = (c + 1) * chunk_steps
-            upd1 = int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
-            scalars.update(
-                {
-                    "perf/env_steps_per_s": chunk_steps / dt,
-                    "perf/updates_per_s": (upd1 - upd0) / dt,
-                    "train/phase_evader": float(env_steps > config.stage2.t_update),
-                }
-            )
-            final = c == n_chunks - 1
-            if (
-                final
-                or env_steps // run.eval_interval > (env_steps - chunk_steps) // run.eval_interval
-            ):
-                ev = jax.device_get(trainer.evaluate(state.evader.actor_params, trainer.eval_key))
-                last_eval = {eval_tag(k): float(v) for k, v in ev.items()}
-                scalars.update(last_eval)
-            logger.log(env_steps, scalars)
-            stopping = stop_after_chunks is not None and c + 1 - start_chunk >= stop_after_chunks
-            if (
-                final
-                or stopping
-                or env_steps // run.checkpoint_interval
-                > (env_steps - chunk_steps) // run.checkpoint_interval
-            ):
-                ckpt.save_checkpoint(
-                    out,
-                    _strip(state, run.checkpoint_buffers),
-                    kind="stage2",
-                    method=method,
-                    step=env_steps,
-                    config=cfg_dict,
-                )
-            succ = last_eval.get("eval/success_rate", float("nan"))
-            progress.update(
-                env_steps,
-                f"{scalars['perf/env_steps_per_s']:.0f} env/s "
-                f"{scalars['perf/updates_per_s']:.1f} upd/s eval success {succ:.2f}",
-            )
-            if stopping:
-                break
-        else:
-            ckpt.save_checkpoint(
-                out,
-                state.evader,
-                kind="stage2_evader",
-                method=method,
-                step=total_env_steps,
-                config=cfg_dict,
-                name="evader",
-            )
-    finally:
-        progress.close()
-        logger.close()
-    return {
-        "env_steps": int(state.iteration) * n_envs,
-        "evader_updates": int(state.evader_updates),
-        "adversary_updates": [int(x) for x in state.adversary_updates],
-        "wall_s": time.perf_counter() - t0,
-        "final_state": state,
-        **last_eval,
-    }
+    return drive(
+        trainer,
+        run,
+        config.to_json(),
+        out,
+        resume,
+        kind="stage2",
+        method=method,
+        total_steps=config.stage2.total_steps,
+        label=f"stage II {method.upper()}",
+        final=FinalSave("evader", "stage2_evader", lambda state: state.evader),
+        loss_tags=loss_tags,
+        init=init,
+        view=view,
+        stop_after_chunks=stop_after_chunks,
+    )

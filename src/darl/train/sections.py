@@ -1,0 +1,177 @@
+"""Preset files and the typed-value helpers of :mod:`darl.train.config`, plus its ``[eval]``
+section (the evaluation sizes of a reproduction, test protocol of SPEC §5).
+
+Nothing here imports JAX, so the ``darl`` parser can read every preset's ``[eval]`` section
+(:func:`preset_eval`) for its help text without loading the learners.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from darl.config import check_int
+
+PRESETS = ("paper", "quick", "smoke")
+
+EVADER_ACTIONS = ("sample", "mean")
+"""How a learned evader acts at test (as :data:`darl.evaluate.loaders.EVADER_ACTIONS`)."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """``[eval]``: the episode counts of a reproduction's evaluations (``darl reproduce``).
+
+    The defaults are the ``quick`` preset's (so a preset file without ``[eval]`` gets them).
+
+    Attributes:
+        episodes: test-protocol episodes per learned method and seed against the experts, >= 1.
+        evade_episodes: the same for EVADE (its planner runs every step), >= 1.
+        crossplay_episodes: episodes per (evader, learned adversary policy) pair and seed, >= 1.
+        batch: episodes per compiled rollout call, >= 1.
+        expert_speeds: cruise fractions F in (0, 1] of the slower LQR expert variants
+            ``lqr-experts@F`` every method also meets (sensitivity jobs; ``[]``: none).
+        expert_trackers: LQR thrust weights W (finite, > 0) of the slower-settling variants
+            ``lqr-experts,R=W`` every method also meets (``[]``: none).
+        evader_actions: ``"sample"`` (the paper's test) or ``"mean"``: how learned evaders act.
+    """
+
+    episodes: int = 1000
+    evade_episodes: int = 1000
+    crossplay_episodes: int = 200
+    batch: int = 500
+    expert_speeds: tuple[float, ...] = (0.6, 0.3)
+    expert_trackers: tuple[float, ...] = (1000.0,)
+    evader_actions: str = "sample"
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "evade_episodes", "crossplay_episodes", "batch"):
+            check_int(f"eval.{name}", getattr(self, name), low=1)
+        speeds = numbers(
+            "eval.expert_speeds", self.expert_speeds, lambda f: 0.0 < f <= 1.0, "in (0, 1]"
+        )
+        trackers = numbers(
+            "eval.expert_trackers",
+            self.expert_trackers,
+            lambda w: w > 0 and math.isfinite(w),
+            "finite and > 0",
+        )
+        object.__setattr__(self, "expert_speeds", speeds)
+        object.__setattr__(self, "expert_trackers", trackers)
+        if self.evader_actions not in EVADER_ACTIONS:
+            raise ValueError(
+                f"eval.evader_actions must be one of {list(EVADER_ACTIONS)}, "
+                f"got {self.evader_actions!r}"
+            )
+
+
+def numbers(name: str, values: Any, ok, allowed: str) -> tuple[float, ...]:
+    """``values`` as a tuple of distinct floats in order; ``ValueError`` naming ``name`` for a
+    value that is not a real number or fails ``ok`` (``allowed`` says what passes)."""
+    if isinstance(values, str) or not isinstance(values, list | tuple):
+        raise ValueError(f"{name} must be a list of numbers {allowed}, got {values!r}")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not ok(v):
+            raise ValueError(f"{name} must be numbers {allowed}, got {v!r}")
+        out.append(float(v))
+    return tuple(dict.fromkeys(out))
+
+
+# --------------------------------------------------------------------------------------
+# typed values
+
+
+def check_bool(name: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be a boolean (true/false), got {value!r}")
+
+
+def freeze(v: Any) -> Any:
+    """Lists become tuples (hashable); the string ``"none"`` becomes ``None`` (TOML has no
+    null: ``env.out_of_bounds="none"`` turns the 60 m cut-off off)."""
+    if isinstance(v, str) and v.lower() == "none":
+        return None
+    return tuple(v) if isinstance(v, list) else v
+
+
+def coerce(section: str, cls, key: str, value: Any) -> Any:
+    """Type-check one value against the dataclass field default (ints accepted for floats)."""
+    f = {f.name: f for f in dataclasses.fields(cls)}[key]
+    default = f.default if f.default is not dataclasses.MISSING else None
+    name = f"{section}.{key}"
+    if isinstance(default, bool):
+        check_bool(name, value)
+    elif isinstance(default, float):
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, float):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+    elif isinstance(default, int):
+        if isinstance(value, float) and value.is_integer() and math.isfinite(value):
+            value = int(value)  # 3e7 written as a float literal
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
+    elif isinstance(default, tuple):
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{name} must be a list, got {value!r}")
+        value = tuple(value)
+    return value
+
+
+def build_section(section: str, cls, values: Any):
+    """``cls(**values)`` from a TOML table: unknown keys and bad values name ``section.key``."""
+    if not isinstance(values, dict):
+        raise ValueError(f"[{section}] must be a table, got {values!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    bad = sorted(set(values) - names)
+    if bad:
+        raise ValueError(
+            f"unknown key(s) {[f'{section}.{k}' for k in bad]}; allowed in [{section}]: "
+            f"{sorted(names)}"
+        )
+    return cls(**{k: coerce(section, cls, k, v) for k, v in values.items()})
+
+
+# --------------------------------------------------------------------------------------
+# preset files
+
+
+def preset_path(name: str) -> Path:
+    """Path of a packaged preset (``paper``, ``quick``, ``smoke``)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; allowed: {list(PRESETS)} or a .toml path")
+    return Path(str(resources.files("darl.train") / "presets" / f"{name}.toml"))
+
+
+def resolve_preset(preset: str | Path) -> tuple[Path, str]:
+    """``(file, name)`` of a preset name or a TOML file path (``ValueError`` for neither)."""
+    text = str(preset)
+    if text in PRESETS:
+        return preset_path(text), text
+    path = Path(text)
+    if path.suffix != ".toml" and not path.exists():
+        raise ValueError(f"unknown preset {text!r}; allowed: {list(PRESETS)} or a .toml path")
+    return path, path.stem
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"invalid TOML in {path}: {e}") from None
+
+
+def preset_eval(preset: str | Path) -> EvalConfig:
+    """The validated ``[eval]`` section of a preset name or TOML file (no JAX import)."""
+    return build_section("eval", EvalConfig, read_toml(resolve_preset(preset)[0]).get("eval", {}))

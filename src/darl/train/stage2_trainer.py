@@ -1,0 +1,460 @@
+"""Stage II compiled trainer: divergent adversaries, then the evader (SPEC §8, Alg. 1).
+
+State: one evader SAC learner (initialised from a finished Stage I run), ``n`` adversary SAC
+learners stacked on a leading axis (``vmap`` over policies), one evader replay buffer
+(columns = ``num_envs``) and ``n`` stacked adversary buffers (columns = ``num_envs * K``, one
+per (env, adversary slot)).
+
+One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
+
+1. the evader acts with its stochastic SAC actor; every adversary policy acts on every env's
+   adversary observations and env ``e`` takes the actions of its drawn policy ``k_e`` for
+   both adversaries (uniform random actions during ``adversary_sac.warmup_steps``);
+2. the envs step (auto-reset); an env whose episode ended draws a new ``k_e`` uniformly in
+   ``[0, n)`` (per-episode policy draw, SPEC §8);
+3. routing: the evader transition goes to the evader buffer (always, from the start of
+   Stage II); adversary slot ``(e, j)`` goes to column ``e * K + j`` of buffer ``k`` iff
+   ``k_e == k`` and adversary ``j`` was still in the game (masked insertion). Each column of
+   buffer ``k`` thus receives whole episodes; every episode's last row is terminal (capture,
+   goal, leash: an adversary leaving terminates alone) or truncated (time limit), so the next
+   episode routed to that column never needs :func:`darl.agents.replay.break_streams`;
+4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
+   updates run every ``run.update_every`` iterations from one sampling pass):
+   before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
+   updates per transition inserted into ITS buffer (SPEC §7), each policy running all of
+   its due updates at the group end where they fall due (so the count is exact at every
+   group end) and the last iteration before ``t_update`` running every due update (flush);
+   in update round ``u`` every policy with a ``u``-th due update updates, as if
+   simultaneously: the divergent loss of each sees the other policies' actors as they are
+   at the start of the round, with the weight ``w(t) = kl_alpha * schedule(t)`` (0 for
+   SA/MA; for MA the KL pairs are still computed, with weight 0, for logging). Inside a
+   chunk the policies' learners are a tuple, one state per policy, updated one after the
+   other (:func:`policy_updates`; why, measured: ``docs/benchmarks.md``, "Adversary updates
+   one policy at a time"); the state keeps them stacked.
+   From ``t_update`` the adversaries are frozen and the evader learns at ``p / q`` per
+   inserted evader transition.
+
+Evaluation (the paper's validation curve): the deterministic evader against the expert
+blocker + collider under the test protocol (:meth:`TrainConfig.stage2_test_env`), on a fixed
+key; success / partial / failure rates. The run itself (resume, logs, checkpoints) is
+:func:`darl.train.stage2.train_stage2`.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax
+import jax
+import jax.numpy as jnp
+
+from darl.agents import replay
+from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
+from darl.train.config import TrainConfig
+from darl.train.stage1 import N_FLOAT_OBS
+from darl.train.stage2_eval import (
+    ANCHOR_METRICS,
+    anchor_weight,
+    make_evaluate,
+    make_handover,
+)
+from darl.train.toolkit import (
+    acting_cache,
+    acting_from,
+    count_finished,
+    max_updates_per_iteration,
+    metric_template,
+    refresh_acting,
+    run_updates,
+    update_ratio,
+)
+from darl.world import stage2
+from darl.world.common import CAUSE_NAMES
+from darl.world.rollout import auto_reset
+
+
+@flax.struct.dataclass
+class Stage2TrainState:
+    """Whole Stage II training state (a pytree). ``adversaries`` / ``adversary_buffers`` /
+    ``adversary_credit`` / ``adversary_updates`` are stacked over the ``n`` policies;
+    ``draw`` ``[num_envs]`` is the policy index driving each env's current episode."""
+
+    evader: SACState
+    adversaries: SACState
+    evader_buffer: replay.ReplayBuffer | None
+    adversary_buffers: replay.ReplayBuffer | None
+    env_state: stage2.Stage2State
+    obs: dict
+    draw: jax.Array
+    key: jax.Array
+    iteration: jax.Array
+    evader_credit: jax.Array
+    adversary_credit: jax.Array
+    evader_updates: jax.Array
+    adversary_updates: jax.Array
+    ep_return_e: jax.Array
+    ep_return_a: jax.Array
+    t_switch: jax.Array  # env step at which the evader phase starts (stage2.t_update or earlier)
+    unopposed: jax.Array  # [num_envs] this episode's adversaries do not thrust
+    anchor: Any = None  # the Stage I evader's actor (stage2.anchor_kl > 0), else None
+
+
+class Stage2Trainer(NamedTuple):
+    config: TrainConfig
+    env_params: stage2.CatMouseParams
+    test_params: stage2.CatMouseParams
+    evader_sac: SAC
+    adversary_sac: SAC
+    n_policies: int
+    init: Callable[[jax.Array, SACState], Stage2TrainState]
+    chunk: Callable[[Stage2TrainState], tuple[Stage2TrainState, dict]]
+    evaluate: Callable[[Any, jax.Array], dict]
+    eval_key: jax.Array
+    kl_weight: Callable[[jax.Array], jax.Array]
+    handover: Callable[[Any, Any, jax.Array], dict]
+
+
+def unstack(tree, n: int) -> tuple:
+    """A pytree stacked on a leading axis of size ``n`` -> a tuple of ``n`` pytrees."""
+    return tuple(jax.tree.map(lambda x, i=i: x[i], tree) for i in range(n))
+
+
+def restack(trees: tuple):
+    """Inverse of :func:`unstack`."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def policy_updates(
+    sac: SAC, learners: tuple, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
+) -> tuple[tuple, dict]:
+    """``n_eff[i]`` SAC updates of each of the ``n`` adversary learners ``learners[i]`` (a
+    tuple: one state per policy, so that a policy's update reads and writes only its arrays).
+
+    ``batches`` leaves are ``[n, M, batch, ...]`` with ``M >= max(n_eff)``; update ``u`` of
+    policy ``i`` uses ``batches[i, u]``, the key ``split(fold_in(key, u), n)[i]`` and, for
+    ``n >= 2``, the other policies' actors as they are at the start of update round ``u``
+    (the divergent loss, weight ``kl_weight``), so the policies of a round update
+    simultaneously, as a ``vmap`` over a stack would, but each one only when due (``u <
+    n_eff[i]``; the others keep their state bit for bit). The updates run one policy after
+    the other (a policy due alone costs one update; ``docs/benchmarks.md``).
+    Returns the learners and ``zeros`` (``{metric: [n]}``) plus each policy's summed update
+    metrics.
+    """
+    n_pol = len(learners)
+
+    def body(u, carry):
+        learners, sums = carry
+        keys = jax.random.split(jax.random.fold_in(key, u), n_pol)
+        actors = [s.actor_params for s in learners]
+        new, per = [], []
+        for i in range(n_pol):
+            batch = jax.tree.map(lambda x, i=i: x[i, u], batches)
+            others = None
+            if n_pol >= 2:
+                others = jax.tree.map(
+                    lambda *a: jnp.stack(a), *[actors[j] for j in range(n_pol) if j != i]
+                )
+
+            def do(s, batch=batch, k=keys[i], others=others):
+                s, m = sac.update(s, batch, k, kl_weight, others)
+                return s, {name: m[name] for name in zeros}
+
+            def keep(s):
+                return s, {name: jnp.zeros((), jnp.float32) for name in zeros}
+
+            s, m = jax.lax.cond(u < n_eff[i], do, keep, learners[i])
+            new.append(s)
+            per.append(m)
+        sums = {k: sums[k] + jnp.stack([m[k] for m in per]) for k in sums}
+        return tuple(new), sums
+
+    return jax.lax.fori_loop(0, jnp.max(n_eff), body, (tuple(learners), zeros))
+
+
+def _stack(tree, n: int):
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)).copy(), tree)
+
+
+@functools.lru_cache(maxsize=8)
+def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
+    """Build (and cache per config, so that repeated runs in one process share compiled
+    code) the jitted ``init(key, evader_learner)``, ``chunk(state)`` and
+    ``evaluate(evader_actor_params, key)`` of a Stage II run of ``config.stage2.method``.
+
+    ``chunk`` returns per-chunk sums: ``episodes``, ``results`` ``[3]`` (failure, partial,
+    success), ``draws`` ``[n]`` (episodes started per policy), ``evader_return_sum``,
+    ``adversary_return_sum`` ``[n]`` (summed over slots, per drawn policy),
+    ``evader_updates``, ``evader_metric_sums``, ``adversary_updates`` ``[n]``,
+    ``adversary_metric_sums`` (each ``[n]``), ``kl_weight`` (at the chunk's last iteration).
+    """
+    env = config.stage2_env()
+    test_env = config.stage2_test_env()
+    s2 = config.stage2
+    spec = s2.spec
+    n_pol = s2.num_policies
+    n_envs = config.run.num_envs
+    k_adv = env.num_adversaries
+    if k_adv < 1:
+        raise ValueError("env2.num_adversaries must be >= 1 for Stage II training")
+    ecfg = config.sac
+    acfg = config.adversary_sac_resolved()
+    obs_e, obs_a, act_dim = env.evader_obs_dim, env.adversary_obs_dim, 3
+    sac_e = make_sac(ecfg, obs_e, act_dim)
+    sac_a = make_sac(acfg, obs_a, act_dim, c_kl=s2.kl_c)
+    pe, qe = update_ratio(ecfg)
+    pa, qa = update_ratio(acfg)
+    every = config.run.update_every
+    max_e = max_updates_per_iteration(n_envs * every, pe, qe)
+    # due updates per group <= (credit + inserted * p) // q with credit <= q - 1
+    max_a = max(1, (qa - 1 + n_envs * k_adv * every * pa) // qa)
+    zeros_e = metric_template(sac_e, obs_e, act_dim)
+    if s2.anchor_kl > 0:
+        zeros_e = {**zeros_e, **{k: jnp.zeros((), jnp.float32) for k in ANCHOR_METRICS}}
+    with_others = n_pol - 1 if n_pol >= 2 else 0
+    zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
+    cols = n_envs * k_adv
+    iters = config.run.chunk_iterations
+
+    def kl_weight(t):
+        if not spec.divergent:
+            return jnp.float32(0.0)
+        return kl_schedule(t, s2.kl_alpha, s2.kl_t_start, s2.kl_t_stop)
+
+    def evader_update(st: Stage2TrainState, t):
+        """The evader's SAC update, with the anchor term when ``stage2.anchor_kl > 0``."""
+        if s2.anchor_kl <= 0:
+            return sac_e.update
+        w = anchor_weight(t, st.t_switch, s2.anchor_kl, s2.anchor_kl_decay)
+        return lambda s, b, k: sac_e.update(s, b, k, 0.0, None, st.anchor, w)
+
+    step_auto = auto_reset(lambda k, p: stage2.reset(k, p), stage2.step, stage2.observe)
+    vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
+
+    def init(key: jax.Array, evader: SACState) -> Stage2TrainState:
+        k_adv_init, k_env, k_draw, k_run = jax.random.split(key, 4)
+        adversaries = jax.vmap(sac_a.init)(jax.random.split(k_adv_init, n_pol))
+        eb = replay.init_buffer(ecfg.buffer_capacity, n_envs, N_FLOAT_OBS, obs_e - 6, act_dim)
+        ab = replay.init_buffer(acfg.buffer_capacity, cols, obs_a, 0, act_dim)
+        env_state, obs = jax.vmap(lambda k: stage2.reset(k, env))(jax.random.split(k_env, n_envs))
+        return Stage2TrainState(
+            evader=evader,
+            adversaries=adversaries,
+            evader_buffer=eb,
+            adversary_buffers=_stack(ab, n_pol),
+            env_state=env_state,
+            obs=obs,
+            draw=jax.random.randint(k_draw, (n_envs,), 0, n_pol, dtype=jnp.int32),
+            key=k_run,
+            iteration=jnp.zeros((), jnp.int32),
+            evader_credit=jnp.zeros((), jnp.int32),
+            adversary_credit=jnp.zeros((n_pol,), jnp.int32),
+            evader_updates=jnp.zeros((), jnp.int32),
+            adversary_updates=jnp.zeros((n_pol,), jnp.int32),
+            ep_return_e=jnp.zeros((n_envs,), jnp.float32),
+            ep_return_a=jnp.zeros((n_envs, k_adv), jnp.float32),
+            t_switch=jnp.asarray(s2.t_update, jnp.int32),
+            unopposed=jnp.zeros((n_envs,), bool),
+            anchor=evader.actor_params if s2.anchor_kl > 0 else None,
+        )
+
+    def adversary_updates(learners, buffers, key, n_k, t):
+        """``n_k[i]`` updates of policy ``i`` (:func:`policy_updates`), from one sampling pass
+        of ``max_a`` batches per policy; nothing runs when no policy is due."""
+
+        def do(operand):
+            learners, key = operand
+            k_s, k_u = jax.random.split(key)
+            batches = replay.sample_many_stacked(buffers, k_s, max_a, acfg.batch_size)
+            nonempty = batches.pop("nonempty")
+            n_eff = jnp.where(nonempty, n_k, 0).astype(jnp.int32)
+            w = kl_weight(t)
+
+            zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
+            learners, sums = policy_updates(sac_a, learners, batches, k_u, n_eff, w, zeros)
+            return learners, sums, n_eff
+
+        def skip(operand):
+            zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
+            return operand[0], zeros, jnp.zeros((n_pol,), jnp.int32)
+
+        return jax.lax.cond(jnp.any(n_k > 0), do, skip, (learners, key))
+
+    def chunk(state: Stage2TrainState):
+        def body(carry, _):
+            st, advs, acc, acting_e, acting_a = carry
+            key, k_ae, k_aa, k_rand, k_env, k_draw, k_ue, k_ua = jax.random.split(st.key, 8)
+            t = st.iteration * n_envs
+            adv_phase = t < st.t_switch
+            adv_warm = t < acfg.warmup_steps
+            a_e = sac_e.act(
+                acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
+            )
+            k_pol = jax.random.split(k_aa, n_pol)
+            a_all = jnp.stack(
+                [
+                    sac_a.act(
+                        acting_from(sac_a, acting_a[i], advs[i].actor_params),
+                        st.obs["adversary"],
+                        k_pol[i],
+                        False,
+                    )
+                    for i in range(n_pol)
+                ]
+            )  # [n, N, K, 3]
+            a_a = a_all[st.draw, jnp.arange(n_envs)]
+            a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
+            a_a = jnp.where(adv_warm, a_rand, a_a)
+            if s2.unopposed_fraction > 0:  # the episode's adversaries hold still
+                a_a = jnp.where((st.unopposed & ~adv_phase)[:, None, None], 0.0, a_a)
+            env_state, obs, rew, term, trunc, info = vstep(
+                jax.random.split(k_env, n_envs),
+                st.env_state,
+                {"evader": a_e, "adversary": a_a},
+            )
+            done = info["done"]
+            # evader buffer: every env, from the start of Stage II
+            eb = replay.insert(
+                st.evader_buffer,
+                st.obs["evader"],
+                a_e,
+                rew["evader"],
+                term["evader"],
+                trunc,
+                jnp.ones((n_envs,), bool),
+            )
+            # adversary routing: slot (e, j) -> column e*K + j of buffer draw[e], if active
+            active = st.env_state.adv_active  # [N, K] before the step
+            route = (st.draw[None, :, None] == jnp.arange(n_pol)[:, None, None]) & active[None]
+            route = route.reshape(n_pol, cols)
+            trunc_a = jnp.broadcast_to(trunc[:, None], (n_envs, k_adv)).reshape(cols)
+            ab = jax.vmap(
+                lambda b, m: replay.insert(
+                    b,
+                    st.obs["adversary"].reshape(cols, obs_a),
+                    a_a.reshape(cols, act_dim),
+                    rew["adversary"].reshape(cols),
+                    term["adversary"].reshape(cols),
+                    trunc_a,
+                    m,
+                )
+            )(st.adversary_buffers, route)
+            inserted = jnp.sum(route, axis=1, dtype=jnp.int32)  # [n]
+            # adversary updates (before t_update, after their warm-up)
+            a_learn = adv_phase & ~adv_warm
+            group_end = (st.iteration + 1) % every == 0
+            # the last iteration of the adversary phase runs every due update (flush)
+            last_adv = adv_phase & ((st.iteration + 1) * n_envs >= st.t_switch)
+            a_credit = st.adversary_credit + jnp.where(a_learn, inserted * pa, 0)
+            due = jnp.where(group_end | last_adv, a_credit // qa, 0)
+            n_a = due.astype(jnp.int32)
+            a_credit = a_credit - n_a * qa
+            advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t)
+            # evader updates (from t_update)
+            e_credit = st.evader_credit + jnp.where(adv_phase, 0, n_envs * pe)
+            n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
+            e_credit = jnp.where(group_end, e_credit % qe, e_credit)
+            evader, e_sums, e_done = run_updates(
+                evader_update(st, t), st.evader, eb, k_ue, n_e, max_e, ecfg.batch_size, zeros_e
+            )
+            acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e)
+            acting_a = tuple(
+                refresh_acting(sac_a, a_done[i] > 0, advs[i].actor_params, acting_a[i])
+                for i in range(n_pol)
+            )
+            # episode bookkeeping and the per-episode policy draw
+            ret_e = st.ep_return_e + rew["evader"]
+            ret_a = st.ep_return_a + rew["adversary"]
+            new_draw = jax.random.randint(k_draw, (n_envs,), 0, n_pol, dtype=jnp.int32)
+            draw = jnp.where(done, new_draw, st.draw)
+            unopposed = st.unopposed
+            if s2.unopposed_fraction > 0:
+                k_u = jax.random.fold_in(k_draw, 1)
+                new_u = jax.random.bernoulli(k_u, s2.unopposed_fraction, (n_envs,))
+                unopposed = jnp.where(done, new_u, st.unopposed)
+            opposed_done = done & ~(st.unopposed & ~adv_phase)
+            one_pol = jax.nn.one_hot(st.draw, n_pol, dtype=jnp.float32) * done[:, None]
+            acc = dict(
+                episodes=acc["episodes"] + jnp.sum(done, dtype=jnp.int32),
+                results=acc["results"] + count_finished(info["result"], 3, done),
+                causes=acc["causes"] + count_finished(info["cause"], len(CAUSE_NAMES), done),
+                draws=acc["draws"] + count_finished(new_draw, n_pol, done),
+                ended_per_policy=acc["ended_per_policy"] + jnp.sum(one_pol, axis=0),
+                evader_return_sum=acc["evader_return_sum"] + jnp.sum(jnp.where(done, ret_e, 0.0)),
+                adversary_return_sum=acc["adversary_return_sum"]
+                + jnp.sum(one_pol * jnp.sum(ret_a, axis=1)[:, None], axis=0),
+                evader_updates=acc["evader_updates"] + e_done,
+                evader_metric_sums={k: acc["evader_metric_sums"][k] + e_sums[k] for k in e_sums},
+                adversary_updates=acc["adversary_updates"] + a_done,
+                adversary_metric_sums={
+                    k: acc["adversary_metric_sums"][k] + a_sums[k] for k in a_sums
+                },
+                kl_weight=kl_weight(t),
+                unopposed_episodes=acc["unopposed_episodes"]
+                + jnp.sum(done & ~opposed_done, dtype=jnp.int32),
+            )
+            new = st.replace(
+                evader=evader,
+                evader_buffer=eb,
+                adversary_buffers=ab,
+                env_state=env_state,
+                obs=obs,
+                draw=draw,
+                key=key,
+                iteration=st.iteration + 1,
+                evader_credit=e_credit.astype(jnp.int32),
+                adversary_credit=a_credit.astype(jnp.int32),
+                evader_updates=st.evader_updates + e_done,
+                adversary_updates=st.adversary_updates + a_done,
+                ep_return_e=jnp.where(done, 0.0, ret_e),
+                ep_return_a=jnp.where(done[:, None], 0.0, ret_a),
+                unopposed=unopposed,
+            )
+            return (new, advs, acc, acting_e, acting_a), None
+
+        acc0 = dict(
+            episodes=jnp.zeros((), jnp.int32),
+            results=jnp.zeros((3,), jnp.int32),
+            causes=jnp.zeros((len(CAUSE_NAMES),), jnp.int32),
+            draws=jnp.zeros((n_pol,), jnp.int32),
+            ended_per_policy=jnp.zeros((n_pol,), jnp.float32),
+            evader_return_sum=jnp.zeros((), jnp.float32),
+            adversary_return_sum=jnp.zeros((n_pol,), jnp.float32),
+            evader_updates=jnp.zeros((), jnp.int32),
+            evader_metric_sums=zeros_e,
+            adversary_updates=jnp.zeros((n_pol,), jnp.int32),
+            adversary_metric_sums={k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a},
+            kl_weight=jnp.zeros((), jnp.float32),
+            unopposed_episodes=jnp.zeros((), jnp.int32),
+        )
+        # inside the chunk the policies' learners are a tuple (one state per policy, see
+        # policy_updates); the state keeps them stacked
+        advs = unstack(state.adversaries, n_pol)
+        carry0 = (
+            state.replace(adversaries=None),
+            advs,
+            acc0,
+            acting_cache(sac_e, state.evader.actor_params),
+            tuple(acting_cache(sac_a, a.actor_params) for a in advs),
+        )
+        (state, advs, acc, _, _), _ = jax.lax.scan(body, carry0, None, length=iters)
+        return state.replace(adversaries=restack(advs)), acc
+
+    evaluate = make_evaluate(sac_e, test_env, config.run.eval_episodes, config.run.eval_stochastic)
+    handover = make_handover(sac_e, sac_a, env, n_pol, config.run.eval_episodes)
+
+    return Stage2Trainer(
+        config=config,
+        env_params=env,
+        test_params=test_env,
+        evader_sac=sac_e,
+        adversary_sac=sac_a,
+        n_policies=n_pol,
+        init=jax.jit(init),
+        chunk=jax.jit(chunk, donate_argnums=0),
+        evaluate=jax.jit(evaluate),
+        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0xE7A1),
+        kl_weight=jax.jit(kl_weight),
+        handover=jax.jit(handover),
+    )
