@@ -61,6 +61,27 @@ def test_html_is_self_contained(rendered):
     assert 1e5 < len(html) < 8e6  # plotly.js (~4.8 MB) + the episode
 
 
+def test_replay_assets_load_through_importlib_resources(rendered):
+    """The page and the app are package data (``darl/viz/assets/``, listed under
+    ``[tool.setuptools.package-data]``), found through ``importlib.resources``; the written
+    page is the template with the app script inlined and every placeholder filled in."""
+    from importlib import resources
+
+    assets = resources.files("darl.viz") / "assets"
+    for name in render.ASSETS:
+        assert (assets / name).is_file(), name
+        assert render.asset(name) == (assets / name).read_text(encoding="utf-8")
+    page, app = render.asset("replay.html"), render.asset("replay.js")
+    for hole in ("__TITLE__", "__PLOT__", "__DATA__", "__APP__"):
+        assert page.count(hole) == 1, hole
+    assert "Plotly.react" in app and 'getElementById("darl-episode")' in app
+    html = rendered["html"].read_text(encoding="utf-8")
+    assert app in html and html.startswith(page[: page.index("__TITLE__")])
+    assert not any(h in html for h in ("__TITLE__", "__PLOT__", "__DATA__", "__APP__"))
+    with pytest.raises(ValueError, match="unknown replay asset"):
+        render.asset("../render.py")
+
+
 def test_frames_and_stride():
     assert render.default_stride(77) == 1
     assert render.default_stride(1025) == 4

@@ -9,6 +9,8 @@ import pytest
 from scipy import stats
 
 from darl.reproduce import report as R
+from darl.reproduce import tables as T
+from darl.viz import figures as F
 
 SEEDS = (0, 1, 2)
 # success counts out of N episodes, per (adversaries, method, seed)
@@ -61,7 +63,7 @@ def root(tmp_path_factory):
 
 
 def test_pool_per_seed_and_t_interval(root):
-    c = R.collect(*root)
+    c = T.collect(*root)
     darl = c["methods"]["DARL"]["success"]
     rates = [k / N for k in SUCCESS[("experts", "DARL")]]
     assert darl["per_seed"] == pytest.approx({"0": rates[0], "1": rates[1], "2": rates[2]})
@@ -74,7 +76,7 @@ def test_pool_per_seed_and_t_interval(root):
 
 
 def test_paired_differences_vs_be(root):
-    c = R.collect(*root)
+    c = T.collect(*root)
     for spec in ("experts", "lqr-experts@0.3"):
         for m in ("DARL", "MA"):
             row = c["seeds"][spec][m]
@@ -107,10 +109,10 @@ def test_report_files(root):
 
 
 def test_table1_says_how_episodes_ended(root):
-    c = R.collect(*root)
+    c = T.collect(*root)
     darl = c["methods"]["DARL"]
     assert darl["causes"] == {"goal": 150, "collision": 3, "timeout": 3 * N - 150 - 3}
-    row = next(r for r in R.table1_markdown(c).splitlines() if r.startswith("| DARL |"))
+    row = next(r for r in T.table1_markdown(c).splitlines() if r.startswith("| DARL |"))
     cells = [x.strip() for x in row.split("|")]
     assert cells[6] == f"{100 * 3 / (3 * N):.1f}" and cells[7] == f"{100 * 447 / 600:.1f}"
     assert cells[8] == "3.00"  # mean over the seeds' 2, 3, 4 m
@@ -123,7 +125,7 @@ def test_per_policy_mean_skips_missing_and_non_finite():
         {"step": 2, "adversary_0/kl_mean": None, "adversary_1/kl_mean": 2.0},
         {"step": 3, "adversary_0/kl_mean": float("inf"), "adversary_0/kl_to_1": 5.0},
     ]
-    got = R._per_policy_mean(rows, "kl_mean", "kl")
+    got = F._per_policy_mean(rows, "kl_mean", "kl")
     assert got == [{"step": 1, "kl": 2.0}, {"step": 2, "kl": 2.0}]
 
 
@@ -136,11 +138,11 @@ def test_paired_interval_is_clipped_to_possible_differences():
 
     collected = {
         "methods": {
-            "BE": {"available": True, **R.pool([res(0, 190), res(1, 0)])},
-            "DARL": {"available": True, **R.pool([res(0, 10), res(1, 180)])},
+            "BE": {"available": True, **T.pool([res(0, 190), res(1, 0)])},
+            "DARL": {"available": True, **T.pool([res(0, 10), res(1, 180)])},
         }
     }
-    row = R.seed_comparison(collected)["experts"]["DARL"]
+    row = T.seed_comparison(collected)["experts"]["DARL"]
     assert row["vs_baseline"]["mean"] == pytest.approx(0.0)
     assert row["vs_baseline"]["ci95"] == [-1.0, 1.0]
-    assert R.pool([res(0, 190), res(1, 0)])["success"]["seed_ci95"] == [0.0, 1.0]
+    assert T.pool([res(0, 190), res(1, 0)])["success"]["seed_ci95"] == [0.0, 1.0]

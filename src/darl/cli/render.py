@@ -5,8 +5,8 @@ Usage::
     darl render [--evader SPEC] [--adversaries SPEC] [--seed S] [--out DIR]
                 [--protocol test|train] [--preset P] [--stride N]
 
-See :mod:`darl.evaluate.players` for the specs (including ``module:callable`` plugins) and
-:mod:`darl.viz.render` for what is drawn.
+See :mod:`darl.evaluate.players` for the specs, :mod:`darl.evaluate.plugins` for the
+``module:callable`` plugin protocol and :mod:`darl.viz.render` for what is drawn.
 """
 
 from __future__ import annotations

@@ -13,7 +13,10 @@ Writes into the output directory
   The URL fragment ``#frame=N`` opens frame N, ``#play`` starts playing and ``#speed=X`` sets
   the speed (0.25, 0.5, 1, 2 or 4), e.g. ``episode.html#frame=10&play&speed=2``.
 
-The episode is the one :func:`darl.world.rollout.jit_rollout_catmouse` plays with
+The page and its JavaScript app are package data, ``darl/viz/assets/replay.html`` and
+``replay.js`` (:func:`asset`); this module fills in the title, the plotly figure and the episode.
+The episode is a Stage II game (SPEC §4) under the test or training protocol (SPEC §5); it is
+the one :func:`darl.world.rollout.jit_rollout_catmouse` plays with
 ``jax.random.key(seed)`` and a batch of one (so ``seed`` 0 with the scripted evader and the
 experts is the episode of ``darl demo``'s ``trajectory.png``).
 """
@@ -23,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -244,196 +248,17 @@ def _figure(episode: dict, params: stage2.CatMouseParams, labels, title: str):
     return fig
 
 
-_PAGE = """<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<title>__TITLE__</title>
-<script>
-window.__darlErrors = [];
-window.addEventListener("error", function (e) { window.__darlErrors.push(String(e.message)); });
-window.addEventListener("unhandledrejection", function (e) {
-  window.__darlErrors.push("unhandled rejection: " + String(e.reason));
-});
-(function () {
-  var orig = console.error;
-  console.error = function () {
-    window.__darlErrors.push(Array.prototype.join.call(arguments, " "));
-    return orig.apply(console, arguments);
-  };
-})();
-</script>
-<style>
-body { font-family: sans-serif; margin: 0; padding: 8px 12px; background: #fff; color: #222; }
-#controls { display: flex; align-items: center; gap: 10px; margin: 4px 0 6px 0; }
-#controls button { min-width: 74px; padding: 4px 10px; font-size: 14px; }
-#slider { flex: 1; }
-#step-label { font-variant-numeric: tabular-nums; min-width: 150px; }
-#info { font-size: 13px; color: #444; margin-bottom: 4px; font-variant-numeric: tabular-nums; }
-#darl-errors { color: #b00; white-space: pre-wrap; }
-#darl-errors:empty { display: none; }
-#plot-wrap { height: calc(100vh - 110px); min-height: 420px; }
-#plot-wrap > div, #darl-episode { height: 100%; }
-</style>
-</head>
-<body>
-<div id="controls">
-  <button id="play" type="button">&#9654; Play</button>
-  <input id="slider" type="range" min="0" max="0" value="0" step="1" aria-label="frame">
-  <span id="step-label"></span>
-  <label>speed <select id="speed">
-    <option value="0.25">0.25&times;</option><option value="0.5">0.5&times;</option>
-    <option value="1" selected>1&times;</option><option value="2">2&times;</option>
-    <option value="4">4&times;</option></select></label>
-</div>
-<div id="info"></div>
-<pre id="darl-errors"></pre>
-<div id="plot-wrap">__PLOT__</div>
-<script>
-const DARL = __DATA__;
-</script>
-<script>
-__APP__
-</script>
-</body>
-</html>
-"""
+ASSETS = ("replay.html", "replay.js")
+"""The replay's page (with the ``__TITLE__``, ``__PLOT__``, ``__DATA__`` and ``__APP__``
+placeholders) and its JavaScript app, package data in ``darl/viz/assets/``."""
 
-_APP_JS = r"""
-(function () {
-  "use strict";
-  const gd = document.getElementById("darl-episode");
-  const slider = document.getElementById("slider");
-  const playBtn = document.getElementById("play");
-  const speedSel = document.getElementById("speed");
-  const label = document.getElementById("step-label");
-  const info = document.getElementById("info");
-  const errBox = document.getElementById("darl-errors");
-  const D = DARL, K = D.num_adversaries, M = D.bins, F = D.frames.length;
-  const T = { evTrail: 0, advTrail: 1, ev: K + 1, adv: K + 2, goal: K + 3,
-              danger: K + 4, sense: K + 5, heat: K + 8 };
-  const N_CIRCLE = 36;
-  let frame = 0, playing = false, timer = null, drawing = false, pending = null;
 
-  function circles(c, r, xs, ys, zs) {
-    // three great circles (xy, xz, yz planes) of radius r (m) around c, separated by nulls
-    for (let plane = 0; plane < 3; plane++) {
-      for (let i = 0; i <= N_CIRCLE; i++) {
-        const a = 2 * Math.PI * i / N_CIRCLE, u = r * Math.cos(a), v = r * Math.sin(a);
-        const p = plane === 0 ? [u, v, 0] : plane === 1 ? [u, 0, v] : [0, u, v];
-        xs.push(c[0] + p[0]); ys.push(c[1] + p[1]); zs.push(c[2] + p[2]);
-      }
-      xs.push(null); ys.push(null); zs.push(null);
-    }
-  }
-  function trail(pts, t) {
-    const x = [], y = [], z = [];
-    for (let i = 0; i <= t; i++) { x.push(pts[i][0]); y.push(pts[i][1]); z.push(pts[i][2]); }
-    return [x, y, z];
-  }
-  function dist(a, b) { return Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]); }
-  function heat(f) {
-    const z = [];
-    for (let e = 0; e < M; e++) z.push(new Array(M).fill(0));
-    const h = D.hist[f];
-    for (let j = 0; j < h[0].length; j++) {
-      const idx = h[0][j], a = Math.floor(idx / M), e = idx % M;  // index = azimuth * m + elevation
-      z[e][a] = h[1][j];
-    }
-    return z;
-  }
-  function setTrace(i, x, y, z) { gd.data[i].x = x; gd.data[i].y = y; gd.data[i].z = z; }
-
-  function update(f) {
-    const t = D.frames[f], ev = D.evader[t];
-    let xyz = trail(D.evader, t);
-    setTrace(T.evTrail, xyz[0], xyz[1], xyz[2]);
-    const ax = [], ay = [], az = [], colors = [], dx = [], dy = [], dz = [];
-    let nearest = Infinity;
-    for (let k = 0; k < K; k++) {
-      const pts = D.adversaries.map(function (s) { return s[k]; });
-      xyz = trail(pts, t);
-      setTrace(T.evTrail + 1 + k, xyz[0], xyz[1], xyz[2]);
-      const p = pts[t], on = D.active[t][k];
-      ax.push(p[0]); ay.push(p[1]); az.push(p[2]);
-      colors.push(on ? D.colors[k % D.colors.length] : "#bbbbbb");
-      if (on) {
-        circles(p, D.danger_radius, dx, dy, dz);
-        nearest = Math.min(nearest, dist(ev, p) - D.body_radius);
-      }
-    }
-    setTrace(T.ev, [ev[0]], [ev[1]], [ev[2]]);
-    setTrace(T.adv, ax, ay, az);
-    gd.data[T.adv].marker.color = colors;
-    const g = D.goal[t];
-    setTrace(T.goal, [g[0]], [g[1]], [g[2]]);
-    setTrace(T.danger, dx, dy, dz);
-    const sx = [], sy = [], sz = [];
-    circles(ev, D.sensor_range, sx, sy, sz);
-    setTrace(T.sense, sx, sy, sz);
-    gd.data[T.heat].z = heat(f);
-    gd.layout.datarevision = f;
-
-    const returning = dist(g, D.evader[0]) < 1e-6 && t > 0;
-    let text = "t = " + (t * D.dt).toFixed(0) + " s (" + (t * D.dt / 60).toFixed(1) + " min)"
-      + " · distance to current goal " + dist(ev, g).toFixed(1) + " m"
-      + " · nearest adversary surface " + (isFinite(nearest) ? nearest.toFixed(1) + " m" : "none")
-      + " · " + (returning ? "returning to the start" : "heading to the goal");
-    if (f === F - 1) text += " · END: " + D.result + " (" + D.cause + ")";
-    info.textContent = text;
-    label.textContent = "step " + t + " / " + D.length + "  (frame " + (f + 1) + "/" + F + ")";
-  }
-
-  function draw(f) {
-    frame = Math.max(0, Math.min(F - 1, f));
-    slider.value = String(frame);
-    if (drawing) { pending = frame; return Promise.resolve(); }
-    drawing = true;
-    update(frame);
-    return Plotly.react(gd, gd.data, gd.layout).then(function () {
-      drawing = false;
-      document.body.dataset.frame = String(frame);
-      document.body.dataset.ready = "1";
-      errBox.textContent = window.__darlErrors.join("\n");
-      if (pending !== null) { const p = pending; pending = null; return draw(p); }
-    });
-  }
-  function stop() {
-    playing = false; clearTimeout(timer);
-    playBtn.innerHTML = "&#9654; Play";
-  }
-  function tick() {
-    if (!playing) return;
-    if (frame >= F - 1) { stop(); return; }
-    const started = performance.now();
-    draw(frame + 1).then(function () {
-      const wait = 1000 / (D.fps * Number(speedSel.value)) - (performance.now() - started);
-      timer = setTimeout(tick, Math.max(0, wait));
-    });
-  }
-  function play() {
-    if (frame >= F - 1) frame = 0;
-    playing = true;
-    playBtn.innerHTML = "&#10074;&#10074; Pause";
-    draw(frame).then(function () { timer = setTimeout(tick, 1000 / (D.fps * Number(speedSel.value))); });
-  }
-  playBtn.addEventListener("click", function () { if (playing) stop(); else play(); });
-  slider.addEventListener("input", function () { stop(); draw(Number(slider.value)); });
-  document.addEventListener("keydown", function (e) {
-    if (e.target && e.target.tagName === "SELECT") return;
-    if (e.key === " ") { e.preventDefault(); if (playing) stop(); else play(); }
-    else if (e.key === "ArrowRight") { stop(); draw(frame + 1); }
-    else if (e.key === "ArrowLeft") { stop(); draw(frame - 1); }
-  });
-
-  slider.max = String(F - 1);
-  const hash = window.location.hash || "";
-  const m = /frame=(\d+)/.exec(hash), sp = /speed=([0-9.]+)/.exec(hash);
-  if (sp && Array.prototype.some.call(speedSel.options, function (o) { return o.value === sp[1]; }))
-    speedSel.value = sp[1];
-  draw(m ? Number(m[1]) : 0).then(function () { if (/play/.test(hash)) play(); });
-})();
-"""
+def asset(name: str) -> str:
+    """The text of the package data file ``darl/viz/assets/<name>`` (one of :data:`ASSETS`),
+    read through :mod:`importlib.resources` (so it is found in an installed wheel too)."""
+    if name not in ASSETS:
+        raise ValueError(f"unknown replay asset {name!r}; allowed: {', '.join(ASSETS)}")
+    return (resources.files("darl.viz") / "assets" / name).read_text(encoding="utf-8")
 
 
 def episode_html(
@@ -486,8 +311,9 @@ def episode_html(
     as_json = json.dumps(data, separators=(",", ":"), allow_nan=False)
     html_title = title.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
     page = (
-        _PAGE.replace("__TITLE__", html_title)
-        .replace("__APP__", _APP_JS)
+        asset("replay.html")
+        .replace("__TITLE__", html_title)
+        .replace("__APP__", asset("replay.js"))
         .replace("__DATA__", as_json.replace("<", "\\u003c"))
         .replace("__PLOT__", plot)
     )
