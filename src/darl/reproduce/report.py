@@ -28,6 +28,7 @@ import json
 from pathlib import Path
 
 from darl.files import atomic_write_text
+from darl.reproduce.diagnostics import collect_diagnostics, diagnostics_markdown
 from darl.reproduce.tables import (
     collect,
     crossplay_markdown,
@@ -35,7 +36,15 @@ from darl.reproduce.tables import (
     sensitivity_markdown,
     table1_markdown,
 )
-from darl.viz.figures import crossplay_png, fig4, fig5, fig_stage2, outcomes_png, render_examples
+from darl.viz.figures import (
+    crossplay_png,
+    fig4,
+    fig5,
+    fig_stage2,
+    handover_png,
+    outcomes_png,
+    render_examples,
+)
 
 
 def write_report(
@@ -67,6 +76,12 @@ def write_report(
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
     notes += fig_stage2(root, plan, out / "stage2_learning.png")
+    diagnostics = collect_diagnostics(root, plan)
+    atomic_write_text(
+        out / "diagnostics.md",
+        "# Stage II diagnostics\n\n" + diagnostics_markdown(diagnostics),
+    )
+    handover_png(diagnostics, out / "handover.png")
     outcomes_png(collected, out / "outcomes.png")
     crossplay_png(collected["crossplay"], out / "crossplay.png")
     trajectories, tnotes = render_examples(root, plan, out / "trajectories")
@@ -79,13 +94,15 @@ def write_report(
         "sizes": sizes,
         "eval_seed_base": plan.get("eval_seed_base"),
         **collected,
+        "diagnostics": diagnostics,
         "trajectories": trajectories,
         "jobs": status,
         "notes": notes,
     }
     atomic_write_text(out / "results.json", json.dumps(results, indent=1, default=str))
     atomic_write_text(
-        out / "report.md", _report_md(plan, collected, table, trajectories, status, notes)
+        out / "report.md",
+        _report_md(plan, collected, table, trajectories, status, notes, diagnostics),
     )
     return out
 
@@ -99,7 +116,7 @@ def _controller_section(directory: str | None) -> str:
         return f"(controller unavailable: {e})\n"
 
 
-def _report_md(plan, collected, table, trajectories, status, notes) -> str:
+def _report_md(plan, collected, table, trajectories, status, notes, diagnostics) -> str:
     sizes = plan.get("sizes", {})
     lines = [
         "# DARL reproduction report",
@@ -144,6 +161,17 @@ def _report_md(plan, collected, table, trajectories, status, notes) -> str:
         "learn, after it only the evader.",
         "",
         "![Stage II learning](stage2_learning.png)",
+        "",
+        "## Stage II diagnostics",
+        "",
+        "Per Stage II run: BE's training win rate against the frozen adversaries when the "
+        "evader starts learning (the handover balance), the share of the evader phase's "
+        "training episodes that end in a time-out (stalling), and the evader's test success "
+        "against the experts and against adversaries that never move (`zero`), beside its "
+        "own seed's BE (forgetting). Intervals: 95% Wilson over the test episodes.",
+        "",
+        diagnostics_markdown(diagnostics),
+        "![test success over the handover win rate](handover.png)",
         "",
         "## Outcomes per method",
         "",

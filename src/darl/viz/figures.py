@@ -286,6 +286,32 @@ def fig_stage2(root: Path, plan: dict, path: Path) -> list[str]:
     return notes
 
 
+def handover_png(rows: list[dict], path: Path) -> bool:
+    """Test success against the experts (95% Wilson bars) over the handover win rate, one
+    point per Stage II run (``rows`` of :func:`darl.reproduce.diagnostics.collect_diagnostics`:
+    ``method``, ``handover_win_rate``, ``test_success``). False (no file) without points."""
+    pts = [r for r in rows if r.get("handover_win_rate") is not None and r.get("test_success")]
+    if not pts:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for m in sorted({r["method"] for r in pts}):
+        mine = [r for r in pts if r["method"] == m]
+        x = [100 * r["handover_win_rate"] for r in mine]
+        y = [100 * r["test_success"]["rate"] for r in mine]
+        lo = [y_ - 100 * r["test_success"]["ci95"][0] for y_, r in zip(y, mine, strict=True)]
+        hi = [100 * r["test_success"]["ci95"][1] - y_ for y_, r in zip(y, mine, strict=True)]
+        ax.errorbar(x, y, yerr=[lo, hi], fmt="o", capsize=3, label=m, color=_COLORS.get(m))
+    ax.set_xlabel("BE's training win rate at the handover (%)")
+    ax.set_ylabel("test success vs the experts (%)")
+    ax.set_xlim(-2, 102)
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save(fig, path)
+    return True
+
+
 def outcomes_png(collected: dict, path: Path) -> None:
     """Stacked failure / partial / success bars (%) per method, success interval as error bar."""
     plt = _plt()
