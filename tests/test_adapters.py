@@ -84,7 +84,7 @@ def test_obstacle_info_and_override():
     obs, reward, terminated, truncated, info = env.step(np.zeros(3, np.float32))
     assert isinstance(reward, float) and terminated is False and truncated is False
     assert info["num_obstacles"] == 3
-    assert info["outcome"] == "running" and info["outcome"] in CAUSE_NAMES
+    assert info["outcome"] == "running" and info["cause_name"] in CAUSE_NAMES
     for key in ("evader_pos", "evader_vel", "goal"):
         assert info[key].shape == (3,)
     assert info["obstacle_pos"].shape == info["obstacle_vel"].shape == (5, 3)
@@ -104,7 +104,8 @@ def test_max_speed_none_and_episode_end():
         *_, terminated, truncated, info = env.step(np.ones(3))
         assert not (terminated or truncated)
     *_, terminated, truncated, info = env.step(np.ones(3))
-    assert truncated and not terminated and info["outcome"] == "timeout"
+    assert truncated and not terminated and info["cause_name"] == "timeout"
+    assert info["outcome"] == info["result_name"] == "failure"
     with pytest.raises(gymnasium.error.ResetNeeded):
         env.unwrapped.step(np.zeros(3))
     env.reset()
@@ -188,7 +189,8 @@ def test_vs_experts_protocol_and_info(cm_env):
     assert info["adversary_pos"].shape == info["adversary_vel"].shape == (2, 3)
     assert info["evader_pos"].shape == info["goal"].shape == (3,)
     assert info["goal_index"] == 0
-    assert info["outcome"] in RESULT_NAMES and info["cause_name"] == "running"
+    assert info["outcome"] == "running" and info["cause_name"] == "running"
+    assert info["result_name"] in RESULT_NAMES
     # the experts drive the adversaries (they start at rest)
     assert np.abs(info["adversary_vel"]).max() > 0
     assert np.abs(info["adversary_action"]).max() > 0
@@ -295,7 +297,7 @@ def test_adversary_leaves_then_episode_ends():
         obs, rew, term, trunc, infos = env.step({})
     assert trunc == {"evader": True, "adversary_1": True}
     assert infos["evader"]["cause_name"] == "timeout"
-    with pytest.raises(RuntimeError, match="reset"):
+    with pytest.raises(RuntimeError, match=re.escape("call reset() first")):
         env.step({})
     env.reset()
     assert env.agents == env.possible_agents

@@ -68,3 +68,29 @@ def pettingzoo_steps_per_second(n_steps: int = 1000, seed: int = 0, **overrides)
     elapsed = time.perf_counter() - start
     env.close()
     return n_steps / elapsed
+
+
+def vector_steps_per_second(
+    env_id: str, num_envs: int = 16, n_steps: int = 100, seed: int = 0, **make_kwargs
+) -> float:
+    """Env steps/s (``num_envs`` x vector steps / s) of the native vector env
+    (``gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point")``) with
+    uniformly random actions; it resets itself (next-step autoreset)."""
+    import darl  # noqa: F401  (registers the darl ids)
+
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+    venv = gymnasium.make_vec(
+        env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **make_kwargs
+    )
+    try:
+        rng = np.random.default_rng(seed)
+        pool = rng.uniform(-1.0, 1.0, (min(n_steps, 64), num_envs, 3)).astype(np.float32)
+        venv.reset(seed=seed)
+        venv.step(pool[0])  # compile outside the clock
+        start = time.perf_counter()
+        for i in range(n_steps):
+            venv.step(pool[i % len(pool)])
+        return num_envs * n_steps / (time.perf_counter() - start)
+    finally:
+        venv.close()

@@ -1,5 +1,9 @@
 """``darl bench envs``: vectorised environment throughput (JSON), not a timed test.
 
+``adapters`` adds the host-loop rates of the Gymnasium / PettingZoo adapters (one env) and of
+the native vector envs at N = 16 and 256 (``vector_<env>_<N>``, env steps/s, about
+``max(adapter_steps, 20 N)`` env steps each).
+
 Each measurement runs ``steps`` auto-resetting environment steps with uniform random actions
 for a batch of environments inside one compiled ``lax.scan`` (full observations, histogram
 included), after a warm-up call that compiles; the best of ``repeats`` timings is reported.
@@ -113,6 +117,16 @@ def bench_envs(batch_sizes, steps, repeats, adapter_steps, out: Path | None = No
             ),
             "pettingzoo_catmouse_v0": adapter_bench.pettingzoo_steps_per_second(adapter_steps, 0),
         }
+        # the native vector envs (gymnasium.make_vec, one compiled call for all N envs)
+        for n in (16, 256):
+            vec_steps = max(20, adapter_steps // n)
+            for name, env_id in (
+                ("ObstacleAvoidance", "darl/ObstacleAvoidance-v0"),
+                ("CatMouseVsExperts", "darl/CatMouseVsExperts-v0"),
+            ):
+                result["adapters"][f"vector_{name}_{n}"] = adapter_bench.vector_steps_per_second(
+                    env_id, n, vec_steps, 0
+                )
     except ImportError as e:  # adapters not installed
         result["adapters"] = {"error": str(e)}
     text = json.dumps(result, indent=2)

@@ -8,7 +8,8 @@
 
 Both take ``**overrides``: field names of the stage's parameter dataclass (unknown names raise a
 ``ValueError`` listing the allowed fields), e.g.
-``gymnasium.make("darl/ObstacleAvoidance-v0", num_obstacles=3)``.
+``gymnasium.make("darl/ObstacleAvoidance-v0", num_obstacles=3)``. Both also have a native
+vector form (:mod:`darl.envs.vector`, ``gymnasium.make_vec(id, num_envs=N)``).
 
 Conventions shared by both adapters:
 
@@ -26,7 +27,13 @@ Conventions shared by both adapters:
 * Stepping after the episode ended (or before the first reset) raises
   :class:`gymnasium.error.ResetNeeded`; call ``reset()``. (Gymnasium leaves this undefined; the
   vector envs' autoreset never does it.)
-* ``info`` (at reset and at every step): NumPy arrays and Python scalars, see the classes.
+* ``render_mode``: ``None`` (``render()`` returns None) or ``"rgb_array"``: ``render()`` returns
+  a (256, 512, 3) uint8 frame of the bodies, goal(s) and the trajectory so far
+  (:mod:`darl.envs.render`); ``metadata["render_fps"]`` is the frame rate of recorded videos.
+* ``info`` (at reset and at every step): NumPy arrays and Python scalars, see the classes; the
+  ``outcome`` vocabulary is shared by every adapter (:mod:`darl.envs.common`).
+* In a process forked from one that had initialised JAX, ``reset`` / ``step`` raise
+  :class:`darl.envs.forksafe.ForkedJaxError` at once (instead of deadlocking).
 """
 
 from __future__ import annotations
@@ -35,93 +42,28 @@ import functools
 
 import gymnasium
 import jax
-import jax.numpy as jnp
 import numpy as np
-from gymnasium import spaces
 
 from darl.agents.policy import expert_adversaries
-from darl.world import sensing, stage1, stage2
-from darl.world.common import CAUSE_NAMES, RUNNING, WorldParams
+from darl.envs.common import (  # noqa: F401  (re-exported: the adapters' shared helpers)
+    ACTION_SHAPE,
+    action_space,
+    as_action,
+    episode_key,
+    evader_observation_space,
+    stage1_info,
+    stage1_names,
+    stage2_info,
+    stage2_names,
+    to_python,
+)
+from darl.envs.forksafe import check_not_forked
+from darl.envs.render import RENDER_MODES, TrailRecorder, check_render_mode
+from darl.world import stage1, stage2
 from darl.world.stage1 import ObstacleAvoidanceParams
-from darl.world.stage2 import RESULT_NAMES, TEST_PROTOCOL, CatMouseParams
+from darl.world.stage2 import TEST_PROTOCOL, CatMouseParams
 
-ACTION_SHAPE = (3,)
-
-
-# ----------------------------------------------------------------------------- shared helpers
-
-
-def evader_observation_space(params: WorldParams) -> spaces.Box:
-    """Box of the evader observation: 6 unbounded values (goal offset, velocity), then the
-    m² proximity histogram in [0, 1]."""
-    n = params.evader_obs_dim
-    low = np.zeros(n, np.float32)
-    high = np.ones(n, np.float32)
-    low[:6], high[:6] = -np.inf, np.inf
-    return spaces.Box(low=low, high=high, shape=(n,), dtype=np.float32)
-
-
-def action_space() -> spaces.Box:
-    """Normalised thrust per axis, Box(-1, 1, (3,), float32)."""
-    return spaces.Box(low=-1.0, high=1.0, shape=ACTION_SHAPE, dtype=np.float32)
-
-
-def as_action(action, name: str = "action") -> np.ndarray:
-    """``action`` as a float32 (3,) array; ValueError naming ``name`` when it is not one.
-
-    Non-finite values are left for the world's sanitiser (NaN -> 0, +-inf -> +-1, clip)."""
-    try:
-        a = np.asarray(action, dtype=np.float32)
-    except (TypeError, ValueError) as e:
-        raise ValueError(
-            f"{name} must be a float array of shape {ACTION_SHAPE}, got {action!r}"
-        ) from e
-    if a.shape != ACTION_SHAPE:
-        raise ValueError(f"{name} must have shape {ACTION_SHAPE}, got {a.shape}")
-    return a
-
-
-def to_python(tree: dict) -> dict:
-    """Host copies of a dict of (device) arrays: 0-d -> Python scalars, others -> writable
-    NumPy arrays."""
-    out = {}
-    for k, v in tree.items():
-        v = np.asarray(v)
-        out[k] = v.item() if v.ndim == 0 else np.array(v)
-    return out
-
-
-def episode_key(np_random: np.random.Generator) -> jax.Array:
-    """A fresh JAX key from a uint32 drawn from ``np_random``."""
-    return jax.random.key(int(np_random.integers(0, 2**32, dtype=np.uint64)))
-
-
-def _check_render_mode(render_mode, metadata) -> None:
-    if render_mode is not None and render_mode not in metadata["render_modes"]:
-        raise ValueError(
-            f"render_mode must be one of {metadata['render_modes']} or None, got {render_mode!r}"
-        )
-
-
-# ----------------------------------------------------------------------------- Stage I
-
-
-def _stage1_info(state: stage1.Stage1State, params: ObstacleAvoidanceParams) -> dict:
-    """The step-info keys computed from a state (used at reset, cause "running")."""
-    pts = sensing.body_points(state.obstacles, params.body_radius, params.points_per_body)
-    return {
-        "evader_pos": state.pos,
-        "evader_vel": state.vel,
-        "obstacle_pos": state.obstacles,
-        "obstacle_vel": jnp.zeros_like(state.obstacles),
-        "obstacle_active": state.active,
-        "goal": state.goal,
-        "distance": jnp.linalg.norm(state.goal - state.pos),
-        "min_obstacle_distance": sensing.min_distance(state.pos, pts, state.active),
-        "cause": jnp.asarray(RUNNING, jnp.int32),
-        "num_obstacles": jnp.sum(state.active).astype(jnp.int32),
-        "t": state.t,
-    }
+METADATA = {"render_modes": RENDER_MODES, "render_fps": 30}
 
 
 @functools.lru_cache(maxsize=32)
@@ -132,7 +74,7 @@ def stage1_functions(params: ObstacleAvoidanceParams):
     def reset_fn(key, num_obstacles):
         key, sub = jax.random.split(key)
         state, obs = stage1.reset(sub, params, num_obstacles)
-        return key, state, obs, _stage1_info(state, params)
+        return key, state, obs, stage1_info(state, params)
 
     def step_fn(key, state, action):
         key, sub = jax.random.split(key)
@@ -140,106 +82,6 @@ def stage1_functions(params: ObstacleAvoidanceParams):
         return key, state, obs, reward, terminated, truncated, info
 
     return jax.jit(reset_fn), jax.jit(step_fn)
-
-
-class ObstacleAvoidanceEnv(gymnasium.Env):
-    """Stage I obstacle avoidance as a Gymnasium env (see the module docstring).
-
-    ``**overrides``: :class:`~darl.world.stage1.ObstacleAvoidanceParams` fields, e.g.
-    ``num_obstacles=3`` or ``max_speed=None``. ``reset(options={"num_obstacles": n})`` sets the
-    obstacle count of that episode (0 <= n <= max_obstacles) without recompiling.
-
-    ``info`` keys: ``evader_pos``, ``evader_vel`` (3,), ``obstacle_pos``, ``obstacle_vel``
-    (O, 3), ``obstacle_active`` (O,), ``goal`` (3,), ``distance``, ``min_obstacle_distance``
-    (m), ``cause`` (int), ``outcome`` = ``cause_name`` (its name: running / goal / collision / out_of_bounds /
-    timeout), ``num_obstacles`` (active count) and ``t`` (steps taken).
-    """
-
-    metadata = {"render_modes": [], "render_fps": 1}
-
-    def __init__(self, render_mode: str | None = None, **overrides):
-        _check_render_mode(render_mode, self.metadata)
-        self.render_mode = render_mode
-        self.params: ObstacleAvoidanceParams = ObstacleAvoidanceParams().replace(**overrides)
-        self.observation_space = evader_observation_space(self.params)
-        self.action_space = action_space()
-        self._reset_fn, self._step_fn = stage1_functions(self.params)
-        self._key = None
-        self._state = None
-        self._done = True
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        options = dict(options or {})
-        n = options.pop("num_obstacles", self.params.num_obstacles)
-        if options:
-            raise ValueError(
-                f"unknown reset option(s) {sorted(options)}; allowed: ['num_obstacles']"
-            )
-        if isinstance(n, np.integer):
-            n = int(n)
-        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= self.params.max_obstacles:
-            raise ValueError(
-                f"num_obstacles must be an integer in [0, {self.params.max_obstacles}], got {n!r}"
-            )
-        key, self._state, obs, info = self._reset_fn(
-            episode_key(self.np_random), np.asarray(n, np.int32)
-        )
-        self._key = key
-        self._done = False
-        obs, info = jax.device_get((obs, info))
-        return np.array(obs), self._info(info)
-
-    def step(self, action):
-        if self._done:
-            raise gymnasium.error.ResetNeeded(
-                "step() called on a finished (or never started) episode; call reset() first"
-            )
-        a = as_action(action)
-        self._key, self._state, *out = self._step_fn(self._key, self._state, a)
-        obs, reward, terminated, truncated, info = jax.device_get(out)
-        terminated, truncated = bool(terminated), bool(truncated)
-        self._done = terminated or truncated
-        return np.array(obs), float(reward), terminated, truncated, self._info(info)
-
-    @staticmethod
-    def _info(info) -> dict:
-        info = to_python(info)
-        info["outcome"] = info["cause_name"] = CAUSE_NAMES[info["cause"]]
-        return info
-
-    def render(self):
-        return None
-
-
-# ----------------------------------------------------------------------------- Stage II vs experts
-
-
-def stage2_info(state: stage2.Stage2State, params: CatMouseParams) -> dict:
-    """The step-info keys computed from a state (used at reset: cause running, result 0)."""
-    pts = sensing.body_points(state.adv_pos, params.body_radius, params.points_per_body)
-    return {
-        "evader_pos": state.evader_pos,
-        "evader_vel": state.evader_vel,
-        "adversary_pos": state.adv_pos,
-        "adversary_vel": state.adv_vel,
-        "adversary_active": state.adv_active,
-        "adversary_distance": jnp.linalg.norm(state.adv_pos - state.evader_pos, axis=-1),
-        "goal": state.goal,
-        "goal_index": state.goal_index,
-        "distance": jnp.linalg.norm(state.goal - state.evader_pos),
-        "min_adversary_distance": sensing.min_distance(state.evader_pos, pts, state.adv_active),
-        "cause": jnp.asarray(RUNNING, jnp.int32),
-        "result": jnp.minimum(state.goal_index, 2).astype(jnp.int32),
-        "t": state.t,
-    }
-
-
-def stage2_names(info: dict) -> dict:
-    """Adds ``outcome`` (success / partial / failure, the result so far) and ``cause_name``."""
-    info["outcome"] = RESULT_NAMES[info["result"]]
-    info["cause_name"] = CAUSE_NAMES[info["cause"]]
-    return info
 
 
 @functools.lru_cache(maxsize=32)
@@ -279,7 +121,110 @@ def vs_experts_functions(params: CatMouseParams):
     return jax.jit(reset_fn), jax.jit(step_fn)
 
 
-class CatMouseVsExpertsEnv(gymnasium.Env):
+class _Adapter(gymnasium.Env):
+    """Shared step bookkeeping and rendering of the two adapters."""
+
+    metadata = METADATA
+    params: ObstacleAvoidanceParams | CatMouseParams
+
+    def _setup(self, render_mode, params) -> None:
+        check_render_mode(render_mode)
+        self.render_mode = render_mode
+        self.params = params
+        self.observation_space = evader_observation_space(params)
+        self.action_space = action_space()
+        self._key = None
+        self._carry = None
+        self._done = True
+        self._info: dict | None = None
+        self._frames = TrailRecorder()
+
+    def _begin(self, obs, info) -> tuple[np.ndarray, dict]:
+        self._done = False
+        self._info = info
+        self._frames.start(info["evader_pos"], *self._scene_at_reset(info))
+        return np.array(obs), info
+
+    def step(self, action):
+        check_not_forked()
+        if self._done:
+            raise gymnasium.error.ResetNeeded(
+                "step() called on a finished (or never started) episode; call reset() first"
+            )
+        a = as_action(action)
+        self._key, self._carry, *out = self._step_fn(self._key, self._carry, a)
+        obs, reward, terminated, truncated, info = jax.device_get(out)
+        terminated, truncated = bool(terminated), bool(truncated)
+        self._done = terminated or truncated
+        self._info = info = self._names(to_python(info))
+        self._frames.add(info["evader_pos"])
+        return np.array(obs), float(reward), terminated, truncated, info
+
+    def render(self):
+        """None without a render mode; with ``"rgb_array"`` the current (H, W, 3) uint8 frame."""
+        if self.render_mode is None:
+            return None
+        if self._info is None:
+            raise gymnasium.error.ResetNeeded("render() called before reset(); call reset() first")
+        goal, bodies, active = self._scene(self._info)
+        return self._frames.frame(
+            goal, bodies, active, self.params.goal_radius, self.params.body_radius
+        )
+
+
+class ObstacleAvoidanceEnv(_Adapter):
+    """Stage I obstacle avoidance as a Gymnasium env (see the module docstring).
+
+    ``**overrides``: :class:`~darl.world.stage1.ObstacleAvoidanceParams` fields, e.g.
+    ``num_obstacles=3`` or ``max_speed=None``. ``reset(options={"num_obstacles": n})`` sets the
+    obstacle count of that episode (0 <= n <= max_obstacles) without recompiling.
+
+    ``info`` keys: ``evader_pos``, ``evader_vel`` (3,), ``obstacle_pos``, ``obstacle_vel``
+    (O, 3), ``obstacle_active`` (O,), ``goal`` (3,), ``distance``, ``min_obstacle_distance``
+    (m), ``cause`` (int) and ``cause_name`` (running / goal / collision / out_of_bounds /
+    timeout), ``result`` (2 goal reached, else 0) and ``result_name``, ``outcome`` (running,
+    then success / failure; see :mod:`darl.envs.common`), ``num_obstacles`` (active count) and
+    ``t`` (steps taken).
+    """
+
+    def __init__(self, render_mode: str | None = None, **overrides):
+        self._setup(render_mode, ObstacleAvoidanceParams().replace(**overrides))
+        self._reset_fn, self._step_fn = stage1_functions(self.params)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        n = options.pop("num_obstacles", self.params.num_obstacles)
+        if options:
+            raise ValueError(
+                f"unknown reset option(s) {sorted(options)}; allowed: ['num_obstacles']"
+            )
+        if isinstance(n, np.integer):
+            n = int(n)
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= self.params.max_obstacles:
+            raise ValueError(
+                f"num_obstacles must be an integer in [0, {self.params.max_obstacles}], got {n!r}"
+            )
+        check_not_forked()
+        key, self._carry, obs, info = self._reset_fn(
+            episode_key(self.np_random), np.asarray(n, np.int32)
+        )
+        self._key = key
+        obs, info = jax.device_get((obs, info))
+        return self._begin(obs, self._names(to_python(info)))
+
+    _names = staticmethod(stage1_names)
+
+    @staticmethod
+    def _scene_at_reset(info):
+        return info["goal"][None], info["obstacle_pos"][info["obstacle_active"]]
+
+    @staticmethod
+    def _scene(info):
+        return 0, info["obstacle_pos"], info["obstacle_active"]
+
+
+class CatMouseVsExpertsEnv(_Adapter):
     """Stage II: the evader (the agent) against the blocker + collider experts.
 
     ``**overrides``: :class:`~darl.world.stage2.CatMouseParams` fields applied on top of
@@ -292,42 +237,30 @@ class CatMouseVsExpertsEnv(gymnasium.Env):
     steps: the experts' thrust), ``goal`` (3, the current one), ``goal_index`` (0 first goal,
     1 back to the start), ``distance``, ``min_adversary_distance`` (m), ``cause`` (int) and
     ``cause_name`` (running / goal / collision / out_of_bounds / timeout), ``result`` (int) and
-    ``outcome`` (its name, success / partial / failure: the result so far), ``t``.
+    ``result_name`` (success / partial / failure: the result so far), ``outcome`` (running,
+    then the result; see :mod:`darl.envs.common`), ``t``.
     """
 
-    metadata = {"render_modes": [], "render_fps": 1}
-
     def __init__(self, render_mode: str | None = None, **overrides):
-        _check_render_mode(render_mode, self.metadata)
-        self.render_mode = render_mode
-        self.params: CatMouseParams = TEST_PROTOCOL.replace(**overrides)
-        self.observation_space = evader_observation_space(self.params)
-        self.action_space = action_space()
+        self._setup(render_mode, TEST_PROTOCOL.replace(**overrides))
         self._reset_fn, self._step_fn = vs_experts_functions(self.params)
-        self._key = None
-        self._carry = None
-        self._done = True
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; this env takes none")
+        check_not_forked()
         self._key, self._carry, obs, info = self._reset_fn(episode_key(self.np_random))
-        self._done = False
         obs, info = jax.device_get((obs, info))
-        return np.array(obs), stage2_names(to_python(info))
+        return self._begin(obs, self._names(to_python(info)))
 
-    def step(self, action):
-        if self._done:
-            raise gymnasium.error.ResetNeeded(
-                "step() called on a finished (or never started) episode; call reset() first"
-            )
-        a = as_action(action)
-        self._key, self._carry, *out = self._step_fn(self._key, self._carry, a)
-        obs, reward, terminated, truncated, info = jax.device_get(out)
-        terminated, truncated = bool(terminated), bool(truncated)
-        self._done = terminated or truncated
-        return np.array(obs), float(reward), terminated, truncated, stage2_names(to_python(info))
+    _names = staticmethod(stage2_names)
 
-    def render(self):
-        return None
+    @staticmethod
+    def _scene_at_reset(info):
+        # goals: the first goal, then the start (where the evader is at reset)
+        return np.stack([info["goal"], info["evader_pos"]]), info["adversary_pos"]
+
+    @staticmethod
+    def _scene(info):
+        return min(int(info["goal_index"]), 1), info["adversary_pos"], info["adversary_active"]

@@ -1,0 +1,62 @@
+"""Fail fast instead of deadlocking in a forked child that inherited an initialised JAX.
+
+JAX (XLA) runs thread pools; a child made with ``os.fork()`` (multiprocessing's default
+``fork`` start method on Linux, used by Gymnasium's ``AsyncVectorEnv`` and SB3's
+``SubprocVecEnv`` unless told otherwise) inherits the parent's JAX state but not its threads,
+and its first JAX call can hang forever. :func:`os.register_at_fork` marks such a child when
+the parent had initialised a JAX backend; every adapter calls :func:`check_not_forked` before
+touching JAX, which raises :class:`ForkedJaxError` at once. A child forked *before* the parent
+used JAX is fine.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+MESSAGE = (
+    "darl: this process was forked from a parent that had already initialised JAX, and JAX "
+    "cannot run in a forked child (it would deadlock). Start the workers with the 'spawn' or "
+    "'forkserver' method, e.g. gymnasium.vector.AsyncVectorEnv(fns, context='spawn') or "
+    "stable_baselines3 SubprocVecEnv(fns, start_method='spawn'), or use the native vector env "
+    "gymnasium.make_vec(env_id, num_envs=N, vectorization_mode='vector_entry_point'), which "
+    "steps all N envs in one process."
+)
+
+
+class ForkedJaxError(RuntimeError):
+    """Raised by the adapters in a forked child that inherited an initialised JAX."""
+
+
+_forked_after_jax = False
+
+
+def _jax_initialised() -> bool:
+    xla_bridge = sys.modules.get("jax._src.xla_bridge")  # never import JAX here
+    if xla_bridge is None:
+        return False
+    check = getattr(xla_bridge, "backends_are_initialized", None)
+    if check is not None:
+        return bool(check())
+    return bool(getattr(xla_bridge, "_backends", None))  # pragma: no cover
+
+
+def _after_fork_in_child() -> None:
+    global _forked_after_jax
+    if _forked_after_jax or _jax_initialised():
+        _forked_after_jax = True
+
+
+def forked_after_jax() -> bool:
+    """Whether this process is a fork of one that had initialised JAX."""
+    return _forked_after_jax
+
+
+def check_not_forked() -> None:
+    """Raise :class:`ForkedJaxError` in a forked child of a JAX-initialised parent."""
+    if _forked_after_jax:
+        raise ForkedJaxError(MESSAGE)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
