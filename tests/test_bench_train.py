@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from darl.cli import main
 
 
@@ -71,3 +73,30 @@ def test_bench_config_matmul_dtype():
     cfg = bench_config("smoke", 4, 8, matmul_dtype="bfloat16")
     assert cfg.sac.matmul_dtype == cfg.adversary_sac.matmul_dtype == "bfloat16"
     assert bench_config("smoke", 4, 8).sac.matmul_dtype == "float32"
+
+
+def test_bench_train_seeds_smoke(tmp_path, capsys):
+    """``--seeds 1,2``: per seed count and phase, env steps/s summed over seeds and the wall
+    time against one seed (the one-seed chunk of a separate run)."""
+    out = tmp_path / "seeds.json"
+    argv = ["bench", "train", "--preset", "smoke", "--method", "sa", "--num-envs", "4"]
+    argv += ["--iterations", "8", "--repeats", "1", "--seeds", "1,2", "--out", str(out)]
+    assert main(argv) == 0
+    written = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == written
+    assert written["config"]["seeds"] == [1, 2]
+    assert set(written["seeds"]) == {"1", "2"}
+    for k, row in written["seeds"].items():
+        for phase in ("no_updates", "adversary", "evader"):
+            r = row[phase]
+            assert r["env_steps_per_s_summed"] == pytest.approx(int(k) * 32 / min(r["chunk_s"]))
+            assert r["wall_ratio_vs_one_seed"] > 0
+    assert written["seeds"]["1"]["evader"]["wall_ratio_vs_one_seed"] == 1.0
+    assert written["seeds"]["2"]["evader"]["updates_per_s_summed"] > 0
+    assert "K = 3 not measured" in written["target"]["note"]
+
+
+def test_bench_train_seeds_refuses_bad_counts(capsys):
+    with pytest.raises(SystemExit):
+        main(["bench", "train", "--seeds", "0,2"])
+    assert "--seeds entries must be >= 1" in capsys.readouterr().err

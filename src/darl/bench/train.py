@@ -123,7 +123,7 @@ def bench_config(
 
 
 def _updates(state) -> int:
-    return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
+    return int(jnp.sum(state.evader_updates)) + int(jnp.sum(state.adversary_updates))
 
 
 def _adversary_rows(state) -> int:
@@ -131,18 +131,20 @@ def _adversary_rows(state) -> int:
     return int(jnp.sum(state.adversary_buffers.count))
 
 
-def _timed(trainer, state, repeats: int):
-    """One warm-up chunk, then ``repeats`` timed chunks.
-    Returns ``(state, times, updates_per_chunk, adversary_transitions_per_chunk, warmup_s)``."""
+def _timed(trainer, state, repeats: int, chunk=None):
+    """One warm-up chunk, then ``repeats`` timed chunks (of ``chunk``, default
+    ``trainer.chunk``). Returns ``(state, times, updates_per_chunk,
+    adversary_transitions_per_chunk, warmup_s)``."""
+    chunk = trainer.chunk if chunk is None else chunk
     t0 = time.perf_counter()
-    state, acc = trainer.chunk(state)
+    state, acc = chunk(state)
     jax.block_until_ready((state, acc))
     warm_s = time.perf_counter() - t0
     times, upds, rows = [], [], []
     for _ in range(repeats):
         u0, r0 = _updates(state), _adversary_rows(state)
         t = time.perf_counter()
-        state, acc = trainer.chunk(state)
+        state, acc = chunk(state)
         jax.block_until_ready((state, acc))
         times.append(time.perf_counter() - t)
         upds.append(_updates(state) - u0)
@@ -152,19 +154,27 @@ def _timed(trainer, state, repeats: int):
 
 def _at(state, env_steps: int, n_envs: int):
     """``state`` with its iteration counter moved to the first iteration at ``env_steps``."""
-    return state.replace(iteration=jnp.asarray(-(-env_steps // n_envs), jnp.int32))
+    return state.replace(iteration=jnp.full_like(state.iteration, -(-env_steps // n_envs)))
 
 
 def _measure(
-    config: TrainConfig, repeats: int, seed: int, evader_phase: bool = True
+    config: TrainConfig, repeats: int, seed: int, evader_phase: bool = True, seeds: int = 0
 ) -> dict[str, Any]:
-    """No-update, adversary-phase and (``evader_phase``) evader-phase timings of one config."""
+    """No-update, adversary-phase and (``evader_phase``) evader-phase timings of one config;
+    ``seeds`` K >= 1: of the batched chunk of K seeds (``trainer.chunk_seeds``), 0: of the
+    one-seed chunk."""
     tr = make_stage2_trainer(config)
     n_envs = config.run.num_envs
     if (repeats + 1) * n_envs * config.run.chunk_iterations >= WARMUP:
         raise ValueError("bench train: (repeats + 1) * num_envs * iterations must be < 2^28")
     key = jax.random.PRNGKey(seed)
-    state = tr.init(key, jax.jit(tr.evader_sac.init)(jax.random.fold_in(key, 1)))
+    chunk = None
+    if seeds:
+        keys = jnp.stack([jax.random.fold_in(key, 100 + i) for i in range(seeds)])
+        evaders = jax.jit(jax.vmap(tr.evader_sac.init))(keys)
+        state, chunk = tr.init_seeds(keys, evaders), tr.chunk_seeds
+    else:
+        state = tr.init(key, jax.jit(tr.evader_sac.init)(jax.random.fold_in(key, 1)))
     out: dict[str, Any] = {}
     plan = [("no_updates", None), ("adversary", WARMUP)]
     if evader_phase:
@@ -172,7 +182,7 @@ def _measure(
     for name, start in plan:
         if start is not None:
             state = _at(state, start, n_envs)
-        state, times, upds, rows, warm_s = _timed(tr, state, repeats)
+        state, times, upds, rows, warm_s = _timed(tr, state, repeats, chunk)
         out[name] = {"times_s": times, "updates": upds, "rows": rows, "warmup_s": warm_s}
     if min(out["no_updates"]["updates"]) != 0:  # pragma: no cover - a trainer change
         raise RuntimeError("bench train: updates ran during the adversary warm-up")
@@ -301,6 +311,105 @@ def bench_train(
             and phases[p]["targets"]["share_outside_updates_met"]
             for p in ("adversary", "adversary_all_in_game", "evader")
         },
+        "total_wall_s": time.perf_counter() - t_start,
+    }
+    text = json.dumps(result, indent=2)
+    print(text)
+    if out is not None:
+        atomic_write_text(out, text)
+    return result
+
+
+TARGET_SEEDS_WALL_RATIO = 1.6
+"""Issue 16's target: 3 seeds batched in <= 1.6 x the wall time of one seed (quick widths)."""
+
+SEEDS_METHOD = (
+    "the compiled Stage II chunk of K seeds at once (trainer.chunk_seeds: the one-seed chunk "
+    "under vmap, every seed with its own envs, buffers and learners) at the same three points "
+    "as the main bench (no updates, adversary phase, evader phase); K = 1 is the one-seed "
+    "chunk of a separate run (the baseline); one warm-up chunk then best of repeats; "
+    "env_steps_per_s_summed = K x env steps per chunk / best chunk time; "
+    "wall_ratio_vs_one_seed = best chunk time of K seeds / that of one seed (the target: "
+    "<= 1.6 at K = 3)"
+)
+
+
+def bench_train_seeds(
+    ks: tuple[int, ...],
+    preset: str = "quick",
+    num_envs: int = 16,
+    iterations: int = 200,
+    repeats: int = 3,
+    capacity: int | None = None,
+    update_every: int | None = None,
+    method: str | None = None,
+    seed: int = 0,
+    out: Path | None = None,
+    matmul_dtype: str | None = None,
+) -> dict[str, Any]:
+    """``darl bench train --seeds K1,K2,...``: env steps/s summed over K seeds trained
+    together, per phase, against one seed (printed as JSON and written to ``out``)."""
+    from darl.train import seeds as seeds_mod
+
+    if not ks or any(k < 1 for k in ks):
+        raise ValueError(f"--seeds must list counts >= 1, got {list(ks)}")
+    load_before = list(os.getloadavg())
+    t_start = time.perf_counter()
+    cfg = bench_config(
+        preset, num_envs, iterations, capacity, update_every, method, False, matmul_dtype
+    )
+    tr = make_stage2_trainer(cfg)
+    ev0 = jax.eval_shape(tr.evader_sac.init, jax.random.PRNGKey(0))
+    per_seed = seeds_mod.tree_bytes(jax.eval_shape(tr.init, jax.random.PRNGKey(0), ev0))
+    seeds_mod.check_memory(per_seed, max(ks), False, "bench train --seeds")
+    chunk_steps = num_envs * iterations
+    measured = {k: _measure(cfg, repeats, seed, seeds=0 if k == 1 else k) for k in sorted(set(ks))}
+    base = measured.get(1) or _measure(cfg, repeats, seed)
+    rows: dict[str, Any] = {}
+    for k, m in measured.items():
+        row = {}
+        for name in ("no_updates", "adversary", "evader"):
+            best = min(m[name]["times_s"])
+            i = m[name]["times_s"].index(best)
+            row[name] = {
+                "chunk_s": m[name]["times_s"],
+                "warmup_chunk_s": m[name]["warmup_s"],
+                "env_steps_per_s_summed": k * chunk_steps / best,
+                "updates_per_s_summed": m[name]["updates"][i] / best,
+                "wall_ratio_vs_one_seed": best / min(base[name]["times_s"]),
+            }
+        rows[str(k)] = row
+    target: dict[str, Any] = {"wall_ratio_3_seeds_max": TARGET_SEEDS_WALL_RATIO}
+    if "3" in rows:
+        for name in ("adversary", "evader"):
+            r = rows["3"][name]["wall_ratio_vs_one_seed"]
+            target[name] = {"wall_ratio": r, "met": r <= TARGET_SEEDS_WALL_RATIO}
+    else:
+        target["note"] = "K = 3 not measured (add 3 to --seeds)"
+    result = {
+        "machine": machine_info(),
+        "load_avg_before": load_before,
+        "load_avg_after": list(os.getloadavg()),
+        "method": SEEDS_METHOD,
+        "config": {
+            "preset": preset,
+            "num_envs": num_envs,
+            "chunk_iterations": iterations,
+            "env_steps_per_chunk": chunk_steps,
+            "repeats": repeats,
+            "seeds": sorted(set(ks)),
+            "stage2_method": cfg.stage2.method,
+            "evader_hidden": list(cfg.sac.hidden),
+            "adversary_hidden": list(cfg.adversary_sac.hidden),
+            "histogram_bins": cfg.stage2_env().histogram_bins,
+            "batch_size": cfg.sac.batch_size,
+            "training_intensity": cfg.sac.training_intensity,
+            "update_every": cfg.run.update_every,
+            "buffer_capacity": [cfg.sac.buffer_capacity, cfg.adversary_sac.buffer_capacity],
+            "state_bytes_per_seed": per_seed,
+        },
+        "seeds": rows,
+        "target": target,
         "total_wall_s": time.perf_counter() - t_start,
     }
     text = json.dumps(result, indent=2)

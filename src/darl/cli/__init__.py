@@ -13,6 +13,7 @@ from pathlib import Path
 
 from darl.cli import bench, evaluate, render, report, reproduce, train
 from darl.cli.args import positive_int
+from darl.errors import InsufficientMemory, TrainingDiverged
 
 COMMANDS = (train, evaluate, render, reproduce, report, bench)
 
@@ -44,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"darl: error: {e}", file=sys.stderr)
         return 2
+    except (TrainingDiverged, InsufficientMemory) as e:
+        print(f"darl: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("darl: interrupted", file=sys.stderr)
         return 130

@@ -47,16 +47,24 @@ def register(sub) -> None:
     _add_train(bsub)
 
 
-def _int_list(text: str) -> tuple[int, ...]:
-    try:
-        v = tuple(int(s) for s in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--hidden must be comma-separated integers, got {text!r}"
-        ) from None
-    if not v or min(v) < 1:
-        raise argparse.ArgumentTypeError(f"--hidden entries must be >= 1, got {text!r}")
-    return v
+def _ints(name: str):
+    """argparse type: comma-separated integers >= 1, errors naming the option ``name``."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            v = tuple(int(s) for s in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be comma-separated integers, got {text!r}"
+            ) from None
+        if not v or min(v) < 1:
+            raise argparse.ArgumentTypeError(f"{name} entries must be >= 1, got {text!r}")
+        return v
+
+    return parse
+
+
+_int_list = _ints("--hidden")
 
 
 def _learner(args: argparse.Namespace) -> int:
@@ -139,6 +147,23 @@ def _add_learner(subparsers) -> argparse.ArgumentParser:
 
 
 def _train(args) -> int:
+    if args.seeds is not None:
+        from darl.bench.train import bench_train_seeds
+
+        bench_train_seeds(
+            args.seeds,
+            preset=args.preset,
+            num_envs=args.num_envs,
+            iterations=args.iterations,
+            repeats=args.repeats,
+            capacity=args.capacity,
+            update_every=args.update_every,
+            method=args.method,
+            seed=args.seed,
+            out=args.out,
+            matmul_dtype=args.matmul_dtype,
+        )
+        return 0
     bench_train(
         preset=args.preset,
         num_envs=args.num_envs,
@@ -192,6 +217,13 @@ def _add_train(subparsers) -> argparse.ArgumentParser:
         choices=MATMUL_DTYPES,
         default=None,
         help="sac.matmul_dtype and adversary_sac.matmul_dtype (default: the preset's, float32)",
+    )
+    p.add_argument(
+        "--seeds",
+        type=_ints("--seeds"),
+        default=None,
+        help="seed counts K, e.g. 1,2,3,4: time K seeds trained together in one program "
+        "(env steps/s summed over seeds, wall time vs one seed) instead of the phase bench",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")

@@ -10,7 +10,10 @@ Usage::
 
 ``--set`` takes ``section.key=value`` (value a TOML literal), repeatable; ``--preset`` a
 packaged preset name (paper, quick, smoke) or a TOML file. Logs (TensorBoard + JSONL),
-``config.json``, ``versions.json`` and checkpoints go to ``--out``.
+``config.json``, ``versions.json`` and checkpoints go to ``--out``. ``--seeds K`` (or
+``--set run.seeds=[0,3]``) trains K seeds at once in one compiled program, each into
+``--out/seed<s>`` (:mod:`darl.train.seeds`); Stage II then starts seed ``s`` from
+``--evader DIR/seed<s>`` when that exists.
 """
 
 from __future__ import annotations
@@ -18,15 +21,27 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from darl.cli.args import positive_int
+
 
 def _summary(result: dict) -> str:
-    return json.dumps({k: v for k, v in result.items() if k != "final_state"}, indent=1)
+    """The run's summary as JSON (a batched run's ``runs``: one per seed), without states."""
+
+    def plain(d: dict) -> dict:
+        out = {k: v for k, v in d.items() if k != "final_state"}
+        if "runs" in out:
+            out["runs"] = [plain(r) for r in out["runs"]]
+        return out
+
+    return json.dumps(plain(result), indent=1, default=float)
 
 
 def _config(args, extra=()):
     from darl.train.config import load_config
 
     overrides = list(args.set or []) + list(extra)
+    if args.seeds is not None:
+        overrides.append(f"run.seeds={args.seeds}")
     if args.no_progress:
         overrides.append("run.progress=false")
     return load_config(args.preset, overrides)
@@ -82,6 +97,12 @@ def register(subparsers) -> None:
         )
         p.add_argument("--resume", action="store_true", help="continue the run in --out")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument(
+            "--seeds",
+            type=positive_int("--seeds"),
+            default=None,
+            help="train K seeds (run.seed, run.seed + 1, ...) at once into --out/seed<s>",
+        )
 
     s1 = tsub.add_parser("stage1", help="Stage I: SAC evader with the obstacle curriculum")
     common(s1)

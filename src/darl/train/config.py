@@ -47,8 +47,8 @@ from darl.config import check_float, check_int
 from darl.train.sections import PRESETS as PRESETS  # re-exported: the preset names
 from darl.train.sections import (
     EvalConfig,
+    RunConfig,
     build_section,
-    check_bool,
     freeze,
     read_toml,
     resolve_preset,
@@ -99,55 +99,6 @@ def method_spec(name: str) -> MethodSpec:
 # --------------------------------------------------------------------------------------
 # Sections
 # --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Run sizes shared by both stages.
-
-    Attributes:
-        seed: the one seed of the run (everything is derived from it), integer >= 0.
-        num_envs: parallel (vmapped, auto-reset) environments, >= 1.
-        chunk_iterations: iterations per compiled chunk (one iteration = one step of every
-            env, so a chunk is ``num_envs * chunk_iterations`` env steps); Python only runs
-            between chunks (logs, evaluation, checkpoints, curriculum).
-        update_every: iterations per update group (>= 1): the update credit accumulates every
-            iteration but the due gradient steps run together every ``update_every``
-            iterations, from ONE replay sampling pass (O(columns + batch)); the update
-            count is unchanged (still exactly intensity / batch per inserted transition), only
-            interleaving coarsens (like SB3's train_freq / gradient_steps).
-        eval_interval: env steps between evaluations (rounded up to whole chunks), >= 1.
-        eval_episodes: episodes per evaluation (fixed seeds), >= 1.
-        eval_stochastic: also evaluate the stochastic (sampling) policy, logged as
-            ``eval_stochastic/*`` beside the deterministic ``eval/*`` (tanh of the mean).
-            Early in training the sampling policy often succeeds long before its mean does.
-        checkpoint_interval: env steps between checkpoints (rounded up to whole chunks).
-        checkpoint_buffers: also save the replay buffers (needed for an exact resume; large).
-        progress: show a rich progress bar.
-    """
-
-    seed: int = 0
-    num_envs: int = 16
-    chunk_iterations: int = 1000
-    update_every: int = 1
-    eval_interval: int = 500_000
-    eval_episodes: int = 100
-    eval_stochastic: bool = False
-    checkpoint_interval: int = 1_000_000
-    checkpoint_buffers: bool = True
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        check_int("run.seed", self.seed, low=0, high=2**31 - 1)
-        check_int("run.num_envs", self.num_envs, low=1, high=65536)
-        check_int("run.chunk_iterations", self.chunk_iterations, low=1)
-        check_int("run.update_every", self.update_every, low=1)
-        check_int("run.eval_interval", self.eval_interval, low=1)
-        check_int("run.eval_episodes", self.eval_episodes, low=1)
-        check_int("run.checkpoint_interval", self.checkpoint_interval, low=1)
-        check_bool("run.eval_stochastic", self.eval_stochastic)
-        check_bool("run.checkpoint_buffers", self.checkpoint_buffers)
-        check_bool("run.progress", self.progress)
 
 
 @dataclass(frozen=True)
@@ -363,6 +314,11 @@ class TrainConfig:
     def adversary_sac_resolved(self) -> SACConfig:
         """``adversary_sac`` with the actor output of the Stage II method (SPEC §9)."""
         return dataclasses.replace(self.adversary_sac, output=self.stage2.spec.output)
+
+    def for_seed(self, seed: int) -> TrainConfig:
+        """This config as the one run of ``seed`` (``run.seed = seed``, ``run.seeds`` unset):
+        the config of each seed of a batched run (:mod:`darl.train.seeds`)."""
+        return dataclasses.replace(self, run=dataclasses.replace(self.run, seed=seed, seeds=None))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (the TOML layout)."""

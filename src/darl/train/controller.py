@@ -131,6 +131,10 @@ def train_controller(
     plus the final ``controller.*`` pair (module docstring). ``command`` is recorded in the
     sidecar (default: this process's command line). Raises ``TrainingDiverged`` on NaN/inf
     losses, ``ValueError`` / ``FileNotFoundError`` for run-directory problems."""
+    if config.run.seeds is not None:
+        raise ValueError(
+            "run.seeds: the controller task trains one seed per run; unset run.seeds (--seeds)"
+        )
     trainer = make_controller_trainer(config)
     env = trainer.env_params
     run = run_config(config)

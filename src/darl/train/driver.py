@@ -7,6 +7,12 @@ intervals, the progress bar, the NaN/inf stop and the final save. Stage I
 (:mod:`darl.train.stage2`) differ only in what they plug in: the chunk's argument, the fresh
 state, and a :class:`RunView` of their state (what to evaluate, which buffers a checkpoint
 may drop, which counters to log and report).
+
+:func:`drive_seeds` is the same loop over several seeds trained together (:mod:`darl.train.
+seeds`): one state with a leading seed axis, one compiled chunk (``trainer.chunk_seeds``) for
+all, and per seed (a :class:`Member`) everything a separate run has: its run directory,
+logs, evaluations (the unbatched ``evaluate`` on that seed's actor and evaluation key),
+checkpoints and final save. :func:`drive` is its one-member case without the seed axis.
 """
 
 from __future__ import annotations
@@ -19,10 +25,18 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from darl.train import checkpoint as ckpt
 from darl.train.logger import RunLogger
-from darl.train.toolkit import Progress, check_finite, chunk_summary, eval_tag, prepare_run_dir
+from darl.train.toolkit import (
+    Progress,
+    TrainingDiverged,
+    check_finite,
+    chunk_summary,
+    eval_tag,
+    prepare_run_dir,
+)
 
 
 class FinalSave(NamedTuple):
@@ -82,6 +96,18 @@ class RunView(NamedTuple):
     advance: Callable[[Any, dict, int], Any] = _unchanged
 
 
+class Member(NamedTuple):
+    """One seed of :func:`drive_seeds`: its trainer (config and evaluation key of that seed;
+    the compiled functions are shared), ``run`` config, resolved config JSON (written to its
+    ``config.json`` and checkpoints), run directory and :class:`RunView`."""
+
+    trainer: Any
+    run: Any
+    config_json: str
+    out: str | Path
+    view: RunView = RunView()
+
+
 def _no_arg(fraction: float) -> tuple[None, dict, str]:
     return None, {}, ""
 
@@ -93,136 +119,244 @@ def drive(
     out: str | Path,
     resume: bool,
     *,
+    init: Callable[[], Any] | None = None,
+    view: RunView = RunView(),
+    **kw,
+) -> dict[str, Any]:
+    """Run (or resume) a training of ``trainer`` (``init``, ``chunk``, ``evaluate``,
+    ``eval_key``) into ``out`` (``run``: a :class:`~darl.train.config.RunConfig`): the one
+    run of :func:`drive_seeds` (its keyword arguments), without a seed axis. ``init()`` gives
+    the fresh state (default ``trainer.init(PRNGKey(run.seed))``). Returns its summary."""
+    if init is None:
+
+        def init():
+            return trainer.init(jax.random.PRNGKey(run.seed))
+
+    return drive_seeds([Member(trainer, run, config_json, out, view)], resume, init, **kw)[0]
+
+
+def _put(state, i: int, old, new):
+    """``state`` (seed axis first) with seed ``i``'s fields that ``new`` replaced (fields
+    that are not the very objects of ``old``) set from ``new``."""
+    for f in state.__dataclass_fields__:
+        if getattr(new, f) is not getattr(old, f):
+            value = jax.tree.map(lambda b, x: b.at[i].set(x), getattr(state, f), getattr(new, f))
+            state = state.replace(**{f: value})
+    return state
+
+
+def drive_seeds(
+    members: list[Member],
+    resume: bool,
+    init: Callable[[], Any],
+    *,
     kind: str,
     total_steps: int,
     label: str,
     final: FinalSave,
     loss_tags: Collection[str],
     chunk_arg: Callable[[float], tuple[int | None, dict, str]] = _no_arg,
-    init: Callable[[], Any] | None = None,
     method: str | None = None,
-    view: RunView = RunView(),
     stop_after_chunks: int | None = None,
     on_eval: Callable[[Any, dict, int], None] | None = None,
-) -> dict[str, Any]:
-    """Run (or resume) a training of ``trainer`` (``init``, ``chunk``, ``evaluate``,
-    ``eval_key``) into ``out`` (``run``: a :class:`~darl.train.config.RunConfig`).
+    batched: bool = False,
+) -> list[dict[str, Any]]:
+    """Run (or resume) the trainings of ``members`` together, each into its own directory.
 
-    The run is ``ceil(total_steps / (num_envs * chunk_iterations))`` whole chunks.
-    ``init()`` gives the fresh state (default ``trainer.init(PRNGKey(run.seed))``; called
-    after the run-directory check); on ``resume`` the checkpoint of ``kind`` / ``method``
-    replaces it. ``chunk_arg(fraction)`` gives the chunk's traced argument (``None``: the
-    chunk takes none), extra scalars to log and a progress status text. Checkpoints
-    (``checkpoint.*``, of ``kind`` / ``method``) are taken every ``run.checkpoint_interval``
-    env steps, on ``stop_after_chunks`` (a simulated kill, for tests) and at the end; then
-    ``final`` is saved. A non-finite value of a ``loss_tags`` scalar raises
-    :class:`~darl.train.toolkit.TrainingDiverged` before the chunk is logged or saved.
-    ``on_eval(state, evaluation, env_steps)`` is called after every evaluation. Returns the
-    summary dict (``env_steps``, the view's counters, ``wall_s``, ``final_state``, the last
-    evaluation).
+    ``batched``: the state ``init()`` gives has a leading axis of ``len(members)`` seeds and
+    the chunk is ``trainer.chunk_seeds`` (of the first member's trainer); otherwise there is
+    one member and the state is its own. The run is ``ceil(total_steps / (num_envs *
+    chunk_iterations))`` whole chunks. On ``resume`` each member's checkpoint of ``kind`` /
+    ``method`` replaces its part of the fresh state (all must be at the same step).
+    ``chunk_arg(fraction)`` gives the chunk's traced argument (``None``: the chunk takes
+    none), extra scalars to log and a progress status text. Checkpoints (``checkpoint.*``)
+    are taken every ``run.checkpoint_interval`` env steps, on ``stop_after_chunks`` (a
+    simulated kill, for tests) and at the end; then ``final`` is saved. A non-finite value of
+    a ``loss_tags`` scalar of any seed raises :class:`~darl.train.toolkit.TrainingDiverged`
+    (naming the seed when batched) before the chunk is logged or saved. ``on_eval(state,
+    evaluation, env_steps)`` is called after every evaluation of a member. Returns one
+    summary dict per member (``env_steps``, the view's counters, ``wall_s``,
+    ``final_state``: its state, without the buffers when batched; the last evaluation).
     """
-    out = prepare_run_dir(out, resume)
+    if not batched and len(members) != 1:
+        raise ValueError("several members need batched=True")
+    outs = [prepare_run_dir(m.out, resume) for m in members]
+    run = members[0].run
+    trainer = members[0].trainer
     n_envs = run.num_envs
     chunk_steps = n_envs * run.chunk_iterations
     n_chunks = -(-total_steps // chunk_steps)
     total_env_steps = n_chunks * chunk_steps
-    cfg_dict = json.loads(config_json)
+    cfg_dicts = [json.loads(m.config_json) for m in members]
+    view0 = members[0].view
+    chunk_fn = trainer.chunk_seeds if batched else trainer.chunk
 
-    state = init() if init is not None else trainer.init(jax.random.PRNGKey(run.seed))
-    logger = RunLogger(out)
-    logger.write_config(config_json)
+    state = init()
+    loggers = []
+    for m, o in zip(members, outs, strict=True):
+        loggers.append(RunLogger(o))
+        loggers[-1].write_config(m.config_json)
 
     def strip(st):
-        return st if run.checkpoint_buffers else st.replace(**dict.fromkeys(view.buffers))
+        return st if run.checkpoint_buffers else st.replace(**dict.fromkeys(view0.buffers))
+
+    def no_buffers(st):
+        return st.replace(**dict.fromkeys(view0.buffers))
+
+    def parts(st) -> list:
+        """Each member's state (host copies without the buffers when batched)."""
+        if not batched:
+            return [st]
+        host = jax.device_get(no_buffers(st))
+        return [jax.tree.map(lambda x, i=i: x[i], host) for i in range(len(members))]
+
+    def seed_state(st, i: int):
+        return st if not batched else jax.tree.map(lambda x: x[i], strip(st))
 
     if resume:
-        loaded, meta = ckpt.load_checkpoint(out, strip(state), kind=kind, method=method)
+        fresh_parts = parts(state)
+        loaded = []
+        for i, o in enumerate(outs):
+            template = strip(state) if not batched else strip(fresh_parts[i])
+            if batched and run.checkpoint_buffers:
+                template = jax.tree.map(lambda x, i=i: x[i], state)
+            got, meta = ckpt.load_checkpoint(o, template, kind=kind, method=method)
+            loaded.append((got, int(meta["step"])))
+        steps = {s for _, s in loaded}
+        if len(steps) != 1:
+            raise ValueError(
+                f"the seeds' checkpoints are at different steps {sorted(steps)}; resume them "
+                "as separate runs"
+            )
+        if batched:
+            stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[g for g, _ in loaded])
+        else:
+            stacked = loaded[0][0]
         if not run.checkpoint_buffers:
-            loaded = loaded.replace(**{f: getattr(state, f) for f in view.buffers})
-        state = loaded
-        logger.truncate(int(meta["step"]))
-    start_chunk = int(state.iteration) // run.chunk_iterations
+            stacked = stacked.replace(**{f: getattr(state, f) for f in view0.buffers})
+        state = stacked
+        for lg in loggers:
+            lg.truncate(loaded[0][1])
+    start_chunk = int(np.max(np.asarray(state.iteration))) // run.chunk_iterations
 
-    def evaluate(step: int) -> dict[str, float]:
-        ev = jax.device_get(trainer.evaluate(view.actor(state), trainer.eval_key))
-        ev = {eval_tag(k): float(v) for k, v in ev.items()}
-        if on_eval is not None:
-            on_eval(state, ev, step)
-        return ev
+    def evaluate(step: int, ps: list) -> list[dict[str, float]]:
+        out = []
+        for m, p in zip(members, ps, strict=True):
+            ev = jax.device_get(m.trainer.evaluate(m.view.actor(p), m.trainer.eval_key))
+            ev = {eval_tag(k): float(v) for k, v in ev.items()}
+            if on_eval is not None:
+                on_eval(p, ev, step)
+            out.append(ev)
+        return out
 
     def crossed(step: int, interval: int) -> bool:
         return step // interval > (step - chunk_steps) // interval
 
-    progress = Progress(run.progress, total_env_steps, label)
-    last_eval: dict[str, float] = {}
+    k = len(members)
+    progress = Progress(run.progress, total_env_steps, label if k == 1 else f"{label} x{k} seeds")
+    last_eval: list[dict[str, float]] = [{} for _ in members]
     t0 = time.perf_counter()
-    steps_done0 = int(state.iteration) * n_envs
+    steps_done0 = start_chunk * chunk_steps
     try:
+        ps = parts(state)
         if start_chunk == 0:  # the starting point of the validation curve
-            last_eval = evaluate(0)
-            logger.log(0, last_eval)
+            last_eval = evaluate(0, ps)
+            for lg, ev in zip(loggers, last_eval, strict=True):
+                lg.log(0, ev)
         for c in range(start_chunk, n_chunks):
             arg, extra, status = chunk_arg(min(c * chunk_steps / total_steps, 1.0))
             tc = time.perf_counter()
-            upd_before = view.updates(state)
+            upd_before = [m.view.updates(p) for m, p in zip(members, ps, strict=True)]
             if arg is None:
-                state, acc = trainer.chunk(state)
+                state, acc = chunk_fn(state)
             else:
-                state, acc = trainer.chunk(state, jnp.int32(arg))
-            scalars = view.summary(acc)
+                state, acc = chunk_fn(state, jnp.int32(arg))
+            acc = jax.device_get(acc)
             dt = time.perf_counter() - tc
-            check_finite(scalars, set(loss_tags))
+            per_seed = []
+            for i, m in enumerate(members):
+                a_i = acc if not batched else jax.tree.map(lambda x, i=i: x[i], acc)
+                scalars = m.view.summary(a_i)
+                try:
+                    check_finite(scalars, set(loss_tags))
+                except TrainingDiverged as e:
+                    if not batched:
+                        raise
+                    raise TrainingDiverged(f"seed {m.run.seed}: {e}") from None
+                per_seed.append(scalars)
             env_steps = (c + 1) * chunk_steps
-            state = view.advance(state, scalars, env_steps)
-            scalars.update(extra)
-            scalars.update(
-                {
-                    "perf/env_steps_per_s": chunk_steps / dt,
-                    "perf/updates_per_s": (view.updates(state) - upd_before) / dt,
-                    **view.scalars(state, env_steps),
-                }
-            )
+            ps = parts(state)
+            for i, m in enumerate(members):
+                new = m.view.advance(ps[i], per_seed[i], env_steps)
+                if new is not ps[i]:
+                    state = new if not batched else _put(state, i, ps[i], new)
+                    ps[i] = new
             final_chunk = c == n_chunks - 1
-            if final_chunk or crossed(env_steps, run.eval_interval):
-                last_eval = evaluate(env_steps)
-                scalars.update(last_eval)
-            logger.log(env_steps, scalars)
+            due_eval = final_chunk or crossed(env_steps, run.eval_interval)
+            if due_eval:
+                last_eval = evaluate(env_steps, ps)
             stop = stop_after_chunks is not None and c + 1 - start_chunk >= stop_after_chunks
-            if final_chunk or stop or crossed(env_steps, run.checkpoint_interval):
-                ckpt.save_checkpoint(
-                    out,
-                    strip(state),
-                    kind=kind,
-                    method=method,
-                    step=env_steps,
-                    config=cfg_dict,
-                    extra=view.checkpoint_extra(state),
+            save = final_chunk or stop or crossed(env_steps, run.checkpoint_interval)
+            for i, m in enumerate(members):
+                scalars = per_seed[i]
+                scalars.update(extra)
+                scalars.update(
+                    {
+                        "perf/env_steps_per_s": chunk_steps / dt,
+                        "perf/updates_per_s": (m.view.updates(ps[i]) - upd_before[i]) / dt,
+                        **m.view.scalars(ps[i], env_steps),
+                    }
                 )
-            succ = last_eval.get("eval/success_rate", float("nan"))
+                if due_eval:
+                    scalars.update(last_eval[i])
+                loggers[i].log(env_steps, scalars)
+                if save:
+                    ckpt.save_checkpoint(
+                        outs[i],
+                        seed_state(state, i) if batched else strip(state),
+                        kind=kind,
+                        method=method,
+                        step=env_steps,
+                        config=cfg_dicts[i],
+                        extra=m.view.checkpoint_extra(ps[i]),
+                    )
+            succ = np.mean([ev.get("eval/success_rate", float("nan")) for ev in last_eval])
+            sc = per_seed[0]
             progress.update(
                 env_steps,
-                f"{scalars['perf/env_steps_per_s']:.0f} env/s "
-                f"{scalars['perf/updates_per_s']:.1f} upd/s {status}eval success {succ:.2f}",
+                f"{k * sc['perf/env_steps_per_s']:.0f} env/s "
+                f"{sc['perf/updates_per_s']:.1f} upd/s {status}eval success {succ:.2f}",
             )
             if stop:
                 break
         else:
-            ckpt.save_checkpoint(
-                out,
-                final.fn(state),
-                kind=final.kind,
-                method=method,
-                step=total_env_steps,
-                config=cfg_dict,
-                name=final.name,
-                extra=final.extra(time.perf_counter() - t0, total_env_steps),
-            )
+            wall_done = time.perf_counter() - t0
+            for i in range(len(members)):
+                ckpt.save_checkpoint(
+                    outs[i],
+                    final.fn(ps[i] if batched else state),
+                    kind=final.kind,
+                    method=method,
+                    step=total_env_steps,
+                    config=cfg_dicts[i],
+                    name=final.name,
+                    extra=final.extra(wall_done, total_env_steps),
+                )
     finally:
         progress.close()
-        logger.close()
+        for lg in loggers:
+            lg.close()
     wall = time.perf_counter() - t0
-    done_steps = int(state.iteration) * n_envs
-    summary: dict[str, Any] = {"env_steps": done_steps, **view.counters(state), "wall_s": wall}
-    if view.steps_per_s:
-        summary["env_steps_per_s"] = (done_steps - steps_done0) / max(wall, 1e-9)
-    return {**summary, "final_state": state, **last_eval}
+    ps = parts(state)
+    summaries = []
+    for i, m in enumerate(members):
+        done_steps = int(ps[i].iteration) * n_envs
+        summary: dict[str, Any] = {
+            "env_steps": done_steps,
+            **m.view.counters(ps[i]),
+            "wall_s": wall,
+        }
+        if m.view.steps_per_s:
+            summary["env_steps_per_s"] = (done_steps - steps_done0) / max(wall, 1e-9)
+        summaries.append({**summary, "final_state": ps[i], **last_eval[i]})
+    return summaries

@@ -141,6 +141,79 @@ def build_section(section: str, cls, values: Any):
     return cls(**{k: coerce(section, cls, k, v) for k, v in values.items()})
 
 
+@dataclass(frozen=True)
+class RunConfig:
+    """Run sizes shared by both stages.
+
+    Attributes:
+        seed: the one seed of the run (everything is derived from it), integer >= 0.
+        num_envs: parallel (vmapped, auto-reset) environments, >= 1.
+        chunk_iterations: iterations per compiled chunk (one iteration = one step of every
+            env, so a chunk is ``num_envs * chunk_iterations`` env steps); Python only runs
+            between chunks (logs, evaluation, checkpoints, curriculum).
+        update_every: iterations per update group (>= 1): the update credit accumulates every
+            iteration but the due gradient steps run together every ``update_every``
+            iterations, from ONE replay sampling pass (O(columns + batch)); the update
+            count is unchanged (still exactly intensity / batch per inserted transition), only
+            interleaving coarsens (like SB3's train_freq / gradient_steps).
+        eval_interval: env steps between evaluations (rounded up to whole chunks), >= 1.
+        eval_episodes: episodes per evaluation (fixed seeds), >= 1.
+        eval_stochastic: also evaluate the stochastic (sampling) policy, logged as
+            ``eval_stochastic/*`` beside the deterministic ``eval/*`` (tanh of the mean).
+            Early in training the sampling policy often succeeds long before its mean does.
+        checkpoint_interval: env steps between checkpoints (rounded up to whole chunks).
+        checkpoint_buffers: also save the replay buffers (needed for an exact resume; large).
+        progress: show a rich progress bar.
+        seeds: train several seeds at once in one compiled program (:mod:`darl.train.seeds`):
+            a count K (seeds ``seed, seed + 1, ..., seed + K - 1``) or a list of distinct
+            seeds; each seed gets its own run directory ``<out>/seed<s>`` holding what a
+            separate run of that seed holds. ``None`` (default): one run of ``seed`` in
+            ``<out>``.
+    """
+
+    seed: int = 0
+    num_envs: int = 16
+    chunk_iterations: int = 1000
+    update_every: int = 1
+    eval_interval: int = 500_000
+    eval_episodes: int = 100
+    eval_stochastic: bool = False
+    checkpoint_interval: int = 1_000_000
+    checkpoint_buffers: bool = True
+    progress: bool = True
+    seeds: int | tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.seeds, list | tuple):
+            object.__setattr__(self, "seeds", tuple(self.seeds))
+            if not self.seeds:
+                raise ValueError("run.seeds must be a count >= 1 or a non-empty list of seeds")
+            for s in self.seeds:
+                check_int("run.seeds[]", s, low=0, high=2**31 - 1)
+            if len(set(self.seeds)) != len(self.seeds):
+                raise ValueError(f"run.seeds must be distinct, got {list(self.seeds)}")
+        elif self.seeds is not None:
+            check_int("run.seeds", self.seeds, low=1, high=1024)
+        check_int("run.seed", self.seed, low=0, high=2**31 - 1)
+        check_int("run.num_envs", self.num_envs, low=1, high=65536)
+        check_int("run.chunk_iterations", self.chunk_iterations, low=1)
+        check_int("run.update_every", self.update_every, low=1)
+        check_int("run.eval_interval", self.eval_interval, low=1)
+        check_int("run.eval_episodes", self.eval_episodes, low=1)
+        check_int("run.checkpoint_interval", self.checkpoint_interval, low=1)
+        check_bool("run.eval_stochastic", self.eval_stochastic)
+        check_bool("run.checkpoint_buffers", self.checkpoint_buffers)
+        check_bool("run.progress", self.progress)
+
+    def seed_list(self) -> tuple[int, ...] | None:
+        """The seeds of a batched run (``run.seeds``), or ``None`` for a single run."""
+        if self.seeds is None:
+            return None
+        if isinstance(self.seeds, tuple):
+            return self.seeds
+        return tuple(range(self.seed, self.seed + self.seeds))
+
+
 # --------------------------------------------------------------------------------------
 # preset files
 

@@ -22,9 +22,11 @@ import jax.numpy as jnp
 from darl.agents import replay
 from darl.agents.sac import SAC, SACState
 from darl.train.toolkit import (
+    SEED_AXIS,
     acting_cache,
     acting_from,
     count_finished,
+    eval_key,
     refresh_acting,
     run_updates,
 )
@@ -65,11 +67,17 @@ class Trainer(NamedTuple):
     chunk: Callable[[AgentRunState, jax.Array], tuple[AgentRunState, dict]]
     evaluate: Callable[[Any, jax.Array], dict]
     eval_key: jax.Array
+    eval_tag: int
+    init_seeds: Callable[[jax.Array], AgentRunState]
+    chunk_seeds: Callable[[AgentRunState, jax.Array], tuple[AgentRunState, dict]]
 
 
 def jit_trainer(config, env, sac: SAC, ratio, max_n: int, init, chunk, evaluate, eval_tag_: int):
-    """The :class:`Trainer` of the pure ``init`` / ``chunk`` / ``evaluate`` (jitted; the chunk
-    donates its state); its evaluation key is ``fold_in(PRNGKey(run.seed), eval_tag_)``."""
+    """The :class:`Trainer` of the pure ``init`` / ``chunk(state, arg, axis)`` / ``evaluate``
+    (jitted; the chunk donates its state); its evaluation key is
+    ``fold_in(PRNGKey(run.seed), eval_tag_)``. ``init_seeds`` / ``chunk_seeds``: the same
+    over a leading axis of seeds (``vmap``; :mod:`darl.train.seeds`), the chunk argument
+    shared."""
     return Trainer(
         config=config,
         env_params=env,
@@ -79,7 +87,15 @@ def jit_trainer(config, env, sac: SAC, ratio, max_n: int, init, chunk, evaluate,
         init=jax.jit(init),
         chunk=jax.jit(chunk, donate_argnums=0),
         evaluate=jax.jit(evaluate),
-        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), eval_tag_),
+        eval_key=eval_key(config.run.seed, eval_tag_),
+        eval_tag=eval_tag_,
+        init_seeds=jax.jit(jax.vmap(init)),
+        chunk_seeds=jax.jit(
+            jax.vmap(
+                lambda st, arg: chunk(st, arg, SEED_AXIS), in_axes=(0, None), axis_name=SEED_AXIS
+            ),
+            donate_argnums=0,
+        ),
     )
 
 
@@ -119,14 +135,15 @@ def make_chunk(
     step,
     observe,
 ):
-    """``chunk(state, arg)``: ``iters`` iterations of ``n_envs`` envs (``reset(key, env, arg)``,
+    """``chunk(state, arg, axis=None)``: ``iters`` iterations of ``n_envs`` envs (``reset(key, env, arg)``,
     ``step(key, state, action, env)``, ``observe(state, env)``) and their SAC updates. Returns
     ``(state, stats)`` with per-chunk sums: ``updates``, ``metric_sums``, ``episodes``,
-    ``causes`` (finished episodes per end cause), ``return_sum``, ``length_sum``."""
+    ``causes`` (finished episodes per end cause), ``return_sum``, ``length_sum``. ``axis``: the
+    seed axis name when the chunk runs inside a ``vmap`` over seeds."""
     scfg = sac.config
     p, q = ratio
 
-    def chunk(state: AgentRunState, arg: jax.Array):
+    def chunk(state: AgentRunState, arg: jax.Array, axis: str | None = None):
         step_auto = auto_reset(lambda k, prm: reset(k, prm, arg), step, observe)
         vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
 
@@ -149,9 +166,9 @@ def make_chunk(
             n_upd = jnp.where(group_end, credit // q, 0).astype(jnp.int32)
             credit = jnp.where(group_end, credit % q, credit)
             learner, sums, n_done = run_updates(
-                sac.update, st.learner, buffer, k_upd, n_upd, max_n, scfg.batch_size, zeros
+                sac.update, st.learner, buffer, k_upd, n_upd, max_n, scfg.batch_size, zeros, axis
             )
-            acting = refresh_acting(sac, n_done > 0, learner.actor_params, acting)
+            acting = refresh_acting(sac, n_done > 0, learner.actor_params, acting, axis)
             done = term | trunc
             ep_return = st.ep_return + reward
             ep_length = st.ep_length + 1

@@ -70,6 +70,7 @@ from darl.train.toolkit import (  # noqa: F401  (the toolkit, re-exported for ol
     metric_template,
     prepare_run_dir,
     refresh_acting,
+    reseed,
     run_updates,
     update_ratio,
 )
@@ -84,10 +85,9 @@ Stage1State = AgentRunState
 Stage1Trainer = Trainer
 
 
-@functools.lru_cache(maxsize=8)
 def make_stage1_trainer(config: TrainConfig) -> Trainer:
-    """Build (and cache per config, so that repeated runs in one process share compiled
-    code) the jitted ``init``, ``chunk`` and ``evaluate`` of a Stage I run.
+    """Build (and cache per config but the seed, so that repeated runs in one process share
+    compiled code) the jitted ``init``, ``chunk`` and ``evaluate`` of a Stage I run.
 
     ``chunk(state, num_obstacles)`` advances ``run.chunk_iterations`` iterations and returns
     ``(state, stats)`` (:func:`darl.train.single.make_chunk`). The state argument is
@@ -95,6 +95,11 @@ def make_stage1_trainer(config: TrainConfig) -> Trainer:
     at ``o_max`` obstacles of the deterministic actor (and ``stochastic/*`` of the sampling
     one with ``run.eval_stochastic``).
     """
+    return reseed(_stage1_trainer(config.for_seed(0)), config)
+
+
+@functools.lru_cache(maxsize=8)
+def _stage1_trainer(config: TrainConfig) -> Trainer:
     env = config.stage1_env()
     scfg = config.sac
     n_envs = config.run.num_envs
@@ -161,8 +166,11 @@ def train_stage1(
     resume: bool = False,
     stop_after_chunks: int | None = None,
     trainer: Trainer | None = None,
+    seed_dirs: list[str | Path] | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) Stage I into the run directory ``out``.
+    """Run (or resume) Stage I into the run directory ``out`` (with ``run.seeds``: every seed
+    into ``out/seed<s>``, trained together, :mod:`darl.train.seeds`; the result then holds
+    ``runs``, one summary per seed; ``seed_dirs``: the seeds' run directories instead).
 
     Writes ``config.json``, ``versions.json``, ``metrics.jsonl``, ``tb/``, ``checkpoint.*``
     (full state), ``evader.*`` (the final SAC learner, read by Stage II). Returns a summary
@@ -184,12 +192,7 @@ def train_stage1(
         )
         return n_obs, {"curriculum/num_obstacles": n_obs}, f"obst {n_obs} "
 
-    return drive(
-        trainer,
-        config.run,
-        config.to_json(),
-        out,
-        resume,
+    kw = dict(
         kind="stage1",
         total_steps=s1.total_steps,
         label="stage I",
@@ -198,6 +201,17 @@ def train_stage1(
         loss_tags=[f"train/{k}" for k in LOSS_KEYS],
         stop_after_chunks=stop_after_chunks,
     )
+    if config.run.seeds is not None:
+        from darl.train import seeds
+
+        def init(members):
+            return trainer.init_seeds(seeds.seed_keys([m.run.seed for m in members]))
+
+        size = seeds.tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+        return seeds.train_seeds(
+            config, out, resume, trainer, init, size, what="Stage I", dirs=seed_dirs, **kw
+        )
+    return drive(trainer, config.run, config.to_json(), out, resume, **kw)
 
 
 def load_stage1_evader(directory: str | Path, sac: SAC) -> tuple[SACState, dict]:

@@ -72,44 +72,13 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
     return out
 
 
-def train_stage2(
-    config: TrainConfig,
-    out: str | Path,
-    evader_dir: str | Path | None = None,
-    resume: bool = False,
-    stop_after_chunks: int | None = None,
-    evader_learner: SACState | None = None,
-    trainer: Stage2Trainer | None = None,
-) -> dict[str, Any]:
-    """Run (or resume) Stage II of ``config.stage2.method`` into ``out``.
-
-    The evader starts from the finished Stage I run in ``evader_dir`` (``evader.*``; or from
-    ``evader_learner`` directly); on ``resume`` it comes from ``out``'s checkpoint. Writes the
-    same files as Stage I (``checkpoint.*`` of kind ``stage2`` tagged with the method, and the
-    final ``evader.*``). Returns ``env_steps``, ``evader_updates``, ``adversary_updates`` (per
-    policy), ``wall_s``, ``final_state`` and the last evaluation. Raises
-    :class:`darl.train.toolkit.TrainingDiverged` on NaN/inf losses.
-    """
-    if trainer is None:
-        trainer = make_stage2_trainer(config)
-    elif trainer.config != config:
-        raise ValueError("trainer was built for another config")
-    run = config.run
-    s2 = config.stage2
-    method = s2.method
+def stage2_view(trainer: Stage2Trainer) -> RunView:
+    """How the driver reads a Stage II state of ``trainer``'s run (its config and evaluation
+    key): the evader's actor, the update counters, the adaptive handover and the handover
+    diagnostics of the chunk that ends the adversary phase."""
+    s2 = trainer.config.stage2
     n_pol = trainer.n_policies
-    chunk_steps = run.num_envs * run.chunk_iterations
-
-    def init() -> Stage2TrainState:
-        learner = evader_learner
-        if learner is None:
-            if evader_dir is None and not resume:
-                raise ValueError("Stage II needs the Stage I run directory (--evader DIR)")
-            if evader_dir is not None:
-                learner, _ = load_stage1_evader(evader_dir, trainer.evader_sac)
-            else:  # resuming: the checkpoint holds the evader; any same-shape learner will do
-                learner = trainer.evader_sac.init(jax.random.PRNGKey(0))
-        return trainer.init(jax.random.PRNGKey(run.seed), learner)
+    chunk_steps = trainer.config.run.num_envs * trainer.config.run.chunk_iterations
 
     def updates(state: Stage2TrainState) -> int:
         return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
@@ -143,7 +112,7 @@ def train_stage2(
             out["handover/t_switch"] = float(t_switch)
         return out
 
-    view = RunView(
+    return RunView(
         buffers=("evader_buffer", "adversary_buffers"),
         actor=lambda state: state.evader.actor_params,
         updates=updates,
@@ -157,22 +126,94 @@ def train_stage2(
         steps_per_s=False,
         advance=advance,
     )
+
+
+def _seed_evader_dir(evader_dir: str | Path, seed: int) -> Path:
+    """A batched run's Stage I evader of ``seed``: ``evader_dir/seed<s>`` when the Stage I
+    run was batched too, else ``evader_dir`` itself (one evader for every seed)."""
+    d = Path(evader_dir) / f"seed{seed}"
+    return d if d.is_dir() else Path(evader_dir)
+
+
+def train_stage2(
+    config: TrainConfig,
+    out: str | Path,
+    evader_dir: str | Path | None = None,
+    resume: bool = False,
+    stop_after_chunks: int | None = None,
+    evader_learner: SACState | None = None,
+    trainer: Stage2Trainer | None = None,
+    seed_dirs: list[str | Path] | None = None,
+    seed_evaders: list[str | Path] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) Stage II of ``config.stage2.method`` into ``out``.
+
+    The evader starts from the finished Stage I run in ``evader_dir`` (``evader.*``; or from
+    ``evader_learner`` directly); on ``resume`` it comes from ``out``'s checkpoint. Writes the
+    same files as Stage I (``checkpoint.*`` of kind ``stage2`` tagged with the method, and the
+    final ``evader.*``). Returns ``env_steps``, ``evader_updates``, ``adversary_updates`` (per
+    policy), ``wall_s``, ``final_state`` and the last evaluation. Raises
+    :class:`darl.train.toolkit.TrainingDiverged` on NaN/inf losses.
+
+    With ``run.seeds`` every seed trains together into ``out/seed<s>``
+    (:mod:`darl.train.seeds`), seed ``s`` from ``evader_dir/seed<s>`` when that exists (a
+    batched Stage I run), else from ``evader_dir``; the result then holds ``runs``.
+    ``seed_dirs`` / ``seed_evaders``: each seed's run directory / Stage I run instead.
+    """
+    if trainer is None:
+        trainer = make_stage2_trainer(config)
+    elif trainer.config != config:
+        raise ValueError("trainer was built for another config")
+    run = config.run
+    s2 = config.stage2
+    method = s2.method
+    n_pol = trainer.n_policies
+
+    def learner_of(evader_dir):
+        learner = evader_learner
+        if learner is None:
+            if evader_dir is None and not resume:
+                raise ValueError("Stage II needs the Stage I run directory (--evader DIR)")
+            if evader_dir is not None:
+                learner, _ = load_stage1_evader(evader_dir, trainer.evader_sac)
+            else:  # resuming: the checkpoint holds the evader; any same-shape learner will do
+                learner = trainer.evader_sac.init(jax.random.PRNGKey(0))
+        return learner
+
     loss_tags = {f"evader/{k}" for k in LOSS_KEYS} | {
         f"adversary_{i}/{k}" for i in range(n_pol) for k in (*LOSS_KEYS, "kl_loss")
     }
-    return drive(
-        trainer,
-        run,
-        config.to_json(),
-        out,
-        resume,
+    kw = dict(
         kind="stage2",
         method=method,
         total_steps=config.stage2.total_steps,
         label=f"stage II {method.upper()}",
         final=FinalSave("evader", "stage2_evader", lambda state: state.evader),
         loss_tags=loss_tags,
-        init=init,
-        view=view,
         stop_after_chunks=stop_after_chunks,
+    )
+    if run.seeds is not None:
+        from darl.train import seeds
+
+        def evader_of(i: int, seed: int):
+            if seed_evaders is not None:
+                return seed_evaders[i]
+            return None if evader_dir is None else _seed_evader_dir(evader_dir, seed)
+
+        def init_seeds(members):
+            ev = [learner_of(evader_of(i, m.run.seed)) for i, m in enumerate(members)]
+            learners = jax.tree.map(lambda *xs: jnp.stack(xs), *ev)
+            return trainer.init_seeds(seeds.seed_keys([m.run.seed for m in members]), learners)
+
+        ev0 = jax.eval_shape(trainer.evader_sac.init, jax.random.PRNGKey(0))
+        size = seeds.tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0), ev0))
+        return seeds.train_seeds(
+            config, out, resume, trainer, init_seeds, size, stage2_view, "Stage II", seed_dirs, **kw
+        )
+
+    def init() -> Stage2TrainState:
+        return trainer.init(jax.random.PRNGKey(run.seed), learner_of(evader_dir))
+
+    return drive(
+        trainer, run, config.to_json(), out, resume, init=init, view=stage2_view(trainer), **kw
     )

@@ -60,13 +60,22 @@ from darl.train.stage2_eval import (
     make_evaluate,
     make_handover,
 )
+from darl.train.stage2_policies import (  # noqa: F401  (re-exported)
+    policy_updates,
+    restack,
+    unstack,
+)
 from darl.train.toolkit import (
+    SEED_AXIS,
     acting_cache,
     acting_from,
+    any_seed,
     count_finished,
+    eval_key,
     max_updates_per_iteration,
     metric_template,
     refresh_acting,
+    reseed,
     run_updates,
     update_ratio,
 )
@@ -114,73 +123,22 @@ class Stage2Trainer(NamedTuple):
     eval_key: jax.Array
     kl_weight: Callable[[jax.Array], jax.Array]
     handover: Callable[[Any, Any, jax.Array], dict]
+    eval_tag: int
+    init_seeds: Callable[[jax.Array, SACState], Stage2TrainState]
+    chunk_seeds: Callable[[Stage2TrainState], tuple[Stage2TrainState, dict]]
 
 
-def unstack(tree, n: int) -> tuple:
-    """A pytree stacked on a leading axis of size ``n`` -> a tuple of ``n`` pytrees."""
-    return tuple(jax.tree.map(lambda x, i=i: x[i], tree) for i in range(n))
-
-
-def restack(trees: tuple):
-    """Inverse of :func:`unstack`."""
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def policy_updates(
-    sac: SAC, learners: tuple, batches: dict, key: jax.Array, n_eff, kl_weight, zeros: dict
-) -> tuple[tuple, dict]:
-    """``n_eff[i]`` SAC updates of each of the ``n`` adversary learners ``learners[i]`` (a
-    tuple: one state per policy, so that a policy's update reads and writes only its arrays).
-
-    ``batches`` leaves are ``[n, M, batch, ...]`` with ``M >= max(n_eff)``; update ``u`` of
-    policy ``i`` uses ``batches[i, u]``, the key ``split(fold_in(key, u), n)[i]`` and, for
-    ``n >= 2``, the other policies' actors as they are at the start of update round ``u``
-    (the divergent loss, weight ``kl_weight``), so the policies of a round update
-    simultaneously, as a ``vmap`` over a stack would, but each one only when due (``u <
-    n_eff[i]``; the others keep their state bit for bit). The updates run one policy after
-    the other (a policy due alone costs one update; ``docs/benchmarks.md``).
-    Returns the learners and ``zeros`` (``{metric: [n]}``) plus each policy's summed update
-    metrics.
-    """
-    n_pol = len(learners)
-
-    def body(u, carry):
-        learners, sums = carry
-        keys = jax.random.split(jax.random.fold_in(key, u), n_pol)
-        actors = [s.actor_params for s in learners]
-        new, per = [], []
-        for i in range(n_pol):
-            batch = jax.tree.map(lambda x, i=i: x[i, u], batches)
-            others = None
-            if n_pol >= 2:
-                others = jax.tree.map(
-                    lambda *a: jnp.stack(a), *[actors[j] for j in range(n_pol) if j != i]
-                )
-
-            def do(s, batch=batch, k=keys[i], others=others):
-                s, m = sac.update(s, batch, k, kl_weight, others)
-                return s, {name: m[name] for name in zeros}
-
-            def keep(s):
-                return s, {name: jnp.zeros((), jnp.float32) for name in zeros}
-
-            s, m = jax.lax.cond(u < n_eff[i], do, keep, learners[i])
-            new.append(s)
-            per.append(m)
-        sums = {k: sums[k] + jnp.stack([m[k] for m in per]) for k in sums}
-        return tuple(new), sums
-
-    return jax.lax.fori_loop(0, jnp.max(n_eff), body, (tuple(learners), zeros))
+EVAL_TAG = 0xE7A1
+"""The evaluation-key tag of Stage II (:func:`darl.train.toolkit.eval_key`)."""
 
 
 def _stack(tree, n: int):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)).copy(), tree)
 
 
-@functools.lru_cache(maxsize=8)
 def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
-    """Build (and cache per config, so that repeated runs in one process share compiled
-    code) the jitted ``init(key, evader_learner)``, ``chunk(state)`` and
+    """Build (and cache per config but the seed, so that repeated runs in one process share
+    compiled code) the jitted ``init(key, evader_learner)``, ``chunk(state)`` and
     ``evaluate(evader_actor_params, key)`` of a Stage II run of ``config.stage2.method``.
 
     ``chunk`` returns per-chunk sums: ``episodes``, ``results`` ``[3]`` (failure, partial,
@@ -189,6 +147,11 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     ``evader_updates``, ``evader_metric_sums``, ``adversary_updates`` ``[n]``,
     ``adversary_metric_sums`` (each ``[n]``), ``kl_weight`` (at the chunk's last iteration).
     """
+    return reseed(_stage2_trainer(config.for_seed(0)), config)
+
+
+@functools.lru_cache(maxsize=8)
+def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     env = config.stage2_env()
     test_env = config.stage2_test_env()
     s2 = config.stage2
@@ -259,7 +222,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             anchor=evader.actor_params if s2.anchor_kl > 0 else None,
         )
 
-    def adversary_updates(learners, buffers, key, n_k, t):
+    def adversary_updates(learners, buffers, key, n_k, t, axis):
         """``n_k[i]`` updates of policy ``i`` (:func:`policy_updates`), from one sampling pass
         of ``max_a`` batches per policy; nothing runs when no policy is due."""
 
@@ -272,16 +235,16 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             w = kl_weight(t)
 
             zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
-            learners, sums = policy_updates(sac_a, learners, batches, k_u, n_eff, w, zeros)
+            learners, sums = policy_updates(sac_a, learners, batches, k_u, n_eff, w, zeros, axis)
             return learners, sums, n_eff
 
         def skip(operand):
             zeros = {k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a}
             return operand[0], zeros, jnp.zeros((n_pol,), jnp.int32)
 
-        return jax.lax.cond(jnp.any(n_k > 0), do, skip, (learners, key))
+        return jax.lax.cond(any_seed(jnp.any(n_k > 0), axis), do, skip, (learners, key))
 
-    def chunk(state: Stage2TrainState):
+    def chunk(state: Stage2TrainState, axis: str | None = None):
         def body(carry, _):
             st, advs, acc, acting_e, acting_a = carry
             key, k_ae, k_aa, k_rand, k_env, k_draw, k_ue, k_ua = jax.random.split(st.key, 8)
@@ -350,17 +313,25 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             due = jnp.where(group_end | last_adv, a_credit // qa, 0)
             n_a = due.astype(jnp.int32)
             a_credit = a_credit - n_a * qa
-            advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t)
+            advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t, axis)
             # evader updates (from t_update)
             e_credit = st.evader_credit + jnp.where(adv_phase, 0, n_envs * pe)
             n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
             e_credit = jnp.where(group_end, e_credit % qe, e_credit)
             evader, e_sums, e_done = run_updates(
-                evader_update(st, t), st.evader, eb, k_ue, n_e, max_e, ecfg.batch_size, zeros_e
+                evader_update(st, t),
+                st.evader,
+                eb,
+                k_ue,
+                n_e,
+                max_e,
+                ecfg.batch_size,
+                zeros_e,
+                axis,
             )
-            acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e)
+            acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e, axis)
             acting_a = tuple(
-                refresh_acting(sac_a, a_done[i] > 0, advs[i].actor_params, acting_a[i])
+                refresh_acting(sac_a, a_done[i] > 0, advs[i].actor_params, acting_a[i], axis)
                 for i in range(n_pol)
             )
             # episode bookkeeping and the per-episode policy draw
@@ -454,7 +425,12 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         init=jax.jit(init),
         chunk=jax.jit(chunk, donate_argnums=0),
         evaluate=jax.jit(evaluate),
-        eval_key=jax.random.fold_in(jax.random.PRNGKey(config.run.seed), 0xE7A1),
+        eval_key=eval_key(config.run.seed, EVAL_TAG),
         kl_weight=jax.jit(kl_weight),
         handover=jax.jit(handover),
+        eval_tag=EVAL_TAG,
+        init_seeds=jax.jit(jax.vmap(init)),
+        chunk_seeds=jax.jit(
+            jax.vmap(lambda st: chunk(st, SEED_AXIS), axis_name=SEED_AXIS), donate_argnums=0
+        ),
     )

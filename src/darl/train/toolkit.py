@@ -22,14 +22,37 @@ import jax.numpy as jnp
 
 from darl.agents import replay
 from darl.agents.sac import SAC, SACConfig, SACState
+from darl.errors import TrainingDiverged
 from darl.train import checkpoint as ckpt
 from darl.world.common import CAUSE_NAMES
 
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss")
+SEED_AXIS = "seed"
+"""The ``vmap`` axis name of a batch of training seeds (:mod:`darl.train.seeds`)."""
 
 
-class TrainingDiverged(RuntimeError):
-    """A loss became NaN/inf; the message names it. The last good checkpoint is kept."""
+def any_seed(pred: jax.Array, axis: str | None) -> jax.Array:
+    """``pred`` (a scalar bool), or, inside a ``vmap`` over seeds named ``axis``, whether it
+    holds for ANY seed: an unbatched predicate, so a ``lax.cond`` on it stays a branch (a
+    batched one turns into a select that runs both sides for every seed)."""
+    if axis is None:
+        return pred
+    return jax.lax.pmax(pred.astype(jnp.int32), axis) > 0
+
+
+def loop_seeds(n: jax.Array, body: Callable, init, axis: str | None):
+    """``fori_loop(0, n, body, init)`` with a per-seed count ``n``: inside a ``vmap`` over
+    seeds named ``axis`` the loop runs unmasked when every seed has the same ``n`` (the
+    usual case: the update schedule is the same for every seed) and masked otherwise."""
+    if axis is None:
+        return jax.lax.fori_loop(0, n, body, init)
+    hi, lo = jax.lax.pmax(n, axis), jax.lax.pmin(n, axis)
+    return jax.lax.cond(
+        hi == lo,
+        lambda c: jax.lax.fori_loop(0, hi, body, c),
+        lambda c: jax.lax.fori_loop(0, n, body, c),
+        init,
+    )
 
 
 def update_ratio(config: SACConfig) -> tuple[int, int]:
@@ -85,13 +108,14 @@ def acting_from(sac: SAC, cache, actor_params):
     return actor_params if sac.config.matmul_dtype == "float32" else cache
 
 
-def refresh_acting(sac: SAC, changed: jax.Array, actor_params, cache):
+def refresh_acting(sac: SAC, changed: jax.Array, actor_params, cache, axis: str | None = None):
     """The cache after a training iteration: ``sac.acting_params(actor_params)`` when the
     learner ``changed`` (an update ran), else ``cache`` (so bfloat16 kernels are cast once
-    per update round, not at every step); float32: ``()``."""
+    per update round, not at every step); float32: ``()``. Over a seed ``axis``: recast for
+    every seed when any changed (the same values for an unchanged learner)."""
     if sac.config.matmul_dtype == "float32":
         return ()
-    return jax.lax.cond(changed, sac.acting_params, lambda _: cache, actor_params)
+    return jax.lax.cond(any_seed(changed, axis), sac.acting_params, lambda _: cache, actor_params)
 
 
 def run_updates(
@@ -103,10 +127,12 @@ def run_updates(
     max_n: int,
     batch_size: int,
     zeros: dict,
+    axis: str | None = None,
 ):
     """``n`` (traced, <= ``max_n``) sequential ``update_fn(learner, batch, key)`` steps on
     batches from one :func:`replay.sample_many` pass; skipped entirely when ``n == 0`` or the
-    buffer has no sampleable transition. Returns ``(learner, metric_sums, n_done)``."""
+    buffer has no sampleable transition. Returns ``(learner, metric_sums, n_done)``.
+    ``axis``: the seed axis when run inside a ``vmap`` over seeds (:func:`any_seed`)."""
 
     def do(operand):
         learner, key = operand
@@ -121,13 +147,13 @@ def run_updates(
             learner, m = update_fn(learner, batch, jax.random.fold_in(k_u, i))
             return learner, {k: sums[k] + m[k] for k in sums}
 
-        learner, sums = jax.lax.fori_loop(0, n_eff, body, (learner, zeros))
+        learner, sums = loop_seeds(n_eff, body, (learner, zeros), axis)
         return learner, sums, n_eff
 
     def skip(operand):
         return operand[0], zeros, jnp.zeros((), jnp.int32)
 
-    return jax.lax.cond(n > 0, do, skip, (learner, key))
+    return jax.lax.cond(any_seed(n > 0, axis), do, skip, (learner, key))
 
 
 def check_finite(metrics: dict[str, float], keys=None) -> None:
@@ -186,6 +212,18 @@ class Progress:
     def close(self) -> None:
         if self._p is not None:
             self._p.stop()
+
+
+def eval_key(seed: int, tag: int) -> jax.Array:
+    """The fixed evaluation key of a run of ``seed``: ``fold_in(PRNGKey(seed), tag)``
+    (``tag``: the trainer's; the same episodes at every evaluation of the run)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), tag)
+
+
+def reseed(trainer, config):
+    """``trainer`` (built for ``config`` at another ``run.seed``; its compiled functions do not
+    depend on the seed) as the trainer of ``config``: its config and evaluation key."""
+    return trainer._replace(config=config, eval_key=eval_key(config.run.seed, trainer.eval_tag))
 
 
 def eval_tag(k: str) -> str:
