@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from darl.cli import main
-from darl.evaluate import loaders
 from darl.errors import InsufficientMemory
+from darl.evaluate import loaders
 from darl.train import checkpoint as ckpt
 from darl.train.config import load_config
 from darl.train.driver import _put

@@ -7,6 +7,7 @@ Usage::
     darl reproduce --preset smoke --seeds 1 --out runs/smoke --episodes 8 --set run.num_envs=4
     darl reproduce --preset paper --seeds 3 --out runs/paper --list        # print the jobs
     darl reproduce --preset paper --seeds 3 --out runs/paper --job stage1/seed0  # one job
+    darl reproduce --preset paper --seeds 3 --out /shared/paper --executor ray --ray-address auto
 
 Rerunning the same command skips finished jobs and resumes killed training runs. The exit
 status is 0 when every job is done, 1 when a job failed (the summary names it, why, and its
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from darl.cli.args import positive_int as _positive
@@ -71,6 +73,12 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--preset", default="quick", help="smoke, quick, paper or a TOML file (default quick)"
     )
     r.add_argument("--seeds", type=_positive("--seeds"), default=1, help="training seeds")
+    r.add_argument(
+        "--no-batch-seeds",
+        action="store_true",
+        help="train the seeds one after the other (default: the seeds of each training job "
+        "train together in one compiled program; the jobs stay one per seed)",
+    )
     r.add_argument("--out", type=Path, required=True, help="reproduction root directory")
     r.add_argument(
         "--set",
@@ -140,6 +148,47 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     r.add_argument("--no-report", action="store_true", help="do not write the report")
     r.add_argument("--progress", action="store_true", help="keep the trainers' progress bars")
+    ray = r.add_argument_group(
+        "Ray", "run the jobs as Ray tasks (needs the cluster extra: pip install 'darl[cluster]')"
+    )
+    ray.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local: one job after the other in this process (default); ray: one Ray task per "
+        "job, each started when its dependencies are done (--out must be on storage every "
+        "worker shares)",
+    )
+    ray.add_argument(
+        "--ray-address",
+        type=_address,
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="the running Ray cluster to use (auto: the one `ray start` started on this "
+        "machine, or RAY_ADDRESS); default: start a private Ray instance on this machine",
+    )
+    ray.add_argument(
+        "--max-concurrent",
+        type=_positive("--max-concurrent"),
+        default=None,
+        metavar="N",
+        help="at most N jobs running at once (default: as many as the cluster's CPUs / GPUs allow)",
+    )
+    ray.add_argument(
+        "--cpus-per-job",
+        type=_positive("--cpus-per-job"),
+        default=None,
+        metavar="N",
+        help="CPUs Ray reserves for each job (default 1)",
+    )
+    ray.add_argument(
+        "--gpus-per-job",
+        type=_gpus,
+        default=None,
+        metavar="X",
+        help="GPUs for each job (default 0: JAX on the CPU; 1: one GPU per job, JAX CUDA build "
+        "on the workers; a fraction such as 0.5 shares a GPU)",
+    )
     r.set_defaults(func=run)
     return r
 
@@ -166,6 +215,51 @@ def _number_list(flag: str, ok, allowed: str):
     return parse
 
 
+def _gpus(text: str) -> float:
+    """argparse type of ``--gpus-per-job``: 0, a fraction in (0, 1] or a whole number."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v >= 0 and (v <= 1 or v.is_integer())):
+        raise argparse.ArgumentTypeError(
+            f"--gpus-per-job takes 0, a fraction in (0, 1] or a whole number of GPUs; got {text!r}"
+        )
+    return v
+
+
+def _address(text: str) -> str:
+    """argparse type of ``--ray-address``: ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``."""
+    if text != "auto" and ":" not in text:
+        raise argparse.ArgumentTypeError(
+            f"--ray-address takes auto, HOST:PORT or ray://HOST:PORT; got {text!r}"
+        )
+    return text
+
+
+RAY_OPTIONS = ("ray_address", "max_concurrent", "cpus_per_job", "gpus_per_job")
+
+
+def _executor_options(args) -> dict:
+    """The ``reproduce()`` keywords of the executor options; ``ValueError`` for Ray options
+    without ``--executor ray`` or ``--executor ray`` with ``--job``."""
+    given = [k for k in RAY_OPTIONS if getattr(args, k) is not None]
+    if args.executor != "ray":
+        if given:
+            flags = ", ".join("--" + k.replace("_", "-") for k in given)
+            raise ValueError(f"{flags}: only with --executor ray")
+        return {}
+    if args.job:
+        raise ValueError(
+            "--job runs its job(s) in this process; it does not take --executor ray "
+            "(run the whole plan on Ray without --job)"
+        )
+    opts = {"executor": "ray"} | {k: getattr(args, k) for k in given}
+    if "gpus_per_job" in opts and opts["gpus_per_job"].is_integer():
+        opts["gpus_per_job"] = int(opts["gpus_per_job"])
+    return opts
+
+
 _speeds = _number_list("--expert-speeds", lambda f: 0.0 < f <= 1.0, "cruise fractions in (0, 1]")
 _trackers = _number_list(
     "--expert-trackers", lambda w: w > 0 and math.isfinite(w), "LQR thrust weights > 0"
@@ -183,8 +277,16 @@ def eval_sizes_from_args(args):
 
 def run(args) -> int:
     from darl.reproduce import runner as rp
+    from darl.reproduce.ray_executor import RayNotInstalled, require_ray
 
     overrides = list(args.set or [])
+    executor = _executor_options(args)
+    if executor and not args.list:
+        try:
+            require_ray()
+        except RayNotInstalled as e:
+            print(f"darl: error: {e}", file=sys.stderr)
+            return 2
     sizes = eval_sizes_from_args(args)
     if args.list:
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
@@ -200,6 +302,8 @@ def run(args) -> int:
         only=args.job,
         report=not (args.no_report or args.job),
         progress=args.progress,
+        batch_seeds=not args.no_batch_seeds,
+        **executor,
     )
     print(rp.summary_text(result.status))
     if result.report_error:

@@ -269,6 +269,11 @@ def plan_jobs(
     chosen = parse_methods(methods)
     sizes = sizes or eval_sizes(preset, overrides=overrides)
     base = load_config(preset, [str(o) for o in overrides])  # validate them all
+    if base.run.seeds is not None:
+        raise ValueError(
+            "run.seeds is not an override of a reproduction: give --seeds K (the training "
+            "seeds run.seed, run.seed + 1, ...), batched by default (--no-batch-seeds: not)"
+        )
     overrides = _job_overrides(overrides)
     preset_s = str(preset)
     learned = [m for m in chosen if m in STAGE2_METHODS]

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from darl.evaluate.engine import FixedPolicy, Player, evaluate_players
 from darl.files import atomic_write_text
+from darl.reproduce import batch as seed_batch
 from darl.reproduce.jobs import (
     EVAL_SEED_BASE,
     KINDS,
@@ -239,8 +240,12 @@ def run_jobs(
     only: Sequence[str] | None = None,
     log: Callable[[str], None] = print,
     status_file: bool = True,
+    batch_seeds: bool = False,
 ) -> dict[str, dict]:
     """Run ``jobs`` (in order; dependencies first) into ``root``; return their status.
+
+    ``batch_seeds``: a training job's siblings of the other seeds that are ready train with
+    it as one batched run (:mod:`darl.reproduce.batch`).
 
     Status per job id: ``{"state": s, ...}`` with ``s`` one of ``done`` (finished earlier,
     skipped), ``ran`` (finished now, with ``wall_s``), ``failed`` (``error``: the message,
@@ -265,7 +270,52 @@ def run_jobs(
     status: dict[str, dict] = {}
     n_todo = sum(1 for j in jobs if not is_done(j, root) and (only is None or j.id in only))
     n_started = 0
+    groups = seed_batch.siblings(list(jobs)) if batch_seeds else {}
+
+    def ready(k: Job) -> bool:
+        deps_ok = all(status.get(d, {}).get("state") in ("done", "ran") for d in k.deps)
+        chosen = only is None or k.id in only
+        return k.id not in status and chosen and deps_ok and not is_done(k, root)
+
     for j in jobs:
+        if j.id in status:  # trained with a batch of seeds
+            continue
+        group = [k for k in groups.get(j.id, []) if ready(k)]
+        if j in group and seed_batch.batchable(group, root):
+            ids = [k.id for k in group]
+            n_started += len(group)
+            log(f"[run ] {' + '.join(ids)} together ({n_started} of {n_todo} to run)")
+            t0 = time.perf_counter()
+            try:
+                dones = seed_batch.run_group(group, root)
+            except Exception as e:
+                msg = f"{type(e).__name__}: {e}"
+                text = traceback.format_exc()
+                for k in group:
+                    tb = root / "logs" / f"{_log_name(k.id)}.traceback.txt"
+                    atomic_write_text(tb, text)
+                    status[k.id] = {
+                        "state": "failed",
+                        "kind": k.kind,
+                        "out": k.out,
+                        "error": msg,
+                        "traceback": str(tb.relative_to(root)),
+                        "wall_s": time.perf_counter() - t0,
+                    }
+                log(f"[FAIL] {' + '.join(ids)}: {msg}")
+            else:
+                for k in group:
+                    status[k.id] = {
+                        "state": "ran",
+                        "kind": k.kind,
+                        "out": k.out,
+                        "wall_s": dones[k.id]["wall_s"],
+                        "batched_with": ids,
+                    }
+                log(f"[done] {' + '.join(ids)} in {time.perf_counter() - t0:.1f} s")
+            if status_file:
+                _write_status(root, status)
+            continue
         if is_done(j, root):
             status[j.id] = {"state": "done", "kind": j.kind, "out": j.out}
             continue
@@ -370,6 +420,12 @@ def reproduce(
     progress: bool = False,
     log: Callable[[str], None] = print,
     sizes: EvalSizes | None = None,
+    executor: str = "local",
+    ray_address: str | None = None,
+    max_concurrent: int | None = None,
+    cpus_per_job: int = 1,
+    gpus_per_job: float = 0,
+    batch_seeds: bool = True,
 ) -> Reproduction:
     """Plan, run (skipping finished jobs) and report a reproduction into ``out``.
 
@@ -382,8 +438,30 @@ def reproduce(
     (:func:`darl.reproduce.report.write_report`; written even when jobs failed, from the
     results that exist). ``only``: run just these job ids (their dependencies must be done).
     Raises ``ValueError`` for an unknown preset or method or a bad override before any job runs.
+    ``batch_seeds`` (local executor): the seeds of each training job train together in one
+    program (:mod:`darl.reproduce.batch`); ``False``: one seed after the other.
+
+    ``executor``: ``"local"`` (:func:`run_jobs`, one job after the other in this process) or
+    ``"ray"`` (:func:`darl.reproduce.ray_executor.run_jobs_ray`: one Ray task per job, on a
+    local Ray instance or, with ``ray_address`` ``"auto"`` / ``"HOST:PORT"``, a cluster whose
+    workers share ``out``; at most ``max_concurrent`` at once, each with ``cpus_per_job``
+    CPUs and ``gpus_per_job`` GPUs). The Ray options are ``ValueError`` with ``"local"``;
+    without Ray installed, ``"ray"`` raises
+    :class:`~darl.reproduce.ray_executor.RayNotInstalled` before anything is written.
     """
     t0 = time.perf_counter()
+    if executor not in ("local", "ray"):
+        raise ValueError(f"executor must be one of local, ray; got {executor!r}")
+    if executor == "ray":
+        from darl.reproduce import ray_executor
+
+        ray_executor.check_options(ray_address, max_concurrent, cpus_per_job, gpus_per_job)
+        ray_executor.require_ray()
+    elif (ray_address, max_concurrent, cpus_per_job, gpus_per_job) != (None, None, 1, 0):
+        raise ValueError(
+            "ray_address, max_concurrent, cpus_per_job and gpus_per_job apply only with "
+            "executor='ray'"
+        )
     root = Path(out)
     loose = dict(
         episodes=episodes,
@@ -415,7 +493,22 @@ def reproduce(
     }
     if only is None or not (root / "plan.json").exists():
         atomic_write_text(root / "plan.json", json.dumps(plan, indent=1))
-    status = run_jobs(jobs, root, only=only, log=log, status_file=only is None)
+    if executor == "ray":
+        status = ray_executor.run_jobs_ray(
+            jobs,
+            root,
+            only=only,
+            log=log,
+            address=ray_address,
+            max_concurrent=max_concurrent,
+            cpus_per_job=cpus_per_job,
+            gpus_per_job=gpus_per_job,
+            status_file=only is None,
+        )
+    else:
+        status = run_jobs(
+            jobs, root, only=only, log=log, status_file=only is None, batch_seeds=batch_seeds
+        )
     report_dir, report_error = None, None
     if report:
         from darl.reproduce.report import write_report

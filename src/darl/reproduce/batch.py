@@ -1,0 +1,127 @@
+"""Training a reproduction's seeds together: the ``stage1/seed<s>`` jobs of every seed (and
+the ``stage2/<m>/seed<s>`` jobs of each method) as one batched run (:mod:`darl.train.seeds`).
+
+The plan is unchanged: one job per seed, listable and runnable one by one (``--job``), each
+with its own directory, ``job.json`` and ``done.json``. Only the local runner
+(:func:`darl.reproduce.runner.run_jobs` with ``batch_seeds``) groups them: when it reaches a
+training job, its siblings (same kind, method, preset and overrides but ``run.seed``) that are
+not done, selected, have their dependencies done and stand at the same point (none started,
+or all checkpointed at the same step) train with it in one program, each into its own job
+directory, each resuming from its own checkpoint. Anything else (one sibling left, uneven
+checkpoints, configs that differ in more than the seed) runs one job at a time as before.
+A batched run that fails fails every job of the group (same error, one traceback each).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from darl.files import atomic_write_text
+from darl.reproduce.jobs import Job
+
+TRAINING = ("stage1", "stage2")
+
+
+def group_key(job: Job) -> str | None:
+    """What a training job shares with the same job of the other seeds (``None``: not a
+    training job)."""
+    if job.kind not in TRAINING:
+        return None
+    inp = job.inputs
+    ov = [o for o in inp["overrides"] if not str(o).replace(" ", "").startswith("run.seed=")]
+    return json.dumps([job.kind, inp["preset"], inp.get("method"), ov])
+
+
+def siblings(jobs: list[Job]) -> dict[str, list[Job]]:
+    """Training job id -> every training job of its group (itself included), in plan order."""
+    by_key: dict[str, list[Job]] = {}
+    for j in jobs:
+        k = group_key(j)
+        if k is not None:
+            by_key.setdefault(k, []).append(j)
+    return {j.id: group for group in by_key.values() for j in group}
+
+
+def _checkpoint_step(out: Path) -> int | None | str:
+    """The step of ``out``'s training checkpoint, ``None`` without one, ``"?"`` unreadable."""
+    from darl.train import checkpoint as ckpt
+
+    for name in ("checkpoint", "checkpoint.prev"):
+        if ckpt.exists(out, name):
+            try:
+                return int(ckpt.read_metadata(out, name)["step"])
+            except (OSError, ValueError, KeyError):
+                return "?"
+    return None
+
+
+def batchable(group: list[Job], root: Path) -> bool:
+    """Whether ``group`` (>= 2 jobs) can train as one batched run: the same resume point and
+    configs that differ only in the seed."""
+    from darl.reproduce.runner import _config
+
+    if len(group) < 2:
+        return False
+    steps = {_checkpoint_step(root / j.out) for j in group}
+    if len(steps) != 1 or "?" in steps:
+        return False
+    base = _config(group[0].inputs)
+    return all(_config(j.inputs) == base.for_seed(j.inputs["seed"]) for j in group)
+
+
+def run_group(group: list[Job], root: Path) -> dict[str, dict]:
+    """Train the jobs of ``group`` together (see :func:`batchable`) and write every job's
+    ``done.json``; returns ``{id: done}``. Raises what the training raises (partial runs are
+    kept: running the jobs again resumes them, together or one by one)."""
+    from darl.reproduce.runner import _config, check_conflict
+    from darl.train import checkpoint as ckpt
+
+    outs = []
+    for j in group:
+        check_conflict(j, root)
+        out = root / j.out
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "job.json", json.dumps(j.to_dict(), indent=1))
+        outs.append(out)
+    resume = ckpt.exists(outs[0]) or ckpt.exists(outs[0], "checkpoint.prev")
+    if not resume:  # killed before the first checkpoint: start clean
+        for out in outs:
+            for p in out.iterdir():
+                if p.name != "job.json":
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+    base = _config(group[0].inputs)
+    seeds = tuple(j.inputs["seed"] for j in group)
+    config = dataclasses.replace(base, run=dataclasses.replace(base.run, seeds=seeds))
+    t0 = time.perf_counter()
+    if group[0].kind == "stage1":
+        from darl.train.stage1 import train_stage1
+
+        result = train_stage1(config, None, resume=resume, seed_dirs=outs)
+    else:
+        from darl.train.stage2 import train_stage2
+
+        evaders = [root / j.inputs["evader_dir"] for j in group]
+        result = train_stage2(config, None, resume=resume, seed_dirs=outs, seed_evaders=evaders)
+    wall = time.perf_counter() - t0
+    done_all = {}
+    ids = [j.id for j in group]
+    for j, out, run in zip(group, outs, result["runs"], strict=True):
+        summary = {k: v for k, v in run.items() if k != "final_state"}
+        summary["resumed"] = bool(resume)
+        summary = json.loads(json.dumps(summary, default=float))
+        done = {
+            "id": j.id,
+            "inputs_sha": j.inputs_sha,
+            "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+            "wall_s": wall,
+            "batched_with": ids,
+            "summary": summary,
+        }
+        atomic_write_text(out / "done.json", json.dumps(done, indent=1))
+        done_all[j.id] = done
+    return done_all

@@ -1,0 +1,287 @@
+"""Running the jobs of ``darl reproduce`` on Ray (``--executor ray``): one Ray task per job.
+
+:func:`run_jobs_ray` is the Ray counterpart of :func:`darl.reproduce.runner.run_jobs`: the same
+jobs, the same status (states ``done`` / ``ran`` / ``failed`` / ``skipped`` /
+``not_selected`` / ``blocked``, the same keys), the same ``status.json`` rewritten as each job
+finishes and the same resume (finished jobs are skipped through their ``done.json``; a
+killed training job resumes from its checkpoint inside :func:`~darl.reproduce.runner.run_job`).
+The driver schedules: a job is submitted as soon as every job it depends on has finished
+successfully, at most ``max_concurrent`` at a time; each task calls
+:func:`~darl.reproduce.runner.run_job` with the job's JSON description and the root, and
+nothing else. A job that raises is recorded as failed (``"ExcType: message"`` of the original
+exception, the traceback in ``root/logs/<id>.traceback.txt``); its dependents are skipped and
+every other job still runs.
+
+Where things live:
+
+* The run root must be on storage every worker reads and writes (a shared file system such
+  as NFS, mounted at the same path on every node): tasks get its absolute path, read their
+  inputs from it and write their outputs there. The driver writes ``plan.json``,
+  ``status.json`` and the report into it.
+* ``darl`` (and its JAX) must be installed on every node; Ray workers are fresh Python
+  processes (never forks of the driver), so JAX being initialised in the driver does not
+  matter.
+* Each task asks for ``cpus_per_job`` CPUs and ``gpus_per_job`` GPUs. With ``gpus_per_job``
+  0 (the default) the worker runs JAX on the CPU (``JAX_PLATFORMS=cpu``), even on a GPU node;
+  with ``gpus_per_job > 0`` Ray sets the worker's ``CUDA_VISIBLE_DEVICES`` to the GPU(s) it
+  assigned, so JAX (a CUDA build on the workers) sees those and no other; a fraction (e.g.
+  0.5: two jobs per GPU) also turns off JAX's preallocation of most of the GPU's memory.
+
+``address=None`` starts a private Ray instance on this machine (loopback only, no dashboard;
+it uses every CPU and GPU Ray detects) and shuts it down afterwards; ``"auto"`` or
+``"HOST:PORT"`` connects to a running cluster (``ray start --head``), which is left running.
+When Ray is already initialised in this process, that instance is used as it is.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import traceback
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from darl.files import atomic_write_text
+from darl.reproduce import runner
+from darl.reproduce.jobs import Job
+
+RAY_MISSING = "--executor ray needs Ray: pip install 'darl[cluster]'"
+MAX_RETRIES = 3
+"""Ray reruns a task whose worker died (killed, node lost) this many times; a training job
+resumes from its last checkpoint. A job that raises is not retried."""
+
+
+OK = ("done", "ran")
+
+
+class RayNotInstalled(RuntimeError):
+    """Ray is not importable (the ``cluster`` extra is not installed)."""
+
+
+def require_ray():
+    """The ``ray`` module; :class:`RayNotInstalled` naming the extra when it is missing."""
+    try:
+        import ray
+    except ImportError as e:
+        raise RayNotInstalled(RAY_MISSING) from e
+    return ray
+
+
+def check_options(
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    cpus_per_job: int = 1,
+    gpus_per_job: float = 0,
+) -> None:
+    """Raise ``ValueError`` naming the field and the allowed values for a bad option."""
+
+    def positive_int(name, v):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+
+    if address is not None and not (
+        isinstance(address, str) and (address == "auto" or ":" in address)
+    ):
+        raise ValueError(
+            f"ray_address must be 'auto', HOST:PORT or ray://HOST:PORT (or None: start a local "
+            f"Ray instance), got {address!r}"
+        )
+    if max_concurrent is not None:
+        positive_int("max_concurrent", max_concurrent)
+    positive_int("cpus_per_job", cpus_per_job)
+    ok = (
+        not isinstance(gpus_per_job, bool)
+        and isinstance(gpus_per_job, int | float)
+        and math.isfinite(gpus_per_job)
+        and gpus_per_job >= 0
+        and (gpus_per_job <= 1 or float(gpus_per_job).is_integer())
+    )
+    if not ok:
+        raise ValueError(
+            "gpus_per_job must be 0, a fraction in (0, 1] or a whole number of GPUs, "
+            f"got {gpus_per_job!r}"
+        )
+
+
+def worker_env(gpus_per_job: float) -> dict[str, str]:
+    """Environment variables of the job's worker (see the module docstring)."""
+    if gpus_per_job == 0:
+        return {"JAX_PLATFORMS": "cpu"}
+    if gpus_per_job < 1:
+        return {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
+    return {}
+
+
+def run_job_task(job: dict, root: str) -> dict:
+    """The body of a job's Ray task: :func:`runner.run_job` of the job description ``job``
+    into ``root``; a job that raises gives ``{"ok": False, "error", "traceback"}`` (its
+    traceback written under ``root/logs``) instead of a Ray error, so the original type and
+    message are kept."""
+    j = Job.from_dict(job)
+    t0 = time.perf_counter()
+    try:
+        done = runner.run_job(j, root)
+    except Exception as e:  # one job's failure must not lose the others' results
+        tb = Path(root) / "logs" / f"{runner._log_name(j.id)}.traceback.txt"
+        atomic_write_text(tb, traceback.format_exc())
+        return {
+            "ok": False,
+            "error": f"{type(e).__name__}: {e}",
+            "traceback": str(tb.relative_to(root)),
+            "wall_s": time.perf_counter() - t0,
+        }
+    return {"ok": True, "wall_s": done["wall_s"]}
+
+
+def _connect(ray, address: str | None) -> bool:
+    """Initialise Ray for ``address``; True when this call started the instance."""
+    if ray.is_initialized():
+        return False
+    if address is not None:
+        try:
+            ray.init(address=address)
+        except (ConnectionError, TimeoutError) as e:  # a usage error: say which address
+            raise ValueError(f"no Ray cluster at ray_address={address!r}: {e}") from None
+        return False
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # never report usage from here
+    with warnings.catch_warnings():  # Ray's processes are fork + exec: JAX's warning is moot
+        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+        ray.init(address="local", include_dashboard=False, _node_ip_address="127.0.0.1")
+    return True
+
+
+def run_jobs_ray(
+    jobs: Sequence[Job],
+    root: str | Path,
+    only: Sequence[str] | None = None,
+    log: Callable[[str], None] = print,
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    cpus_per_job: int = 1,
+    gpus_per_job: float = 0,
+    status_file: bool = True,
+) -> dict[str, dict]:
+    """Run ``jobs`` into ``root`` as Ray tasks (dependencies first); return their status,
+    as :func:`darl.reproduce.runner.run_jobs` does (same states and keys, ``status.json``
+    rewritten as each job finishes when ``status_file``). ``address``, ``max_concurrent``
+    (in-flight tasks; None: no limit beyond the cluster's resources), ``cpus_per_job`` and
+    ``gpus_per_job``: see the module docstring. Raises ``ValueError`` for a bad option, an
+    unknown dependency or ``only`` id, or a job directory holding other inputs, before any
+    job runs; :class:`RayNotInstalled` without Ray."""
+    check_options(address, max_concurrent, cpus_per_job, gpus_per_job)
+    root = Path(root).resolve()  # the tasks get the absolute path (shared storage)
+    root.mkdir(parents=True, exist_ok=True)
+    by_id = {j.id: j for j in jobs}
+    for j in jobs:
+        for d in j.deps:
+            if d not in by_id:
+                raise ValueError(f"job {j.id!r} depends on unknown job {d!r}")
+        runner.check_conflict(j, root)
+    if only is not None:
+        unknown = sorted(set(only) - set(by_id))
+        if unknown:
+            raise ValueError(f"unknown job id(s) {unknown}; `darl reproduce --list` lists them")
+    ray = require_ray()
+
+    status: dict[str, dict] = {}
+
+    def record(job_id: str, entry: dict) -> None:
+        status[job_id] = entry
+        if status_file:
+            runner._write_status(root, {k: status[k] for k in by_id if k in status})
+
+    waiting: list[Job] = []
+    for j in jobs:
+        if runner.is_done(j, root):
+            status[j.id] = {"state": "done", "kind": j.kind, "out": j.out}
+        elif only is not None and j.id not in only:
+            status[j.id] = {"state": "not_selected", "kind": j.kind, "out": j.out}
+        else:
+            waiting.append(j)
+    if not waiting:
+        if status_file:
+            runner._write_status(root, status)
+        return status
+
+    started = _connect(ray, address)
+    task = ray.remote(run_job_task).options(
+        num_cpus=cpus_per_job,
+        num_gpus=gpus_per_job,
+        max_retries=MAX_RETRIES,
+        runtime_env={"env_vars": worker_env(gpus_per_job)},
+    )
+    n_todo, n_started = len(waiting), 0
+    in_flight: dict = {}  # ObjectRef -> (job, start time)
+    try:
+        while waiting or in_flight:
+            changed = True
+            while changed:  # skip what cannot run, submit what can (plan order)
+                changed = False
+                for j in list(waiting):
+                    states = [status.get(d, {}).get("state") for d in j.deps]
+                    if None in states:  # a dependency is still waiting or running
+                        continue
+                    bad = [d for d, s in zip(j.deps, states, strict=True) if s not in OK]
+                    if bad:  # the first one, as the local runner names it
+                        d, st = bad[0], status[bad[0]]["state"]
+                        blocked = st in ("not_selected", "blocked") and only is not None
+                        waiting.remove(j)
+                        changed = True
+                        log(f"[skip] {j.id}: dependency {d} {st}")
+                        record(
+                            j.id,
+                            {
+                                "state": "blocked" if blocked else "skipped",
+                                "kind": j.kind,
+                                "out": j.out,
+                                "reason": f"dependency {d} {st}",
+                            },
+                        )
+                    elif max_concurrent is None or len(in_flight) < max_concurrent:
+                        waiting.remove(j)
+                        n_started += 1
+                        log(f"[run ] {j.id} ({n_started} of {n_todo} to run, on Ray)")
+                        ref = task.remote(j.to_dict(), str(root))
+                        in_flight[ref] = (j, time.perf_counter())
+            if not in_flight:  # only jobs whose dependencies never finish (a cycle)
+                for j in waiting:
+                    log(f"[skip] {j.id}: dependency cycle")
+                    entry = {"state": "skipped", "kind": j.kind, "out": j.out}
+                    record(j.id, entry | {"reason": "dependency cycle in the plan"})
+                break
+            ready, _ = ray.wait(list(in_flight), num_returns=1)
+            for ref in ready:
+                j, t0 = in_flight.pop(ref)
+                try:
+                    r = ray.get(ref)
+                except Exception as e:  # the task itself died (worker lost, cancelled)
+                    tb = root / "logs" / f"{runner._log_name(j.id)}.traceback.txt"
+                    atomic_write_text(tb, traceback.format_exc())
+                    r = {
+                        "ok": False,
+                        "error": f"{type(e).__name__}: {e}",
+                        "traceback": str(tb.relative_to(root)),
+                        "wall_s": time.perf_counter() - t0,
+                    }
+                if r["ok"]:
+                    log(f"[done] {j.id} in {r['wall_s']:.1f} s")
+                    entry = {"state": "ran", "kind": j.kind, "out": j.out, "wall_s": r["wall_s"]}
+                else:
+                    log(f"[FAIL] {j.id}: {r['error']} (traceback: {root / r['traceback']})")
+                    entry = {"state": "failed", "kind": j.kind, "out": j.out}
+                    entry |= {k: r[k] for k in ("error", "traceback", "wall_s")}
+                record(j.id, entry)
+    finally:
+        for ref in in_flight:  # interrupted: stop the running jobs (they resume later)
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # best effort: the instance may be gone already
+                pass
+        if started:
+            ray.shutdown()
+    status = {j.id: status[j.id] for j in jobs}
+    if status_file:
+        runner._write_status(root, status)
+    return status
