@@ -1,7 +1,7 @@
 """``darl reproduce --seeds K`` trains each training job's seeds together
 (:mod:`darl.reproduce.batch`): the jobs stay one per seed (listable, runnable alone, each with
 its own ``done.json``), a killed batch resumes as a batch, uneven seeds fall back to one at a
-time, and ``--no-batch-seeds`` turns it off. Smoke size, BE only (Stage I + evaluations)."""
+time, and ``--batch-seeds off`` turns it off (``auto``: off on a CPU). Smoke size, BE only (Stage I + evaluations)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,9 @@ def _stage1_jobs(jobs):
 def batched(tmp_path_factory):
     root = tmp_path_factory.mktemp("repro_batch")
     logs: list[str] = []
-    r = rp.reproduce(root, "smoke", 2, methods="BE", sizes=_sizes(), log=logs.append)
+    r = rp.reproduce(
+        root, "smoke", 2, methods="BE", sizes=_sizes(), log=logs.append, batch_seeds=True
+    )
     return root, r, logs
 
 
@@ -87,6 +89,26 @@ def test_uneven_seeds_and_no_batch_seeds_run_one_at_a_time(tmp_path):
     assert not any("batched_with" in status[j.id] for j in s1)
     status = rp.run_jobs(s1, tmp_path / "off", log=lambda s: None, batch_seeds=False)
     assert not any("batched_with" in status[j.id] for j in s1)
+
+
+def test_batch_seeds_option(monkeypatch, tmp_path):
+    import jax
+
+    from darl.cli import main
+
+    assert rp._batch(None) is (jax.default_backend() != "cpu")
+    assert rp._batch(True) is True and rp._batch(False) is False
+    seen = {}
+
+    def fake(out, **kw):
+        seen.update(kw)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(rp, "reproduce", fake)
+    for flag, value in (("on", True), ("off", False), ("auto", None)):
+        argv = ["reproduce", "--preset", "smoke", "--out", str(tmp_path), "--batch-seeds", flag]
+        assert main(argv) == 2
+        assert seen["batch_seeds"] is value
 
 
 def test_run_seeds_is_not_a_reproduction_override():

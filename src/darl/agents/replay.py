@@ -328,8 +328,21 @@ def _sample_many_parts(buffer, key, num_batches, batch_size):
     return r, c, enough, k_exact
 
 
+def _all_seeds(pred: jax.Array, axis: str | None) -> jax.Array:
+    """``pred`` (bool scalar), or inside a ``vmap`` named ``axis``: whether it holds for every
+    member (an unbatched predicate: a ``cond`` on it stays a branch, while a batched one
+    would run both branches, here the O(capacity) pass, at every call)."""
+    if axis is None:
+        return pred
+    return jax.lax.pmin(pred.astype(jnp.int32), axis) > 0
+
+
 def sample_many(
-    buffer: ReplayBuffer, key: jax.Array, num_batches: int, batch_size: int
+    buffer: ReplayBuffer,
+    key: jax.Array,
+    num_batches: int,
+    batch_size: int,
+    axis: str | None = None,
 ) -> dict[str, jax.Array]:
     """Draw ``num_batches`` independent batches of ``batch_size`` for several gradient steps on
     the same buffer contents, in O(columns + num_batches * batch_size) (rejection sampling,
@@ -338,27 +351,35 @@ def sample_many(
     Same distribution per entry as :func:`sample` (uniform with replacement among sampleable
     transitions). Returns the :func:`sample` keys with a leading ``[num_batches]`` axis
     (``obs [N, B, obs_dim]``, ...), plus ``nonempty`` (bool scalar: the buffer holds a
-    sampleable transition; the batches are meaningless otherwise).
+    sampleable transition; the batches are meaningless otherwise). ``axis``: the name of a
+    ``vmap`` over buffers this call runs under (training seeds): the exact pass then runs only
+    when some buffer needs it, each buffer keeping its own fast draw when it has one.
     """
     shape = (num_batches, batch_size)
     r, c, enough, k_exact = _sample_many_parts(buffer, key, num_batches, batch_size)
 
     def exact(_):
-        r, c, _, _, total = _exact_slots(buffer, k_exact, shape)
-        return r, c, total > 0
+        r1, c1, _, _, total = _exact_slots(buffer, k_exact, shape)
+        return jnp.where(enough, r, r1), jnp.where(enough, c, c1), enough | (total > 0)
 
-    r, c, nonempty = jax.lax.cond(enough, lambda _: (r, c, jnp.bool_(True)), exact, None)
+    r, c, nonempty = jax.lax.cond(
+        _all_seeds(enough, axis), lambda _: (r, c, jnp.bool_(True)), exact, None
+    )
     return dict(_gather(buffer, r, c), nonempty=nonempty)
 
 
 def sample_many_stacked(
-    buffers: ReplayBuffer, key: jax.Array, num_batches: int, batch_size: int
+    buffers: ReplayBuffer,
+    key: jax.Array,
+    num_batches: int,
+    batch_size: int,
+    axis: str | None = None,
 ) -> dict[str, jax.Array]:
     """:func:`sample_many` for ``n`` buffers stacked on a leading axis (one key split ``n``
     ways): leaves ``[n, num_batches, batch_size, ...]``, ``nonempty [n]``. The exact fallback
     runs (for every buffer) only when some buffer needs it, so that, unlike ``vmap`` of
     :func:`sample_many` (which would compute both branches), the usual cost stays
-    O(columns + draws) per buffer."""
+    O(columns + draws) per buffer (``axis``: as for :func:`sample_many`)."""
     n = buffers.reward.shape[0]
     shape = (num_batches, batch_size)
     keys = jax.random.split(key, n)
@@ -374,6 +395,6 @@ def sample_many_stacked(
         return jax.vmap(one)(buffers, k_exact, r, c, enough)
 
     r, c, nonempty = jax.lax.cond(
-        jnp.all(enough), lambda _: (r, c, jnp.ones((n,), bool)), exact, None
+        _all_seeds(jnp.all(enough), axis), lambda _: (r, c, jnp.ones((n,), bool)), exact, None
     )
     return dict(jax.vmap(_gather)(buffers, r, c), nonempty=nonempty)

@@ -74,10 +74,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     r.add_argument("--seeds", type=_positive("--seeds"), default=1, help="training seeds")
     r.add_argument(
-        "--no-batch-seeds",
-        action="store_true",
-        help="train the seeds one after the other (default: the seeds of each training job "
-        "train together in one compiled program; the jobs stay one per seed)",
+        "--batch-seeds",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="on: the seeds of each training job train together in one compiled program (the "
+        "jobs stay one per seed); off: one after the other; auto (default): on when JAX runs "
+        "on a GPU/TPU, off on a CPU (no faster there, docs/benchmarks.md)",
     )
     r.add_argument("--out", type=Path, required=True, help="reproduction root directory")
     r.add_argument(
@@ -302,7 +304,7 @@ def run(args) -> int:
         only=args.job,
         report=not (args.no_report or args.job),
         progress=args.progress,
-        batch_seeds=not args.no_batch_seeds,
+        batch_seeds={"auto": None, "on": True, "off": False}[args.batch_seeds],
         **executor,
     )
     print(rp.summary_text(result.status))

@@ -272,7 +272,7 @@ def plan_jobs(
     if base.run.seeds is not None:
         raise ValueError(
             "run.seeds is not an override of a reproduction: give --seeds K (the training "
-            "seeds run.seed, run.seed + 1, ...), batched by default (--no-batch-seeds: not)"
+            "seeds run.seed, run.seed + 1, ...), trained together with --batch-seeds on"
         )
     overrides = _job_overrides(overrides)
     preset_s = str(preset)

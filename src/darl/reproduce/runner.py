@@ -387,6 +387,15 @@ def summary_text(status: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _batch(batch_seeds: bool | None) -> bool:
+    """``batch_seeds`` of :func:`reproduce`, ``None`` resolved: on off the CPU."""
+    if batch_seeds is not None:
+        return bool(batch_seeds)
+    import jax
+
+    return jax.default_backend() != "cpu"
+
+
 @dataclass
 class Reproduction:
     """Result of :func:`reproduce`: the jobs, their status, the report dir and the exit code
@@ -425,7 +434,7 @@ def reproduce(
     max_concurrent: int | None = None,
     cpus_per_job: int = 1,
     gpus_per_job: float = 0,
-    batch_seeds: bool = True,
+    batch_seeds: bool | None = None,
 ) -> Reproduction:
     """Plan, run (skipping finished jobs) and report a reproduction into ``out``.
 
@@ -439,7 +448,10 @@ def reproduce(
     results that exist). ``only``: run just these job ids (their dependencies must be done).
     Raises ``ValueError`` for an unknown preset or method or a bad override before any job runs.
     ``batch_seeds`` (local executor): the seeds of each training job train together in one
-    program (:mod:`darl.reproduce.batch`); ``False``: one seed after the other.
+    program (:mod:`darl.reproduce.batch`); ``False``: one seed after the other; ``None``
+    (auto): batched when JAX runs on an accelerator, not on a CPU, where the learners are
+    already compute-bound and batching measured no faster (``docs/benchmarks.md``, "Seeds
+    as a batch axis").
 
     ``executor``: ``"local"`` (:func:`run_jobs`, one job after the other in this process) or
     ``"ray"`` (:func:`darl.reproduce.ray_executor.run_jobs_ray`: one Ray task per job, on a
@@ -507,7 +519,12 @@ def reproduce(
         )
     else:
         status = run_jobs(
-            jobs, root, only=only, log=log, status_file=only is None, batch_seeds=batch_seeds
+            jobs,
+            root,
+            only=only,
+            log=log,
+            status_file=only is None,
+            batch_seeds=_batch(batch_seeds),
         )
     report_dir, report_error = None, None
     if report:

@@ -137,7 +137,7 @@ def run_updates(
     def do(operand):
         learner, key = operand
         k_s, k_u = jax.random.split(key)
-        batches = replay.sample_many(buffer, k_s, max_n, batch_size)
+        batches = replay.sample_many(buffer, k_s, max_n, batch_size, axis)
         nonempty = batches.pop("nonempty")
         n_eff = jnp.where(nonempty, n, 0).astype(jnp.int32)
 
