@@ -1,6 +1,10 @@
 """The adapters as real clients use them: render frames and videos, the shared outcome
 vocabulary under outside wrappers, PettingZoo edge cases (max_cycles, render(mode), the
-time limit, reset options), SuperSuit padding, fork safety and SB3 (skipped when absent)."""
+time limit, reset options), SuperSuit padding, fork safety and SB3 (skipped when absent).
+
+The tests of third-party clients (RecordVideo, PettingZoo's ``max_cycles_test``, SuperSuit, SB3)
+are marked ``clients``: outside the default suite, run by ``pytest -m clients`` in the CI step
+that installs the ``[clients]`` extra (with tests/test_adapter_sb3_vec.py)."""
 
 from __future__ import annotations
 
@@ -20,6 +24,17 @@ from darl.envs.common import OUTCOMES
 OA_ID = "darl/ObstacleAvoidance-v0"
 CM_ID = "darl/CatMouseVsExperts-v0"
 IDS = [OA_ID, CM_ID]
+
+
+@pytest.fixture
+def one_torch_thread():
+    """SAC's small updates on one torch thread: on a shared 2-core CPU, torch's default two
+    OpenMP threads ran these tests ~12x slower (57 s instead of 4.8 s, measured 2026-12-17)."""
+    torch = pytest.importorskip("torch")
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
 
 
 # ----------------------------------------------------------------------------- frames
@@ -53,6 +68,7 @@ def test_render_mode_none_and_bad(env_id):
         gymnasium.make(env_id).unwrapped.__class__(render_mode="ansi")
 
 
+@pytest.mark.clients
 @pytest.mark.parametrize("env_id", IDS)
 def test_record_video(env_id, tmp_path):
     pytest.importorskip("moviepy")
@@ -111,6 +127,7 @@ def test_outcome_at_the_envs_own_limit():
 # ----------------------------------------------------------------------------- PettingZoo
 
 
+@pytest.mark.clients
 def test_max_cycles():
     max_cycles_test(catmouse_v0)
     assert catmouse_v0.parallel_env(max_cycles=7).params.max_steps == 7
@@ -205,6 +222,7 @@ def test_adversary_leaves_on_the_time_limit_step():
     assert turns <= 3 * (left_at + 1) and not aec.agents
 
 
+@pytest.mark.clients
 def test_supersuit_padding_recipe():
     ss = pytest.importorskip("supersuit")
     penv = ss.black_death_v3(ss.pad_observations_v0(catmouse_v0.parallel_env(max_steps=5)))
@@ -280,6 +298,7 @@ def test_fork_flag_guards_every_adapter(monkeypatch):
 # ----------------------------------------------------------------------------- SB3
 
 
+@pytest.mark.clients
 def test_sb3_make_vec_env_without_kwargs():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_util import make_vec_env
@@ -291,3 +310,30 @@ def test_sb3_make_vec_env_without_kwargs():
         obs, rew, done, infos = venv.step(np.zeros((2, 3), np.float32))
         assert obs.shape == (2, 906) and rew.shape == (2,) and infos[0]["outcome"] == "running"
         venv.close()
+
+
+@pytest.mark.clients
+@pytest.mark.parametrize("env_id", IDS)
+def test_sb3_sac_through_make_vec_env(env_id, one_torch_thread):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(env_id, n_envs=2, seed=0, env_kwargs=dict(max_steps=40))
+    model = SAC(
+        "MlpPolicy",
+        venv,
+        learning_starts=100,
+        batch_size=32,
+        buffer_size=1000,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=0,
+        device="cpu",
+    )
+    model.learn(total_timesteps=300)
+    assert model.num_timesteps == 300 and model._n_updates > 0
+    rb = model.replay_buffer
+    assert rb.pos == 150 and rb.timeouts.sum() == 6  # episodes of 40 steps, 3 per env
+    assert [ep["l"] for ep in model.ep_info_buffer] == [40] * 6  # SB3's Monitor saw them end
+    assert np.isfinite(rb.observations[: rb.pos]).all() and np.isfinite(rb.rewards).all()
+    venv.close()

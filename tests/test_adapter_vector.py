@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
+import json
+import sys
+
 import gymnasium
 import numpy as np
 import pytest
@@ -70,4 +74,65 @@ def test_make_vec_same_step_and_errors():
 
 
 def test_vector_bench_helper():
-    assert adapter_bench.vector_steps_per_second(IDS[0], num_envs=4, n_steps=5, seed=0) > 0
+    # SameStep at N = 4: shares its compilation with test_bench_envs_cli_small
+    rate = adapter_bench.vector_steps_per_second(
+        IDS[0], num_envs=4, n_steps=5, seed=0, autoreset_mode="SameStep"
+    )
+    assert rate > 0
+
+
+def test_bench_envs_cli_small(tmp_path, capsys):
+    # darl bench envs at tiny sizes: the adapters' rows beside the raw batched env (no timing
+    # asserts); N = 256 is not measured, so the target is not decided
+    from darl.cli import main
+
+    out = tmp_path / "envs.json"
+    argv = ["bench", "envs", "--batch-sizes", "2", "--steps", "2", "--repeats", "1"]
+    argv += ["--adapter-steps", "6", "--vector-sizes", "4", "--adapter-envs", "ObstacleAvoidance"]
+    assert main([*argv, "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == result
+    rep = result["adapters"]
+    assert (
+        rep["vector_sizes"] == [4] and "lax.scan" in rep["method"] and "Not timed" in rep["method"]
+    )
+    have_sb3 = importlib.util.find_spec("stable_baselines3") is not None
+    assert "CatMouseVsExperts" not in rep
+    rows = rep["ObstacleAvoidance"]
+    assert set(rows) == {"gymnasium_1", "vector_4", "sb3_4"}
+    for key in ("gymnasium_1", "vector_4", *(["sb3_4"] if have_sb3 else [])):
+        r = rows[key]
+        assert r["steps_per_s"] > 0 and r["raw_steps_per_s"] > 0
+        assert r["ratio"] == pytest.approx(r["steps_per_s"] / r["raw_steps_per_s"])
+    # the single env and the vector envs at N = 4 stand beside their own raw rates (N = 1, 4)
+    assert rows["gymnasium_1"]["raw_steps_per_s"] != rows["vector_4"]["raw_steps_per_s"]
+    if have_sb3:
+        assert rows["sb3_4"]["raw_steps_per_s"] == rows["vector_4"]["raw_steps_per_s"]
+    else:
+        assert rows["sb3_4"] == {"skipped": adapter_bench.SB3_MISSING}
+    assert rep["pettingzoo_catmouse_v0"] > 0
+    assert rep["target"]["met"] is None and "N = 256" in rep["target"]["note"]
+    assert rep["target"]["description"] == adapter_bench.TARGET
+
+
+def test_adapter_report_without_sb3(monkeypatch):
+    # SB3 absent (None in sys.modules makes the import fail): its rows say so; the compiled
+    # programs are those of test_bench_envs_cli_small (same module), so this is cheap
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    rep = adapter_bench.adapter_report(6, (4,), 1, envs=("ObstacleAvoidance",))
+    assert rep["ObstacleAvoidance"]["sb3_4"] == {"skipped": adapter_bench.SB3_MISSING}
+    assert "pip install -e '.[clients]'" in adapter_bench.SB3_MISSING
+    assert rep["ObstacleAvoidance"]["vector_4"]["steps_per_s"] > 0
+
+
+def test_bench_envs_bad_sizes():
+    from darl.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "envs", "--vector-sizes", "16,0"])
+    with pytest.raises(ValueError, match="vector_sizes entries must be integers >= 1"):
+        adapter_bench.adapter_report(vector_sizes=(16, 0))
+    with pytest.raises(ValueError, match=r"envs must be names among \['ObstacleAvoidance'"):
+        adapter_bench.adapter_report(envs=("CartPole",))
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+        adapter_bench.raw_vector_steps_per_second(IDS[0], num_envs=0)

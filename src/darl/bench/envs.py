@@ -1,8 +1,12 @@
 """``darl bench envs``: vectorised environment throughput (JSON), not a timed test.
 
-``adapters`` adds the host-loop rates of the Gymnasium / PettingZoo adapters (one env) and of
-the native vector envs at N = 16 and 256 (``vector_<env>_<N>``, env steps/s, about
-``max(adapter_steps, 20 N)`` env steps each).
+``adapters`` adds the host-loop rates of the adapters, each beside the raw batched env at the
+same N (:func:`darl.bench.adapters.adapter_report`, its ``method`` text says what is timed):
+per env id the Gymnasium single env (``gymnasium_1``, ``adapter_steps`` steps), the native
+vector env and SB3 through :class:`darl.envs.sb3.DarlVecEnv` at each of ``vector_sizes``
+(default N = 16 and 256; ``vector_<N>`` / ``sb3_<N>``, about ``max(adapter_steps, 20 N)`` env
+steps each; SB3 skipped with a note when it is absent), the PettingZoo env's rate, and the
+target "native vector env at N = 256 >= 50% of the raw batched env" (``target.met``).
 
 Each measurement runs ``steps`` auto-resetting environment steps with uniform random actions
 for a batch of environments inside one compiled ``lax.scan`` (full observations, histogram
@@ -72,7 +76,15 @@ def machine_info() -> dict:
     }
 
 
-def bench_envs(batch_sizes, steps, repeats, adapter_steps, out: Path | None = None) -> dict:
+def bench_envs(
+    batch_sizes,
+    steps,
+    repeats,
+    adapter_steps,
+    out: Path | None = None,
+    vector_sizes=(16, 256),
+    adapter_envs=None,
+) -> dict:
     """Stage I and Stage II steps/s per batch size, plus the adapters' loops; prints JSON."""
     for b in batch_sizes:
         if b < 1:
@@ -107,28 +119,13 @@ def bench_envs(batch_sizes, steps, repeats, adapter_steps, out: Path | None = No
         result[k + "_best"] = {"batch": int(best), "steps_per_s": result[k][best]}
     try:
         from darl.bench import adapters as adapter_bench
-
-        result["adapters"] = {
-            "gymnasium_ObstacleAvoidance": adapter_bench.gym_steps_per_second(
-                "darl/ObstacleAvoidance-v0", adapter_steps, 0
-            ),
-            "gymnasium_CatMouseVsExperts": adapter_bench.gym_steps_per_second(
-                "darl/CatMouseVsExperts-v0", adapter_steps, 0
-            ),
-            "pettingzoo_catmouse_v0": adapter_bench.pettingzoo_steps_per_second(adapter_steps, 0),
-        }
-        # the native vector envs (gymnasium.make_vec, one compiled call for all N envs)
-        for n in (16, 256):
-            vec_steps = max(20, adapter_steps // n)
-            for name, env_id in (
-                ("ObstacleAvoidance", "darl/ObstacleAvoidance-v0"),
-                ("CatMouseVsExperts", "darl/CatMouseVsExperts-v0"),
-            ):
-                result["adapters"][f"vector_{name}_{n}"] = adapter_bench.vector_steps_per_second(
-                    env_id, n, vec_steps, 0
-                )
     except ImportError as e:  # adapters not installed
         result["adapters"] = {"error": str(e)}
+    else:
+        envs = tuple(adapter_bench.IDS) if adapter_envs is None else adapter_envs
+        result["adapters"] = adapter_bench.adapter_report(
+            adapter_steps, vector_sizes, repeats, envs=envs
+        )
     text = json.dumps(result, indent=2)
     print(text)
     if out is not None:

@@ -20,7 +20,10 @@ def _envs(args):
         raise ValueError(
             f"--batch-sizes must be comma-separated integers, got {args.batch_sizes!r}"
         ) from None
-    bench_envs(sizes, args.steps, args.repeats, args.adapter_steps, args.out)
+    envs = args.adapter_envs.split(",")
+    bench_envs(
+        sizes, args.steps, args.repeats, args.adapter_steps, args.out, args.vector_sizes, envs
+    )
 
 
 def _add_envs(bsub) -> None:
@@ -34,6 +37,17 @@ def _add_envs(bsub) -> None:
     )
     be.add_argument("--repeats", type=positive_int("--repeats"), default=3)
     be.add_argument("--adapter-steps", type=positive_int("--adapter-steps"), default=2000)
+    be.add_argument(
+        "--vector-sizes",
+        type=_ints("--vector-sizes"),
+        default=(16, 256),
+        help="N of the native vector env and SB3 VecEnv rows (the target is checked at 256)",
+    )
+    be.add_argument(
+        "--adapter-envs",
+        default="ObstacleAvoidance,CatMouseVsExperts",
+        help="comma-separated envs of the adapter rows (ObstacleAvoidance, CatMouseVsExperts)",
+    )
     be.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     be.set_defaults(func=_envs)
 
