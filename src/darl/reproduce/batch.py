@@ -18,6 +18,8 @@ import dataclasses
 import json
 import shutil
 import time
+import traceback
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -125,3 +127,40 @@ def run_group(group: list[Job], root: Path) -> dict[str, dict]:
         atomic_write_text(out / "done.json", json.dumps(done, indent=1))
         done_all[j.id] = done
     return done_all
+
+
+def run_batched(group: list[Job], root: Path, status: dict, log: Callable[[str], None]) -> None:
+    """Run ``group`` with :func:`run_group` and record every job's entry in ``status``:
+    ``ran`` (with ``batched_with``) or, when the batched run raises, ``failed`` with the
+    error and one traceback file per job (``root/logs``), as the local runner records a job."""
+    from darl.reproduce.runner import _log_name
+
+    ids = [k.id for k in group]
+    t0 = time.perf_counter()
+    try:
+        dones = run_group(group, root)
+    except Exception as e:  # every job of the batch failed; the runner goes on
+        msg = f"{type(e).__name__}: {e}"
+        text = traceback.format_exc()
+        for k in group:
+            tb = root / "logs" / f"{_log_name(k.id)}.traceback.txt"
+            atomic_write_text(tb, text)
+            status[k.id] = {
+                "state": "failed",
+                "kind": k.kind,
+                "out": k.out,
+                "error": msg,
+                "traceback": str(tb.relative_to(root)),
+                "wall_s": time.perf_counter() - t0,
+            }
+        log(f"[FAIL] {' + '.join(ids)}: {msg}")
+        return
+    for k in group:
+        status[k.id] = {
+            "state": "ran",
+            "kind": k.kind,
+            "out": k.out,
+            "wall_s": dones[k.id]["wall_s"],
+            "batched_with": ids,
+        }
+    log(f"[done] {' + '.join(ids)} in {time.perf_counter() - t0:.1f} s")

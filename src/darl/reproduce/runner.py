@@ -282,37 +282,10 @@ def run_jobs(
             continue
         group = [k for k in groups.get(j.id, []) if ready(k)]
         if j in group and seed_batch.batchable(group, root):
-            ids = [k.id for k in group]
             n_started += len(group)
-            log(f"[run ] {' + '.join(ids)} together ({n_started} of {n_todo} to run)")
-            t0 = time.perf_counter()
-            try:
-                dones = seed_batch.run_group(group, root)
-            except Exception as e:
-                msg = f"{type(e).__name__}: {e}"
-                text = traceback.format_exc()
-                for k in group:
-                    tb = root / "logs" / f"{_log_name(k.id)}.traceback.txt"
-                    atomic_write_text(tb, text)
-                    status[k.id] = {
-                        "state": "failed",
-                        "kind": k.kind,
-                        "out": k.out,
-                        "error": msg,
-                        "traceback": str(tb.relative_to(root)),
-                        "wall_s": time.perf_counter() - t0,
-                    }
-                log(f"[FAIL] {' + '.join(ids)}: {msg}")
-            else:
-                for k in group:
-                    status[k.id] = {
-                        "state": "ran",
-                        "kind": k.kind,
-                        "out": k.out,
-                        "wall_s": dones[k.id]["wall_s"],
-                        "batched_with": ids,
-                    }
-                log(f"[done] {' + '.join(ids)} in {time.perf_counter() - t0:.1f} s")
+            together = " + ".join(k.id for k in group)
+            log(f"[run ] {together} together ({n_started} of {n_todo} to run)")
+            seed_batch.run_batched(group, root, status, log)
             if status_file:
                 _write_status(root, status)
             continue
