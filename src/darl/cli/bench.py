@@ -161,24 +161,7 @@ def _add_learner(subparsers) -> argparse.ArgumentParser:
 
 
 def _train(args) -> int:
-    if args.seeds is not None:
-        from darl.bench.train import bench_train_seeds
-
-        bench_train_seeds(
-            args.seeds,
-            preset=args.preset,
-            num_envs=args.num_envs,
-            iterations=args.iterations,
-            repeats=args.repeats,
-            capacity=args.capacity,
-            update_every=args.update_every,
-            method=args.method,
-            seed=args.seed,
-            out=args.out,
-            matmul_dtype=args.matmul_dtype,
-        )
-        return 0
-    bench_train(
+    kw = dict(
         preset=args.preset,
         num_envs=args.num_envs,
         iterations=args.iterations,
@@ -190,6 +173,12 @@ def _train(args) -> int:
         out=args.out,
         matmul_dtype=args.matmul_dtype,
     )
+    if args.seeds is not None:
+        from darl.bench.train import bench_train_seeds
+
+        bench_train_seeds(args.seeds, **kw)
+    else:
+        bench_train(**kw)
     return 0
 
 

@@ -133,7 +133,7 @@ def run_batched(group: list[Job], root: Path, status: dict, log: Callable[[str],
     """Run ``group`` with :func:`run_group` and record every job's entry in ``status``:
     ``ran`` (with ``batched_with``) or, when the batched run raises, ``failed`` with the
     error and one traceback file per job (``root/logs``), as the local runner records a job."""
-    from darl.reproduce.runner import _log_name
+    from darl.reproduce.runner import failed_entry
 
     ids = [k.id for k in group]
     t0 = time.perf_counter()
@@ -143,16 +143,7 @@ def run_batched(group: list[Job], root: Path, status: dict, log: Callable[[str],
         msg = f"{type(e).__name__}: {e}"
         text = traceback.format_exc()
         for k in group:
-            tb = root / "logs" / f"{_log_name(k.id)}.traceback.txt"
-            atomic_write_text(tb, text)
-            status[k.id] = {
-                "state": "failed",
-                "kind": k.kind,
-                "out": k.out,
-                "error": msg,
-                "traceback": str(tb.relative_to(root)),
-                "wall_s": time.perf_counter() - t0,
-            }
+            status[k.id] = failed_entry(k, root, msg, text, t0)
         log(f"[FAIL] {' + '.join(ids)}: {msg}")
         return
     for k in group:

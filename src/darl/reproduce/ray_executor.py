@@ -173,16 +173,8 @@ def run_jobs_ray(
     check_options(address, max_concurrent, cpus_per_job, gpus_per_job)
     root = Path(root).resolve()  # the tasks get the absolute path (shared storage)
     root.mkdir(parents=True, exist_ok=True)
+    runner.check_plan(jobs, root, only)
     by_id = {j.id: j for j in jobs}
-    for j in jobs:
-        for d in j.deps:
-            if d not in by_id:
-                raise ValueError(f"job {j.id!r} depends on unknown job {d!r}")
-        runner.check_conflict(j, root)
-    if only is not None:
-        unknown = sorted(set(only) - set(by_id))
-        if unknown:
-            raise ValueError(f"unknown job id(s) {unknown}; `darl reproduce --list` lists them")
     ray = require_ray()
 
     status: dict[str, dict] = {}

@@ -234,6 +234,36 @@ def _write_status(root: Path, status: dict[str, dict]) -> None:
     atomic_write_text(root / "status.json", json.dumps(status, indent=1))
 
 
+def check_plan(jobs: Sequence[Job], root: Path, only: Sequence[str] | None) -> None:
+    """Refuse a plan before any job runs (``ValueError``): a dependency on an unknown job, a
+    job directory holding other inputs (:func:`check_conflict`), an unknown ``only`` id."""
+    by_id = {j.id: j for j in jobs}
+    for j in jobs:
+        for d in j.deps:
+            if d not in by_id:
+                raise ValueError(f"job {j.id!r} depends on unknown job {d!r}")
+        check_conflict(j, root)
+    if only is not None:
+        unknown = sorted(set(only) - set(by_id))
+        if unknown:
+            raise ValueError(f"unknown job id(s) {unknown}; `darl reproduce --list` lists them")
+
+
+def failed_entry(job: Job, root: Path, msg: str, trace: str, t0: float) -> dict:
+    """The status entry of a job that raised (``msg``: ``"ExcType: message"``), its traceback
+    ``trace`` written to ``root/logs/<id>.traceback.txt``; ``t0``: its start time."""
+    tb = root / "logs" / f"{_log_name(job.id)}.traceback.txt"
+    atomic_write_text(tb, trace)
+    return {
+        "state": "failed",
+        "kind": job.kind,
+        "out": job.out,
+        "error": msg,
+        "traceback": str(tb.relative_to(root)),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
 def run_jobs(
     jobs: Sequence[Job],
     root: str | Path,
@@ -257,16 +287,7 @@ def run_jobs(
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    by_id = {j.id: j for j in jobs}
-    for j in jobs:
-        for d in j.deps:
-            if d not in by_id:
-                raise ValueError(f"job {j.id!r} depends on unknown job {d!r}")
-        check_conflict(j, root)
-    if only is not None:
-        unknown = sorted(set(only) - set(by_id))
-        if unknown:
-            raise ValueError(f"unknown job id(s) {unknown}; `darl reproduce --list` lists them")
+    check_plan(jobs, root, only)
     status: dict[str, dict] = {}
     n_todo = sum(1 for j in jobs if not is_done(j, root) and (only is None or j.id in only))
     n_started = 0
@@ -318,18 +339,9 @@ def run_jobs(
         try:
             done = run_job(j, root)
         except Exception as e:  # one job's failure must not lose the others' results
-            tb = root / "logs" / f"{_log_name(j.id)}.traceback.txt"
-            atomic_write_text(tb, traceback.format_exc())
             msg = f"{type(e).__name__}: {e}"
-            status[j.id] = {
-                "state": "failed",
-                "kind": j.kind,
-                "out": j.out,
-                "error": msg,
-                "traceback": str(tb.relative_to(root)),
-                "wall_s": time.perf_counter() - t0,
-            }
-            log(f"[FAIL] {j.id}: {msg} (traceback: {tb})")
+            status[j.id] = failed_entry(j, root, msg, traceback.format_exc(), t0)
+            log(f"[FAIL] {j.id}: {msg} (traceback: {root / status[j.id]['traceback']})")
         else:
             status[j.id] = {"state": "ran", "kind": j.kind, "out": j.out, "wall_s": done["wall_s"]}
             log(f"[done] {j.id} in {done['wall_s']:.1f} s")
