@@ -69,6 +69,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from darl.agents.seed_axis import all_seeds
+
 HIST_LEVELS = 255
 #: Maximum decode error of the uint8 histogram encoding, 1/(2*255).
 HIST_MAX_ERROR = 0.5 / HIST_LEVELS
@@ -328,15 +330,6 @@ def _sample_many_parts(buffer, key, num_batches, batch_size):
     return r, c, enough, k_exact
 
 
-def _all_seeds(pred: jax.Array, axis: str | None) -> jax.Array:
-    """``pred`` (bool scalar), or inside a ``vmap`` named ``axis``: whether it holds for every
-    member (an unbatched predicate: a ``cond`` on it stays a branch, while a batched one
-    would run both branches, here the O(capacity) pass, at every call)."""
-    if axis is None:
-        return pred
-    return jax.lax.pmin(pred.astype(jnp.int32), axis) > 0
-
-
 def sample_many(
     buffer: ReplayBuffer,
     key: jax.Array,
@@ -363,7 +356,7 @@ def sample_many(
         return jnp.where(enough, r, r1), jnp.where(enough, c, c1), enough | (total > 0)
 
     r, c, nonempty = jax.lax.cond(
-        _all_seeds(enough, axis), lambda _: (r, c, jnp.bool_(True)), exact, None
+        all_seeds(enough, axis), lambda _: (r, c, jnp.bool_(True)), exact, None
     )
     return dict(_gather(buffer, r, c), nonempty=nonempty)
 
@@ -395,6 +388,6 @@ def sample_many_stacked(
         return jax.vmap(one)(buffers, k_exact, r, c, enough)
 
     r, c, nonempty = jax.lax.cond(
-        _all_seeds(jnp.all(enough), axis), lambda _: (r, c, jnp.ones((n,), bool)), exact, None
+        all_seeds(jnp.all(enough), axis), lambda _: (r, c, jnp.ones((n,), bool)), exact, None
     )
     return dict(jax.vmap(_gather)(buffers, r, c), nonempty=nonempty)

@@ -146,17 +146,23 @@ def vector_steps_per_second(
     _check(num_envs, n_steps, repeats)
     venv = _make_vec(env_id, num_envs, **make_kwargs)
     try:
-        pool = _action_pool(seed, n_steps, num_envs)
         venv.reset(seed=seed)
-        venv.step(pool[0])  # compile outside the clock
-
-        def run():
-            for i in range(n_steps):
-                venv.step(pool[i % len(pool)])
-
-        return _best_rate(run, num_envs * n_steps, repeats)
+        return _stepping_rate(venv.step, seed, n_steps, num_envs, repeats)
     finally:
         venv.close()
+
+
+def _stepping_rate(step, seed: int, n_steps: int, num_envs: int, repeats: int) -> float:
+    """Env steps/s of ``n_steps`` calls of a reset vector env's ``step`` on the pre-drawn
+    random actions (one call first, outside the clock: it compiles)."""
+    pool = _action_pool(seed, n_steps, num_envs)
+    step(pool[0])
+
+    def run():
+        for i in range(n_steps):
+            step(pool[i % len(pool)])
+
+    return _best_rate(run, num_envs * n_steps, repeats)
 
 
 @functools.lru_cache(maxsize=8)
@@ -224,15 +230,8 @@ def sb3_steps_per_second(
     _check(num_envs, n_steps, repeats)
     venv = make_sb3_vec_env(env_id, num_envs, seed=seed, **env_kwargs)
     try:
-        pool = _action_pool(seed, n_steps, num_envs)
         venv.reset()
-        venv.step(pool[0])  # compile outside the clock
-
-        def run():
-            for i in range(n_steps):
-                venv.step(pool[i % len(pool)])
-
-        return _best_rate(run, num_envs * n_steps, repeats)
+        return _stepping_rate(venv.step, seed, n_steps, num_envs, repeats)
     finally:
         venv.close()
 

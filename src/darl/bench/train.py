@@ -189,6 +189,15 @@ def _measure(
     return out
 
 
+def _emit(result: dict[str, Any], out: Path | None) -> dict[str, Any]:
+    """Print the result as JSON and (atomically) write it to ``out``."""
+    text = json.dumps(result, indent=2)
+    print(text)
+    if out is not None:
+        atomic_write_text(out, text)
+    return result
+
+
 def bench_train(
     preset: str = "paper",
     num_envs: int = 16,
@@ -313,11 +322,7 @@ def bench_train(
         },
         "total_wall_s": time.perf_counter() - t_start,
     }
-    text = json.dumps(result, indent=2)
-    print(text)
-    if out is not None:
-        atomic_write_text(out, text)
-    return result
+    return _emit(result, out)
 
 
 TARGET_SEEDS_WALL_RATIO = 1.6
@@ -412,8 +417,4 @@ def bench_train_seeds(
         "target": target,
         "total_wall_s": time.perf_counter() - t_start,
     }
-    text = json.dumps(result, indent=2)
-    print(text)
-    if out is not None:
-        atomic_write_text(out, text)
-    return result
+    return _emit(result, out)

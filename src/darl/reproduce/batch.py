@@ -16,14 +16,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 import time
 import traceback
 from collections.abc import Callable
-from datetime import UTC, datetime
 from pathlib import Path
 
-from darl.files import atomic_write_text
 from darl.reproduce.jobs import Job
 
 TRAINING = ("stage1", "stage2")
@@ -80,22 +77,16 @@ def run_group(group: list[Job], root: Path) -> dict[str, dict]:
     """Train the jobs of ``group`` together (see :func:`batchable`) and write every job's
     ``done.json``; returns ``{id: done}``. Raises what the training raises (partial runs are
     kept: running the jobs again resumes them, together or one by one)."""
-    from darl.reproduce.runner import _config, check_conflict
-    from darl.train import checkpoint as ckpt
+    from darl.reproduce.runner import (
+        _config,
+        open_job_dir,
+        train_summary,
+        training_resumes,
+        write_done,
+    )
 
-    outs = []
-    for j in group:
-        check_conflict(j, root)
-        out = root / j.out
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "job.json", json.dumps(j.to_dict(), indent=1))
-        outs.append(out)
-    resume = ckpt.exists(outs[0]) or ckpt.exists(outs[0], "checkpoint.prev")
-    if not resume:  # killed before the first checkpoint: start clean
-        for out in outs:
-            for p in out.iterdir():
-                if p.name != "job.json":
-                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+    outs = [open_job_dir(j, root) for j in group]
+    resume = all([training_resumes(out) for out in outs])  # batchable: all or none
     base = _config(group[0].inputs)
     seeds = tuple(j.inputs["seed"] for j in group)
     config = dataclasses.replace(base, run=dataclasses.replace(base.run, seeds=seeds))
@@ -110,23 +101,11 @@ def run_group(group: list[Job], root: Path) -> dict[str, dict]:
         evaders = [root / j.inputs["evader_dir"] for j in group]
         result = train_stage2(config, None, resume=resume, seed_dirs=outs, seed_evaders=evaders)
     wall = time.perf_counter() - t0
-    done_all = {}
     ids = [j.id for j in group]
-    for j, out, run in zip(group, outs, result["runs"], strict=True):
-        summary = {k: v for k, v in run.items() if k != "final_state"}
-        summary["resumed"] = bool(resume)
-        summary = json.loads(json.dumps(summary, default=float))
-        done = {
-            "id": j.id,
-            "inputs_sha": j.inputs_sha,
-            "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-            "wall_s": wall,
-            "batched_with": ids,
-            "summary": summary,
-        }
-        atomic_write_text(out / "done.json", json.dumps(done, indent=1))
-        done_all[j.id] = done
-    return done_all
+    return {
+        j.id: write_done(j, out, wall, train_summary(run, resume), batched_with=ids)
+        for j, out, run in zip(group, outs, result["runs"], strict=True)
+    }
 
 
 def run_batched(group: list[Job], root: Path, status: dict, log: Callable[[str], None]) -> None:

@@ -52,15 +52,30 @@ def _config(inputs: dict):
     return load_config(inputs["preset"], inputs["overrides"])
 
 
-def _train(job: Job, root: Path) -> dict:
+def training_resumes(out: Path) -> bool:
+    """Whether the training job directory ``out`` holds a checkpoint to resume; without one
+    (killed before its first checkpoint) everything but ``job.json`` is removed."""
     from darl.train import checkpoint as ckpt
 
-    out = root / job.out
-    resume = ckpt.exists(out) or ckpt.exists(out, "checkpoint.prev")
-    if not resume and out.exists():  # killed before its first checkpoint: start clean
+    if ckpt.exists(out) or ckpt.exists(out, "checkpoint.prev"):
+        return True
+    if out.exists():
         for p in out.iterdir():
             if p.name != "job.json":
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
+    return False
+
+
+def train_summary(result: dict, resume: bool) -> dict:
+    """A training run's summary for ``done.json``: JSON-able, without its state."""
+    summary = {k: v for k, v in result.items() if k != "final_state"}
+    summary["resumed"] = bool(resume)
+    return json.loads(json.dumps(summary, default=float))
+
+
+def _train(job: Job, root: Path) -> dict:
+    out = root / job.out
+    resume = training_resumes(out)
     config = _config(job.inputs)
     if job.kind == "stage1":
         result = train_stage1(config, out, resume=resume)
@@ -68,9 +83,7 @@ def _train(job: Job, root: Path) -> dict:
         result = train_stage2(
             config, out, evader_dir=root / job.inputs["evader_dir"], resume=resume
         )
-    summary = {k: v for k, v in result.items() if k != "final_state"}
-    summary["resumed"] = bool(resume)
-    return json.loads(json.dumps(summary, default=float))
+    return train_summary(result, resume)
 
 
 def train_stage1(config, out, resume=False):
@@ -205,17 +218,29 @@ def run_job(job: Job, root: str | Path) -> dict:
     root = Path(root)
     if job.kind not in RUNNERS:
         raise ValueError(f"unknown job kind {job.kind!r}; allowed: {', '.join(KINDS)}")
+    out = open_job_dir(job, root)
+    t0 = time.perf_counter()
+    summary = RUNNERS[job.kind](job, root)
+    return write_done(job, out, time.perf_counter() - t0, summary)
+
+
+def open_job_dir(job: Job, root: Path) -> Path:
+    """``job``'s directory, created, with its ``job.json`` (after :func:`check_conflict`)."""
     check_conflict(job, root)
     out = root / job.out
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "job.json", json.dumps(job.to_dict(), indent=1))
-    t0 = time.perf_counter()
-    summary = RUNNERS[job.kind](job, root)
+    return out
+
+
+def write_done(job: Job, out: Path, wall_s: float, summary: dict, **extra) -> dict:
+    """Write and return ``job``'s ``done.json`` (its inputs hash marks it finished)."""
     done = {
         "id": job.id,
         "inputs_sha": job.inputs_sha,
         "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s,
+        **extra,
         "summary": summary,
     }
     atomic_write_text(out / "done.json", json.dumps(done, indent=1))

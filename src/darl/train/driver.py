@@ -211,16 +211,13 @@ def drive_seeds(
         return [jax.tree.map(lambda x, i=i: x[i], host) for i in range(len(members))]
 
     def seed_state(st, i: int):
-        return st if not batched else jax.tree.map(lambda x: x[i], strip(st))
+        """Member ``i``'s state as its checkpoint holds it."""
+        return strip(st) if not batched else jax.tree.map(lambda x: x[i], strip(st))
 
     if resume:
-        fresh_parts = parts(state)
         loaded = []
         for i, o in enumerate(outs):
-            template = strip(state) if not batched else strip(fresh_parts[i])
-            if batched and run.checkpoint_buffers:
-                template = jax.tree.map(lambda x, i=i: x[i], state)
-            got, meta = ckpt.load_checkpoint(o, template, kind=kind, method=method)
+            got, meta = ckpt.load_checkpoint(o, seed_state(state, i), kind=kind, method=method)
             loaded.append((got, int(meta["step"])))
         steps = {s for _, s in loaded}
         if len(steps) != 1:
@@ -313,7 +310,7 @@ def drive_seeds(
                 if save:
                     ckpt.save_checkpoint(
                         outs[i],
-                        seed_state(state, i) if batched else strip(state),
+                        seed_state(state, i),
                         kind=kind,
                         method=method,
                         step=env_steps,

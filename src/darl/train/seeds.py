@@ -1,15 +1,16 @@
 """Several training seeds in one compiled program (``run.seeds``), as PureJaxRL does.
 
-At ``quick`` widths one SAC update is a string of small matrix products and a 2-core CPU
-spends much of its time on per-operation overhead; ``vmap`` over K seeds gives every operation
-K times the work. A batched run is the K separate runs of ``config.for_seed(s)``, one per seed
+``vmap`` over K seeds gives every operation K times the work, which pays where one seed
+leaves the hardware idle (a GPU); on the 2-core development CPU the learners are already
+compute-bound and K seeds take nearly K times as long (``docs/benchmarks.md``, "Seeds as a
+batch axis"). A batched run is the K separate runs of ``config.for_seed(s)``, one per seed
 ``s`` of :meth:`~darl.train.sections.RunConfig.seed_list`, trained together:
 
 * the state is the separate runs' states stacked on a leading seed axis: each seed has its
   own env states, replay buffers, learners and keys (``trainer.init_seeds``); the chunk is
   the separate runs' chunk under ``vmap`` (``trainer.chunk_seeds``). The update schedule is
   the same for every seed, so the update branches test "due for any seed" across the seed
-  axis (:func:`darl.train.toolkit.any_seed`) and stay real branches (a batched ``cond``
+  axis (:mod:`darl.agents.seed_axis`) and stay real branches (a batched ``cond``
   would run both sides for every seed); a seed with nothing due keeps its state;
 * each seed writes what its separate run writes, into ``<out>/seed<s>`` (``config.json``
   with ``run.seed = s``, logs, checkpoints, evaluations with its own evaluation key, the

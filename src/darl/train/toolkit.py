@@ -22,22 +22,12 @@ import jax.numpy as jnp
 
 from darl.agents import replay
 from darl.agents.sac import SAC, SACConfig, SACState
+from darl.agents.seed_axis import SEED_AXIS, any_seed  # noqa: F401  (re-exported)
 from darl.errors import TrainingDiverged
 from darl.train import checkpoint as ckpt
 from darl.world.common import CAUSE_NAMES
 
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss")
-SEED_AXIS = "seed"
-"""The ``vmap`` axis name of a batch of training seeds (:mod:`darl.train.seeds`)."""
-
-
-def any_seed(pred: jax.Array, axis: str | None) -> jax.Array:
-    """``pred`` (a scalar bool), or, inside a ``vmap`` over seeds named ``axis``, whether it
-    holds for ANY seed: an unbatched predicate, so a ``lax.cond`` on it stays a branch (a
-    batched one turns into a select that runs both sides for every seed)."""
-    if axis is None:
-        return pred
-    return jax.lax.pmax(pred.astype(jnp.int32), axis) > 0
 
 
 def loop_seeds(n: jax.Array, body: Callable, init, axis: str | None):
