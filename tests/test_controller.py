@@ -58,18 +58,24 @@ def test_rewards_and_endings():
 
 
 def test_shipped_controller_reaches_the_goals_in_closed_loop():
-    """From the task's starts, fed goal - state every step, the shipped controller reaches the
-    task's 6-D tolerance (0.1) in at least 95% of 200 episodes, with mean and sampled actions."""
-    ctrl = shipped_controller()
-    for det in (True, False):
-        res = jax.jit(
-            lambda k, det=det: task.closed_loop(
-                k, P, lambda kk, obs: ctrl.action(obs, kk, det), 200
-            )
-        )(jax.random.key(11))
-        rate = float(np.mean(np.asarray(res["cause"]) == GOAL))
-        assert rate >= 0.95, (det, rate)
-        assert np.all(np.asarray(res["length"]) <= P.max_steps)
+    """From the task's starts (40 m goals), fed goal - state every step, the shipped controller
+    ends at least 90% of 200 episodes within 1 m of the goal (SPEC §5's go-to-goal check), with
+    mean and sampled actions; sampled, it reaches the task's 6-D tolerance (0.1) in most. The
+    strong controller reaches the 6-D tolerance with both."""
+    for name, six_d in (("calibrated", (False, True)), ("strong", (True, True))):
+        ctrl = shipped_controller(name)
+        for det, tight in zip((True, False), six_d, strict=True):
+            res = jax.jit(
+                lambda k, det=det, ctrl=ctrl: task.closed_loop(
+                    k, P, lambda kk, obs: ctrl.action(obs, kk, det), 200
+                )
+            )(jax.random.key(11))
+            reached = np.asarray(res["cause"]) == GOAL
+            near = reached | (np.asarray(res["final_distance"]) < 1.0)
+            assert float(np.mean(near)) >= 0.9, (name, det, float(np.mean(near)))
+            if tight:
+                assert float(np.mean(reached)) >= 0.9, (name, det, float(np.mean(reached)))
+            assert np.all(np.asarray(res["length"]) <= P.max_steps)
 
 
 def test_response_table_beside_the_reference():
@@ -87,10 +93,16 @@ def test_shipped_sidecar_records_how_it_was_trained():
     meta = json.loads((shipped_controller_dir() / "controller.json").read_text())
     assert meta["kind"] == "controller" and len(meta["sha256"]) == 64
     trained = meta["extra"]["trained"]
-    for k in ("command", "env_steps", "wall_s", "seed"):
+    for k in ("command", "env_steps", "seed", "candidate_at_env_step"):
         assert k in trained
     assert "darl train controller" in trained["command"]
-    assert meta["extra"]["network"]["hidden"] == [256, 256]
+    net = meta["extra"]["network"]
+    assert (net["hidden"], net["activation"]) == ([256, 256], "tanh")  # the reference's recipe
+    cal = meta["extra"]["calibration"]  # how it was chosen (SPEC §5)
+    assert cal["candidates_compared"] >= 10 and cal["seed11"]["score"] <= 1.0
+    assert cal["seed12"]["score"] <= 1.0
+    strong = json.loads((shipped_controller_dir("strong") / "controller.json").read_text())
+    assert "wall_s" in strong["extra"]["trained"] and strong["sha256"] != meta["sha256"]
     assert all(isinstance(v[1], list) for v in meta["shapes"].values())
 
 
@@ -119,6 +131,21 @@ def test_train_controller_command_smoke_resume_and_table(tmp_path, capsys):
     assert (out / "tb").is_dir()
     meta = json.loads((out / "controller.json").read_text())
     assert meta["extra"]["trained"]["env_steps"] == 512
+    # candidate actors every controller.candidate_interval (256) env steps, each a controller
+    # directory with its evaluation's goal rates, the same on a resumed and an unbroken run
+    from darl.evaluate.calibrate import controllers_of
+    from darl.train.controller import candidate_dirs
+
+    cands = candidate_dirs(out)
+    assert [c.name for c in cands] == [c.name for c in candidate_dirs(tmp_path / "ref")]
+    assert [int(c.name.removeprefix("step")) for c in cands] == [256, 512]
+    cmeta = json.loads((cands[0] / "controller.json").read_text())["extra"]
+    assert cmeta["trained"]["candidate_at_env_step"] == 256
+    assert set(cmeta["trained"]["goal_rates"]) == {"mean", "sampled"}
+    assert cmeta["network"]["activation"] == "tanh"
+    found = controllers_of(out)  # the candidates, then the final controller
+    assert [label for label, _ in found] == [str(c) for c in cands] + [str(out)]
+    assert found[0][1].activation == "tanh"
     capsys.readouterr()
     assert cli.main(["controller", "--controller", str(out)]) == 0
     text = capsys.readouterr().out

@@ -180,7 +180,9 @@ def test_held_goal_blocker_overshoots_where_the_lqr_blocker_holds(games):
     """The blind go-to-goal flyer against a blocker pair: the held-goal blocker overshoots its
     stale target, so the flyer gets past it in a share of episodes (measured 2026-12-15, 500
     episodes: first goal reached in 32%), while the LQR blocker, with full state feedback,
-    holds the midpoint. Against the full expert pair the flyer is caught (97.5% failure)."""
+    holds the midpoint. Against the full expert pair (the calibrated c(), SPEC §5: 62.4%
+    failure at the reference's strength) the flyer is caught in most episodes, and against
+    the strong c() (97.8% failure measured 2026-12-17) in nearly all."""
     from darl.agents.policy import scripted_evader
     from darl.world.rollout import jit_rollout_catmouse
 
@@ -192,13 +194,17 @@ def test_held_goal_blocker_overshoots_where_the_lqr_blocker_holds(games):
     held, lqr = first_goal_rate("blocker"), first_goal_rate("lqr-blocker")
     assert held >= 0.15 and held > lqr + 0.1, (held, lqr)
     r, _ = games(5, False)
-    assert np.mean(r == stage2.FAILURE) >= 0.8
+    assert np.mean(r == stage2.FAILURE) >= 0.4
+    strong = players.resolve_adversaries("experts,c=strong", T)
+    s = jit_rollout_catmouse(jax.random.key(5), T, scripted_evader(T), strong, 16, False)
+    assert np.mean(np.asarray(s.result) == stage2.FAILURE) >= 0.8
 
 
 def test_reactive_evader_beats_the_held_goal_experts_not_the_lqr_ones():
     """The reactive rule (speed limit, sidestep within 9 m) is a probe of how beatable the
     experts are. Measured 2026-12-15 (500 episodes, plugin form): 39% success against the
-    held-goal experts, 0% against the LQR experts, 100% against adversaries that never move."""
+    held-goal experts of the strong c(), 0% against the LQR experts, 100% against adversaries
+    that never move; 81.6% against the calibrated experts (2026-12-17, seed 11)."""
     from darl.agents.policy import reactive_evader, zero_policy
     from darl.world.rollout import jit_rollout_catmouse
 

@@ -9,8 +9,10 @@ reference's RLlib experts did); ``True`` gives ``tanh(mean)``.
 Files: ``controller.msgpack`` (the actor parameters, flax msgpack, never pickle) and
 ``controller.json`` (the checkpoint sidecar of :mod:`darl.train.checkpoint`: kind
 ``"controller"``, shapes, sha256 and size of the msgpack, and under ``extra`` the network
-settings and how it was trained). The package ships one pair in ``darl/data/controller/``
-(:func:`shipped_controller`); :func:`load_controller` reads any run directory. A missing or
+settings and how it was trained). The package ships the calibrated pair in
+``darl/data/controller/`` (:func:`shipped_controller`, the default experts) and the strong one
+of 2026-12-15 in ``darl/data/controller_strong/`` (:data:`NAMED_CONTROLLERS`);
+:func:`load_controller` reads any run directory. A missing or
 corrupt pair raises an error that names the file and the checksum.
 """
 
@@ -29,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from darl.agents.networks import Actor
+from darl.agents.networks import ACTIVATIONS, Actor
 from darl.world.controller import controller_input
 
 KIND = "controller"
@@ -37,10 +39,19 @@ KIND = "controller"
 REFERENCE_RESPONSE = {1.0: (0.99, 0.93), 0.5: (0.77, 0.87), 0.2: (0.53, 0.48)}
 
 
-def controller_meta(hidden, output, position_scale, velocity_scale, trained) -> dict:
-    """The ``extra`` block of a controller sidecar (JSON-able)."""
+def controller_meta(
+    hidden, output, position_scale, velocity_scale, trained, activation: str = "relu"
+) -> dict:
+    """The ``extra`` block of a controller sidecar (JSON-able). ``activation`` is the hidden
+    layers' (a sidecar without it means ``"relu"``, the controllers written before it)."""
     return {
-        "network": {"hidden": list(hidden), "output": output, "act_dim": 3, "obs_dim": 6},
+        "network": {
+            "hidden": list(hidden),
+            "output": output,
+            "activation": activation,
+            "act_dim": 3,
+            "obs_dim": 6,
+        },
         "input": {"position_scale_m": position_scale, "velocity_scale_m_s": velocity_scale},
         "trained": trained,
     }
@@ -59,10 +70,11 @@ class Controller:
     source: str
     sha256: str
     meta: dict
+    activation: str = "relu"
 
     @property
     def actor(self) -> Actor:
-        return Actor(self.hidden, 3, self.output)
+        return Actor(self.hidden, 3, self.output, activation=self.activation)
 
     def distribution(self, g: jnp.ndarray):
         """Pre-squash ``(mean, log_std)`` for commands ``g`` (..., 6) in m and m/s."""
@@ -103,6 +115,9 @@ def load_controller(directory: str | Path) -> Controller:
         scales = meta["extra"]["input"]
         hidden = tuple(int(h) for h in net["hidden"])
         output = str(net["output"])
+        activation = str(net.get("activation", "relu"))
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"network.activation must be one of {tuple(ACTIVATIONS)}")
     except (ValueError, KeyError, TypeError) as e:
         raise _fail(meta_path, f"unreadable sidecar ({type(e).__name__}: {e})") from None
     if meta.get("kind") != KIND:
@@ -115,7 +130,7 @@ def load_controller(directory: str | Path) -> Controller:
             f"corrupt: sha256 {digest} ({len(data)} bytes) but the sidecar {meta_path.name} "
             f"expects sha256 {meta.get('sha256')} ({meta.get('bytes')} bytes)",
         )
-    actor = Actor(hidden, 3, output)
+    actor = Actor(hidden, 3, output, activation=activation)
     template = jax.tree.map(np.asarray, actor.init(jax.random.key(0), jnp.zeros((1, 6))))
     try:
         params = flax.serialization.from_bytes(template, data)
@@ -134,25 +149,49 @@ def load_controller(directory: str | Path) -> Controller:
         source=str(d),
         sha256=digest,
         meta=meta.get("extra", {}),
+        activation=activation,
     )
 
 
-def shipped_controller_dir() -> Path:
-    """The package data directory of the shipped controller."""
-    return Path(str(resources.files("darl") / "data" / "controller"))
+#: The controllers that ship with darl, by name -> package data directory. ``calibrated`` is
+#: the default experts' c() (chosen by the SPEC §5 calibration, the paper's strength);
+#: ``strong`` is the controller of 2026-12-15 (ReLU, lr 1e-3, intensity 8: far stronger
+#: experts), kept as a named variant for sensitivity studies (``experts,c=strong``).
+NAMED_CONTROLLERS = {"calibrated": "controller", "strong": "controller_strong"}
+DEFAULT_CONTROLLER = "calibrated"
 
 
-@functools.lru_cache(maxsize=1)
-def shipped_controller() -> Controller:
-    """The controller that ships with darl and defines the test protocol (cached)."""
-    with resources.as_file(resources.files("darl") / "data" / "controller") as d:
+def _check_name(name: str) -> str:
+    if name not in NAMED_CONTROLLERS:
+        raise ValueError(
+            f"controller name must be one of {tuple(NAMED_CONTROLLERS)} (or a controller "
+            f"directory), got {name!r}"
+        )
+    return NAMED_CONTROLLERS[name]
+
+
+def shipped_controller_dir(name: str = DEFAULT_CONTROLLER) -> Path:
+    """The package data directory of the shipped controller ``name``."""
+    return Path(str(resources.files("darl") / "data" / _check_name(name)))
+
+
+@functools.lru_cache(maxsize=4)
+def shipped_controller(name: str = DEFAULT_CONTROLLER) -> Controller:
+    """A controller that ships with darl (cached); the default defines the test protocol."""
+    with resources.as_file(resources.files("darl") / "data" / _check_name(name)) as d:
         return load_controller(d)
 
 
 @functools.lru_cache(maxsize=16)
 def controller_from(directory: str | None) -> Controller:
-    """``shipped_controller()`` for ``None``, else :func:`load_controller` (cached per path)."""
-    return shipped_controller() if directory is None else load_controller(directory)
+    """``shipped_controller()`` for ``None``, the shipped controller of that name for a name
+    in :data:`NAMED_CONTROLLERS` (``"strong"``; a directory of that name: ``./strong``),
+    else :func:`load_controller` (cached per path)."""
+    if directory is None:
+        return shipped_controller()
+    if str(directory) in NAMED_CONTROLLERS:
+        return shipped_controller(str(directory))
+    return load_controller(directory)
 
 
 def response_table(

@@ -41,6 +41,11 @@ from jax import lax
 #: Allowed values of :attr:`Actor.output`.
 ACTOR_OUTPUTS = ("linear", "sine")
 
+#: Allowed hidden-layer activations (``activation`` of :class:`MLP`, :class:`Actor`,
+#: :class:`Critic`): ReLU (the default, SPEC §7) or tanh (the reference's go-to-goal
+#: controller, SPEC §5).
+ACTIVATIONS = {"relu": nn.relu, "tanh": jnp.tanh}
+
 #: Bounds of the pre-squash log standard deviation for the ``linear`` output
 #: (the usual SAC clip; std in [e^-20, e^2] ~ [2e-9, 7.4]).
 LOG_STD_MIN = -20.0
@@ -202,7 +207,8 @@ class _ConcatDense(nn.Dense):
 
 
 class MLP(nn.Module):
-    """ReLU multilayer perceptron with a linear output layer of width ``out_dim``.
+    """Multilayer perceptron (hidden ``activation`` ReLU or tanh, :data:`ACTIVATIONS`) with a
+    linear output layer of width ``out_dim``.
 
     ``x`` is an array ``[..., in_dim]`` or a tuple of arrays, meaning their concatenation on
     the last axis (see :class:`_ConcatDense`). Layers are named ``Dense_0 .. Dense_{L}``.
@@ -213,6 +219,7 @@ class MLP(nn.Module):
     hidden: Sequence[int]
     out_dim: int
     matmul_dtype: str = "float32"
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray | tuple[jnp.ndarray, ...]) -> jnp.ndarray:
@@ -220,6 +227,11 @@ class MLP(nn.Module):
             raise ValueError(
                 f"matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
             )
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}"
+            )
+        act = ACTIVATIONS[self.activation]
         for i, width in enumerate(self.hidden):
             if isinstance(x, tuple):
                 x = _ConcatDense(
@@ -232,7 +244,7 @@ class MLP(nn.Module):
                 x = _ConcatDense(width, matmul_dtype=self.matmul_dtype, name=f"Dense_{i}")((x,))
             else:
                 x = nn.Dense(width, precision=F32_PRECISION, name=f"Dense_{i}")(x)
-            x = nn.relu(x)
+            x = act(x)
         out = f"Dense_{len(self.hidden)}"
         if isinstance(x, tuple):  # no hidden layer
             return _ConcatDense(self.out_dim, precision=F32_PRECISION, name=out)(x)
@@ -259,12 +271,13 @@ class Actor(nn.Module):
     act_dim: int
     output: str = "linear"
     matmul_dtype: str = "float32"
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         if self.output not in ACTOR_OUTPUTS:
             raise ValueError(f"actor output must be one of {ACTOR_OUTPUTS}, got {self.output!r}")
-        z = MLP(tuple(self.hidden), 2 * self.act_dim, self.matmul_dtype)(obs)
+        z = MLP(tuple(self.hidden), 2 * self.act_dim, self.matmul_dtype, self.activation)(obs)
         if self.output == "sine":
             z = jnp.sin(z)
             mean, log_std = jnp.split(z, 2, axis=-1)
@@ -287,10 +300,11 @@ class Critic(nn.Module):
 
     hidden: tuple[int, ...]
     matmul_dtype: str = "float32"
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         x = (obs, action)  # = concatenate([obs, action], -1), see _ConcatDense
-        q1 = MLP(tuple(self.hidden), 1, self.matmul_dtype, name="q1")(x)
-        q2 = MLP(tuple(self.hidden), 1, self.matmul_dtype, name="q2")(x)
+        q1 = MLP(tuple(self.hidden), 1, self.matmul_dtype, self.activation, name="q1")(x)
+        q2 = MLP(tuple(self.hidden), 1, self.matmul_dtype, self.activation, name="q2")(x)
         return jnp.concatenate([q1, q2], axis=-1)

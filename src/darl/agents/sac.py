@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import optax
 
 from darl.agents.networks import (
+    ACTIVATIONS,
     ACTOR_OUTPUTS,
     MATMUL_DTYPES,
     Actor,
@@ -109,6 +110,8 @@ class SACConfig:
             float32 accumulation, parameters and everything else float32; see
             :mod:`darl.agents.networks`). An addition to SPEC §7 for bfloat16 matrix hardware;
             the presets keep float32.
+        activation: hidden-layer activation of actor and critic, ``"relu"`` (default, SPEC
+            §7) or ``"tanh"`` (the reference's go-to-goal controller recipe, SPEC §5).
     """
 
     gamma: float = 0.99
@@ -126,6 +129,7 @@ class SACConfig:
     training_intensity: float = 3.0
     buffer_capacity: int = 1_000_000
     matmul_dtype: str = "float32"
+    activation: str = "relu"
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, list):
@@ -174,6 +178,10 @@ class SACConfig:
         if self.matmul_dtype not in MATMUL_DTYPES:
             raise ValueError(
                 f"sac.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
+            )
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"sac.activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}"
             )
 
 
@@ -423,9 +431,13 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
 
     cfg = config
     actor = Actor(
-        hidden=cfg.hidden, act_dim=act_dim, output=cfg.output, matmul_dtype=cfg.matmul_dtype
+        hidden=cfg.hidden,
+        act_dim=act_dim,
+        output=cfg.output,
+        matmul_dtype=cfg.matmul_dtype,
+        activation=cfg.activation,
     )
-    critic = Critic(hidden=cfg.hidden, matmul_dtype=cfg.matmul_dtype)
+    critic = Critic(hidden=cfg.hidden, matmul_dtype=cfg.matmul_dtype, activation=cfg.activation)
     actor_tx = make_optimizer(cfg.actor_lr, cfg.grad_clip)
     critic_tx = make_optimizer(cfg.critic_lr, cfg.grad_clip)
     alpha_tx = make_optimizer(cfg.alpha_lr, cfg.grad_clip)

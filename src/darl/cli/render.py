@@ -97,9 +97,9 @@ def add_player_options(p) -> None:
         "--controller",
         type=Path,
         default=None,
-        metavar="DIR",
-        help="the experts' controller c(): a `darl train controller` run directory (default: "
-        "the shipped one)",
+        metavar="DIR|NAME",
+        help="the experts' controller c(): a `darl train controller` run directory, or a "
+        "shipped one by name: calibrated (the default, the paper's strength) or strong",
     )
 
 

@@ -79,6 +79,32 @@ def _controller_table(args) -> int:
     return 0
 
 
+def _calibrate(args) -> int:
+    from darl.evaluate import calibrate as cal
+    from darl.evaluate.players import world_params
+    from darl.files import atomic_write_text
+
+    world = world_params((), "test", args.preset)
+    found = cal.controllers_of(args.controller)
+    print(f"calibrating {len(found)} controller(s): {args.episodes} episodes, seed {args.seed}")
+    records = cal.calibrate_many(found, episodes=args.episodes, seed=args.seed, world=world,
+                                 batch=args.batch)  # fmt: skip
+    doc = {
+        "targets_pct": cal.SPEC_TARGETS,
+        "tolerance_pp": {f"{e}/{f}": t for (e, f), t in cal.TOLERANCE_PP.items()},
+        "go_to_goal_min": cal.GO_TO_GOAL_MIN,
+        "go_to_goal_radius_m": cal.GO_TO_GOAL_RADIUS_M,
+        "ranked": records,
+    }
+    md = cal.markdown(records)
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "calibration.json", json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(args.out / "calibration.md", md)
+    print(md)
+    print(f"wrote {args.out / 'calibration.json'} and {args.out / 'calibration.md'}")
+    return 0
+
+
 def register(subparsers) -> None:
     """Add ``darl train {stage1,stage2,controller}`` and ``darl controller``."""
     t = subparsers.add_parser("train", help="train Stage I (obstacle avoidance) or Stage II")
@@ -119,12 +145,43 @@ def register(subparsers) -> None:
     c.set_defaults(func=_controller)
 
     r = subparsers.add_parser(
-        "controller", help="print a controller's response to held commands (SPEC §5 table)"
+        "controller",
+        help="print a controller's response to held commands (SPEC §5 table); "
+        "`darl controller calibrate`: the SPEC §5 calibration",
     )
     r.add_argument(
         "--controller",
-        type=Path,
         default=None,
-        help="a controller run directory (default: shipped)",
+        metavar="DIR|NAME",
+        help="a controller run directory or a shipped name (calibrated, strong); default: "
+        "the shipped calibrated one",
     )
     r.set_defaults(func=_controller_table)
+    rsub = r.add_subparsers(dest="controller_command")
+    cal = rsub.add_parser(
+        "calibrate",
+        help="scripted and reactive vs experts with a controller (or each candidate of a "
+        "controller run), beside the SPEC §5 targets, with pass/fail",
+    )
+    cal.add_argument(
+        "--controller",
+        default=None,
+        metavar="DIR|RUN|NAME",
+        help="a controller directory, a `darl train controller` run (ranks its "
+        "candidates/ and its final controller) or a shipped name (calibrated, strong); "
+        "default: the shipped calibrated one",
+    )
+    cal.add_argument("--episodes", type=positive_int("--episodes"), default=500)
+    cal.add_argument("--seed", type=int, default=11, help="evaluation seed (default 11, SPEC §5)")
+    cal.add_argument(
+        "--batch", type=positive_int("--batch"), default=500, help="episodes per compiled call"
+    )
+    cal.add_argument(
+        "--preset",
+        default=None,
+        help="play in this config's test world (default: the paper's test protocol)",
+    )
+    cal.add_argument(
+        "--out", type=Path, default=Path("runs/calibrate"), help="writes calibration.json/.md"
+    )
+    cal.set_defaults(func=_calibrate)

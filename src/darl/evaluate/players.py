@@ -20,10 +20,12 @@ Adversary specs (:func:`resolve_adversaries`):
 * ``experts``: the test protocol's expert heuristics (SPEC §5: held relative goals fed to the
   learned controller c(), sampled actions), slots alternating blocker, collider;
 * ``blocker`` / ``collider``: every slot plays that expert role;
-* options after commas: ``,det`` (c()'s mean action instead of a sample) and ``,N=S`` (retarget
-  interval S, an integer >= 1; 15 steps by default), e.g. ``experts,det,N=30``. The controller
-  is the shipped one unless the command is given ``--controller DIR``
-  (:func:`resolve_adversaries`'s ``controller``);
+* options after commas: ``,det`` (c()'s mean action instead of a sample), ``,N=S`` (retarget
+  interval S, an integer >= 1; 15 steps by default) and ``,c=NAME`` (a shipped controller of
+  :data:`darl.agents.controller.NAMED_CONTROLLERS`: ``c=strong`` is the strong controller of
+  2026-12-15, for sensitivity studies), e.g. ``experts,det,N=30``. The controller is the
+  shipped calibrated one unless the spec names one or the command is given ``--controller
+  DIR|NAME`` (:func:`resolve_adversaries`'s ``controller``);
 * ``lqr-experts`` / ``lqr-blocker`` / ``lqr-collider``: the earlier experts (target points
   tracked by an LQR with full state feedback), for sensitivity studies, with
   ``@F`` (their cruise speed at the fraction F in (0, 1] of the speed limit, default 0.9),
@@ -48,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from darl.agents.control import TrackerConfig
+from darl.agents.controller import NAMED_CONTROLLERS
 from darl.agents.experts import RETARGET_EVERY
 from darl.agents.policy import (
     Policy,
@@ -90,7 +93,8 @@ def _allowed(role: str) -> str:
         return f"{names}, a checkpoint directory, or module:callable (a plugin)"
     return (
         f"{', '.join(ADVERSARY_SPECS)}; experts / blocker / collider with the options ,det "
-        "(mean controller action) and ,N=S (retarget interval S >= 1 steps); lqr-experts / "
+        "(mean controller action), ,c=strong (the strong shipped controller) and ,N=S "
+        "(retarget interval S >= 1 steps); lqr-experts / "
         "lqr-blocker / lqr-collider with @F (cruise fraction F in (0, 1]), ,R=W (tracker "
         "thrust weight W > 0) and ,N=S; RUN_DIR#k (learned policy k of a Stage II run); or "
         "module:callable (a plugin)"
@@ -286,8 +290,9 @@ _VARIANT_KEYS = {
 
 
 def _parse_expert_variant(spec: str) -> tuple:
-    """``"lqr-experts@0.5,R=1000,N=30"`` -> ``("lqr-experts", 0.5, 1000.0, 30, False)``,
-    ``"experts,det,N=30"`` -> ``("experts", None, None, 30, True)``; an omitted setting is
+    """``"lqr-experts@0.5,R=1000,N=30"`` -> ``("lqr-experts", 0.5, 1000.0, 30, False, None)``,
+    ``"experts,det,N=30,c=strong"`` -> ``("experts", None, None, 30, True, "strong")``; an
+    omitted setting is
     ``None`` (the default). ValueError naming the spec, the setting and the allowed forms."""
     head, *settings = spec.split(",")
     base, at, frac = head.partition("@")
@@ -311,13 +316,24 @@ def _parse_expert_variant(spec: str) -> tuple:
             )
     values: dict[str, float | int] = {}
     det = False
-    options = "R=W (tracker thrust weight W > 0) or N=S" if lqr else "det or N=S"
+    cname = None
+    options = "R=W (tracker thrust weight W > 0) or N=S" if lqr else "det, c=NAME or N=S"
     for item in settings:
         key, eq, raw = (t.strip() for t in item.partition("="))
         if not lqr and key == "det" and not eq:
             if det:
                 raise ValueError(f"adversaries {spec!r}: det is given twice")
             det = True
+            continue
+        if not lqr and key == "c" and eq:
+            if cname is not None:
+                raise ValueError(f"adversaries {spec!r}: c is given twice")
+            if raw not in NAMED_CONTROLLERS:
+                raise ValueError(
+                    f"adversaries {spec!r}: c (the shipped controller c()) must be one of "
+                    f"{', '.join(NAMED_CONTROLLERS)}, got {raw!r}"
+                )
+            cname = raw
             continue
         if key not in _VARIANT_KEYS or not eq or (key == "R" and not lqr):
             raise ValueError(
@@ -335,7 +351,7 @@ def _parse_expert_variant(spec: str) -> tuple:
         if value is None or not ok(value):
             raise ValueError(f"adversaries {spec!r}: {key} ({what}) must be {allowed}, got {raw!r}")
         values[key] = value
-    return base, fraction, values.get("R"), values.get("N"), det
+    return base, fraction, values.get("R"), values.get("N"), det, cname
 
 
 @functools.lru_cache(maxsize=64)
@@ -345,6 +361,7 @@ def _named_adversaries(
     thrust_weight: float | None = None,
     retarget: int | None = None,
     det: bool = False,
+    cname: str | None = None,
     *,
     params: CatMouseParams,
     controller: str | None = None,
@@ -364,8 +381,10 @@ def _named_adversaries(
         pol = lqr_expert_adversaries(params, roles, tracker, n)
         return pol._replace(name=spec + expert_variant_suffix(tracker, n))
     if role in ("experts", *_EXPERT_ROLES):
-        pol = expert_adversaries(params, roles, controller_from(controller), n, det)
-        return pol._replace(name=role + pol.name.removeprefix("experts"))
+        ctrl = controller_from(cname if cname is not None else controller)
+        pol = expert_adversaries(params, roles, ctrl, n, det)
+        suffix = "" if cname is None else f",c={cname}"
+        return pol._replace(name=role + pol.name.removeprefix("experts") + suffix)
     if spec == "zero":
         return zero_policy((k, 3))
     return random_policy((k, 3))

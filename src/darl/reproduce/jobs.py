@@ -25,6 +25,9 @@ lqr-experts@<F>/seed<s>``                     for each F in ``EvalSizes.expert_s
 ``sensitivity/<M>-vs-      ``sensitivity``    M against the LQR experts with LQR thrust
 lqr-experts,R=<W>/                            weight W, for each W in
 seed<s>``                                     ``EvalSizes.expert_trackers``
+``sensitivity/<M>-vs-      ``sensitivity``    M against the experts driven by the shipped
+experts,c=<NAME>/seed<s>``                    controller NAME (``strong``: far stronger than
+                                              the paper's), ``EvalSizes.expert_controllers``
 =========================  =================  ==============================================
 
 The episode counts (:class:`EvalSizes`) come from the preset's ``[eval]`` section
@@ -70,7 +73,7 @@ class EvalSizes(EvalConfig):
     """Episode counts of the evaluations: the preset's ``[eval]`` section
     (:class:`~darl.train.sections.EvalConfig`: ``episodes``, ``evade_episodes``,
     ``crossplay_episodes``, ``batch``, ``expert_speeds``, ``expert_trackers``,
-    ``evader_actions``, validated the same way) and ``controller``: a controller directory for
+    ``expert_controllers``, ``evader_actions``, validated the same way) and ``controller``: a controller directory for
     the experts, or None (the shipped one). Built by :func:`eval_sizes`."""
 
     controller: str | None = None
@@ -167,7 +170,12 @@ def eval_sizes(
         for name in ("evade_episodes", "crossplay_episodes"):
             if given[name] is None:
                 sizes = dataclasses.replace(sizes, **{name: min(getattr(base, name), episodes)})
-    ctrl = None if controller is None else str(Path(controller).expanduser().resolve())
+    from darl.agents.controller import NAMED_CONTROLLERS
+
+    if controller is None or str(controller) in NAMED_CONTROLLERS:
+        ctrl = None if controller is None else str(controller)
+    else:
+        ctrl = str(Path(controller).expanduser().resolve())
     return EvalSizes(**dataclasses.asdict(sizes), controller=ctrl)
 
 
@@ -186,6 +194,8 @@ Evaluations read only the test world; the players they load are covered by ``ups
 HASH_NEUTRAL_DEFAULTS = {
     ("sac", "matmul_dtype"): "float32",
     ("adversary_sac", "matmul_dtype"): "float32",
+    ("sac", "activation"): "relu",
+    ("adversary_sac", "activation"): "relu",
     # Stage II options off (issue 17): the paper's fixed hand-over, no anchor, no unopposed play
     ("stage2", "handover_win_rate"): 0.0,
     ("stage2", "anchor_kl"): 0.0,
@@ -323,6 +333,7 @@ def plan_jobs(
                 (s_, f"lqr-experts,R={w:g}", f"-vs-lqr-experts,R={w:g}")
                 for w in sizes.expert_trackers
             ]
+            + [(s_, f"experts,c={c}", f"-vs-experts,c={c}") for c in sizes.expert_controllers]
         )
         for kind, adv, tag in variants:
             for m in chosen:

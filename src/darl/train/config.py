@@ -215,24 +215,32 @@ class ControllerConfig:
         num_envs: parallel envs of the controller run (its other run sizes are ``[run]``'s).
         eval_interval: env steps between evaluations (the run keeps its best one's actor).
         eval_episodes: closed-loop episodes of each evaluation.
+        candidate_interval: env steps between saved candidate actors (``candidates/step<N>/``,
+            each a controller directory for ``--controller``, with the evaluation's goal
+            rates; ``darl controller calibrate RUN`` ranks them); 0 saves none. Candidates
+            are written at the first evaluation at or after each multiple.
     """
 
     total_steps: int = 20_000_000
     num_envs: int = 16
     eval_interval: int = 100_000
     eval_episodes: int = 200
+    candidate_interval: int = 500_000
 
     def __post_init__(self) -> None:
         check_int("controller.total_steps", self.total_steps, low=1)
         check_int("controller.num_envs", self.num_envs, low=1, high=65536)
         check_int("controller.eval_interval", self.eval_interval, low=1)
         check_int("controller.eval_episodes", self.eval_episodes, low=1)
+        check_int("controller.candidate_interval", self.candidate_interval, low=0)
 
 
 def controller_sac_default() -> SACConfig:
-    """SAC of the reference's controller (SPEC §5): 2 x 256, target entropy 0.1, intensity 3,
-    learning rates 3e-4, batch 256."""
-    return SACConfig(hidden=(256, 256), target_entropy=0.1, training_intensity=3.0)
+    """SAC of the reference's controller (SPEC §5): 2 x 256 tanh, target entropy 0.1,
+    intensity 3, learning rates 3e-4, batch 256."""
+    return SACConfig(
+        hidden=(256, 256), target_entropy=0.1, training_intensity=3.0, activation="tanh"
+    )
 
 
 _WORLD_FIELDS = {f.name for f in dataclasses.fields(WorldParams)}

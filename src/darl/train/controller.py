@@ -120,6 +120,21 @@ def make_controller_trainer(config: TrainConfig) -> Trainer:
     return jit_trainer(config, env, sac, (p, q), max_n, init, chunk, evaluate, 0xC0DE)
 
 
+#: Subdirectory of a controller run holding its candidate actors (``step<N>/``).
+CANDIDATES = "candidates"
+
+
+def candidate_dirs(run: str | Path) -> list[Path]:
+    """The candidate controller directories of a controller run, by env step."""
+    d = Path(run) / CANDIDATES
+    if not d.is_dir():
+        return []
+    found = [
+        p for p in d.iterdir() if p.name.startswith("step") and (p / "controller.json").is_file()
+    ]
+    return sorted(found, key=lambda p: int(p.name.removeprefix("step")))
+
+
 def train_controller(
     config: TrainConfig,
     out: str | Path,
@@ -148,12 +163,46 @@ def train_controller(
         return ev["eval/success_rate"] + ev["eval_stochastic/success_rate"]
 
     def on_eval(state, ev: dict, step: int) -> None:
+        save_candidate(state, ev, step)
         if score(ev) >= best["score"]:
             best.update(score=score(ev), step=step)
             ckpt.save_checkpoint(
                 out, state.learner.actor_params, kind="controller_best", step=step, name="best",
                 extra=dict(best),
             )  # fmt: skip
+
+    interval = config.controller.candidate_interval
+    saved = (
+        {int(p.name.removeprefix("step")) // interval for p in candidate_dirs(out)}
+        if interval
+        else set()
+    )
+
+    def save_candidate(state, ev: dict, step: int) -> None:
+        """Candidate actor at the first evaluation of each ``candidate_interval`` bucket."""
+        if not interval or step // interval in saved or step < interval:
+            return
+        saved.add(step // interval)
+        rates = {
+            k: float(ev[f"eval{p}/success_rate"])
+            for k, p in (("mean", ""), ("sampled", "_stochastic"))
+        }
+        meta = controller_meta(
+            hidden=config.controller_sac.hidden,
+            output=config.controller_sac.output,
+            activation=config.controller_sac.activation,
+            position_scale=env.input_position_scale,
+            velocity_scale=env.velocity_scale,
+            trained={
+                "command": command, "preset": config.preset, "seed": config.run.seed,
+                "env_steps": step, "candidate_of": str(out), "candidate_at_env_step": step,
+                "goal_rates": rates,
+            },
+        )  # fmt: skip
+        ckpt.save_checkpoint(
+            out / CANDIDATES / f"step{step:09d}", state.learner.actor_params, kind="controller",
+            step=step, name="controller", extra=meta,
+        )  # fmt: skip
 
     def selected(state):
         template = jax.tree.map(jnp.zeros_like, state.learner.actor_params)
@@ -164,6 +213,7 @@ def train_controller(
         return controller_meta(
             hidden=config.controller_sac.hidden,
             output=config.controller_sac.output,
+            activation=config.controller_sac.activation,
             position_scale=env.input_position_scale,
             velocity_scale=env.velocity_scale,
             trained={

@@ -38,6 +38,9 @@ class EvalConfig:
             ``lqr-experts@F`` every method also meets (sensitivity jobs; ``[]``: none).
         expert_trackers: LQR thrust weights W (finite, > 0) of the slower-settling variants
             ``lqr-experts,R=W`` every method also meets (``[]``: none).
+        expert_controllers: names of shipped controllers other than the default
+            (:data:`darl.agents.controller.NAMED_CONTROLLERS`: ``"strong"``) whose experts
+            ``experts,c=NAME`` every method also meets (``[]``: none).
         evader_actions: ``"sample"`` (the paper's test) or ``"mean"``: how learned evaders act.
     """
 
@@ -47,6 +50,7 @@ class EvalConfig:
     batch: int = 500
     expert_speeds: tuple[float, ...] = (0.6, 0.3)
     expert_trackers: tuple[float, ...] = (1000.0,)
+    expert_controllers: tuple[str, ...] = ("strong",)
     evader_actions: str = "sample"
 
     def __post_init__(self) -> None:
@@ -63,11 +67,25 @@ class EvalConfig:
         )
         object.__setattr__(self, "expert_speeds", speeds)
         object.__setattr__(self, "expert_trackers", trackers)
+        object.__setattr__(self, "expert_controllers", _controller_names(self.expert_controllers))
         if self.evader_actions not in EVADER_ACTIONS:
             raise ValueError(
                 f"eval.evader_actions must be one of {list(EVADER_ACTIONS)}, "
                 f"got {self.evader_actions!r}"
             )
+
+
+def _controller_names(values: Any) -> tuple[str, ...]:
+    from darl.agents.controller import DEFAULT_CONTROLLER, NAMED_CONTROLLERS
+
+    allowed = [n for n in NAMED_CONTROLLERS if n != DEFAULT_CONTROLLER]
+    if isinstance(values, str) or not isinstance(values, list | tuple) or any(
+        v not in allowed for v in values
+    ):
+        raise ValueError(
+            f"eval.expert_controllers must be a list of names from {allowed}, got {values!r}"
+        )
+    return tuple(dict.fromkeys(values))
 
 
 def numbers(name: str, values: Any, ok, allowed: str) -> tuple[float, ...]:
