@@ -79,8 +79,10 @@ def _controller_names(values: Any) -> tuple[str, ...]:
     from darl.agents.controller import DEFAULT_CONTROLLER, NAMED_CONTROLLERS
 
     allowed = [n for n in NAMED_CONTROLLERS if n != DEFAULT_CONTROLLER]
-    if isinstance(values, str) or not isinstance(values, list | tuple) or any(
-        v not in allowed for v in values
+    if (
+        isinstance(values, str)
+        or not isinstance(values, list | tuple)
+        or any(v not in allowed for v in values)
     ):
         raise ValueError(
             f"eval.expert_controllers must be a list of names from {allowed}, got {values!r}"
