@@ -145,3 +145,22 @@ def test_calibrate_command_writes_targets_and_rates(tmp_path, capsys):
 def test_calibrate_names_what_is_missing(tmp_path):
     assert cli.main(["controller", "calibrate", "--controller", str(tmp_path)]) == 2
     assert cli.main(["controller", "calibrate", "--controller", str(tmp_path / "no")]) == 2
+
+
+def test_evaluation_json_names_the_controller(tmp_path):
+    from darl.evaluate.players import adversary_controller
+
+    default, strong = shipped_controller().sha256, shipped_controller("strong").sha256
+    assert adversary_controller("experts") == {
+        "controller": "calibrated",
+        "controller_sha256": default,
+    }
+    assert adversary_controller("blocker,det,c=strong")["controller_sha256"] == strong
+    assert adversary_controller("experts", "strong")["controller_sha256"] == strong
+    assert adversary_controller("lqr-experts,R=1000") is None
+    assert adversary_controller("zero") is None
+    out = tmp_path / "ev"
+    argv = ["evaluate", "--adversaries", "experts,c=strong", "--adversaries", "zero"]
+    assert cli.main(argv + ["--episodes", "4", "--batch", "4", "--out", str(out)]) == 0
+    rows = json.loads((out / "evaluation.json").read_text())
+    assert rows[0]["controller_sha256"] == strong and "controller_sha256" not in rows[1]

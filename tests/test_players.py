@@ -320,11 +320,11 @@ def test_expert_variant_tracker_settings():
         ("lqr-experts,R=1,R=2", r"R is given twice"),
         ("lqr-experts@2,R=1", r"cruise fraction .* \(0, 1\]"),
         ("lqr-experts,det", r"must be R=W"),
-        ("experts,R=1000", r"must be det or N=S .*got 'R=1000'.*allowed: .*lqr-experts"),
+        ("experts,R=1000", r"must be det, c=NAME or N=S .*got 'R=1000'.*allowed: .*lqr-experts"),
         ("experts@0.5", r"'@F' \(cruise fraction\) applies to the LQR experts only"),
         ("blocker,det,det", r"det is given twice"),
         ("experts,N=0", r"N \(the retarget interval\) must be an integer >= 1"),
-        ("collider,fast", r"must be det or N=S .*got 'fast'"),
+        ("collider,fast", r"must be det, c=NAME or N=S .*got 'fast'"),
     ],
 )
 def test_expert_variant_bad_settings(spec, message):

@@ -108,6 +108,23 @@ def test_report_files(root):
     assert res["seeds"]["experts"]["DARL"]["vs_baseline"]["mean"] == pytest.approx(0.15)
 
 
+def test_darl_against_each_other_method_paired_by_seed(root):
+    """The ordering question: DARL - MA per seed, its mean and t interval, in seeds.md and
+    report.md; methods that did not run (SA, NSA) are left out."""
+    c = T.collect(*root)
+    md = T.method_pairs_markdown(c)
+    d = np.subtract(SUCCESS[("experts", "DARL")], SUCCESS[("experts", "MA")]) / N
+    ref = stats.t.interval(0.95, 2, loc=d.mean(), scale=stats.sem(d))
+    row = next(r for r in md.splitlines() if r.startswith("| experts | DARL − MA |"))
+    per = ", ".join(f"{100 * x:+.1f}" for x in d)
+    assert f"| {per} | {100 * d.mean():+.1f} [{100 * ref[0]:+.1f}, {100 * ref[1]:+.1f}] |" in row
+    assert "DARL − SA" not in md and "DARL − NSA" not in md
+    assert "| lqr-experts@0.3 | DARL − MA |" in md
+    out = R.write_report(*root)
+    assert row in (out / "seeds.md").read_text() and row in (out / "report.md").read_text()
+    assert T.method_pairs_markdown(c, others=("SA",)) == ""
+
+
 def test_table1_says_how_episodes_ended(root):
     c = T.collect(*root)
     darl = c["methods"]["DARL"]

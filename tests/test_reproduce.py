@@ -422,6 +422,24 @@ def test_expert_speeds_option(capsys):
     assert "--expert-speeds takes cruise fractions in (0, 1]" in capsys.readouterr().err
 
 
+def test_expert_controllers_option():
+    """``[eval] expert_controllers``: sensitivity jobs against the experts driven by another
+    shipped controller (``experts,c=strong``), named in the job inputs and its result."""
+    assert rj.eval_sizes("quick").expert_controllers == ("strong",)
+    assert rj.eval_sizes("paper").expert_controllers == ("strong",)
+    assert rj.eval_sizes("smoke").expert_controllers == ()
+    for bad in ('["calibrated"]', '["weak"]', '"strong"'):
+        with pytest.raises(ValueError, match=r"eval\.expert_controllers must be a list"):
+            rj.eval_sizes("smoke", overrides=[f"eval.expert_controllers={bad}"])
+    sizes = rj.eval_sizes("smoke", overrides=['eval.expert_controllers=["strong"]'])
+    jobs = rj.plan_jobs("smoke", 1, methods="BE", sizes=sizes)
+    (job,) = [j for j in jobs if j.id == "sensitivity/BE-vs-experts,c=strong/seed0"]
+    assert job.inputs["adversaries"] == "experts,c=strong"
+    assert job.out == "seed0/sensitivity/experts,c=strong/BE"
+    # a named controller stays a name (not a path) in the evaluation sizes
+    assert rj.eval_sizes("smoke", controller="strong").controller == "strong"
+
+
 def test_expert_trackers_option(capsys):
     """``expert_trackers`` / ``--expert-trackers``: sensitivity jobs against ``lqr-experts,R=W``."""
     from darl import cli
@@ -449,6 +467,7 @@ def test_expert_trackers_option(capsys):
         "sensitivity/EVADE-vs-zero/seed0",
         "sensitivity/EVADE-vs-lqr-experts,R=300/seed0",
         "sensitivity/EVADE-vs-lqr-experts,R=3000/seed0",
+        "sensitivity/EVADE-vs-experts,c=strong/seed0",
     ]
     assert cli.main(argv + ["--expert-trackers", "none"]) == 0
     ids = [j["id"] for j in json.loads(capsys.readouterr().out)]
@@ -457,6 +476,7 @@ def test_expert_trackers_option(capsys):
         "sensitivity/EVADE-vs-zero/seed0",
         "sensitivity/EVADE-vs-lqr-experts@0.6/seed0",
         "sensitivity/EVADE-vs-lqr-experts@0.3/seed0",
+        "sensitivity/EVADE-vs-experts,c=strong/seed0",
     ]
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", "x", "--expert-trackers", "10,0"])

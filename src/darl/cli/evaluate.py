@@ -74,6 +74,7 @@ def run(args) -> int:
 
     from darl.evaluate.players import (
         actions_label,
+        adversary_controller,
         resolve_adversaries,
         resolve_evader,
         world_params,
@@ -96,6 +97,7 @@ def run(args) -> int:
             )
             r["evader"], r["adversaries"] = es, as_
             r["evader_actions"] = actions_label(es, args.evader_actions)
+            r |= adversary_controller(as_, args.controller) or {}
             results.append(r)
     j, m = write_report(results, args.out)
     console.print(markdown_table(results))

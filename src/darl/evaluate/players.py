@@ -225,6 +225,25 @@ def resolve_adversaries(
     raise ValueError(f"unknown adversaries {spec!r}; allowed: {_allowed('adversaries')}")
 
 
+def adversary_controller(spec: str, controller: str | os.PathLike | None = None) -> dict | None:
+    """``{"controller": label, "controller_sha256": sha}`` of the controller c() that drives the
+    adversaries ``spec`` (the held-goal experts family: ``experts``, ``blocker``, ``collider``
+    and their variants), None for any other spec. The label is the shipped name or the
+    directory."""
+    from darl.agents.controller import DEFAULT_CONTROLLER, controller_from
+
+    spec = _check_spec(spec, "adversaries")
+    if spec in ("experts", *_EXPERT_ROLES):
+        cname = None
+    elif _is_expert_variant(spec) and not _expert_base(spec).startswith(_LQR):
+        cname = _parse_expert_variant(spec)[5]
+    else:
+        return None
+    which = cname if cname is not None else controller
+    label = DEFAULT_CONTROLLER if which is None else str(which)
+    return {"controller": label, "controller_sha256": controller_from(which).sha256}
+
+
 def _learned_spec(spec: str) -> tuple[Path, str | None] | None:
     """``RUN_DIR#k`` / ``RUN_DIR`` -> ``(path, "k" or None)`` when the path is a directory."""
     path, sep, index = spec.rpartition("#")

@@ -32,6 +32,7 @@ from darl.reproduce.diagnostics import collect_diagnostics, diagnostics_markdown
 from darl.reproduce.tables import (
     collect,
     crossplay_markdown,
+    method_pairs_markdown,
     seeds_markdown,
     sensitivity_markdown,
     table1_markdown,
@@ -72,7 +73,17 @@ def write_report(
         atomic_write_text(
             out / "sensitivity.md", "# Sensitivity to the experts' strength\n\n" + sens
         )
-    atomic_write_text(out / "seeds.md", "# Across training seeds\n\n" + seeds_markdown(collected))
+    pairs = method_pairs_markdown(collected)
+    atomic_write_text(
+        out / "seeds.md",
+        "# Across training seeds\n\n"
+        + seeds_markdown(collected)
+        + (
+            f"\n## DARL against the other Stage II methods, paired by seed\n\n{pairs}"
+            if pairs
+            else ""
+        ),
+    )
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
     notes += fig_stage2(root, plan, out / "stage2_learning.png")
@@ -212,6 +223,16 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         "a paired interval that excludes 0 says the method differs from BE beyond seed noise.",
         "",
         seeds_markdown(collected),
+    ]
+    pairs = method_pairs_markdown(collected)
+    if pairs:
+        lines += [
+            "DARL against each other Stage II method, paired by seed (the paper's ordering: "
+            "DARL > NSA > MA > SA):",
+            "",
+            pairs,
+        ]
+    lines += [
         "## Example trajectories (vs the experts)",
         "",
     ]

@@ -134,6 +134,7 @@ def _eval(job: Job, root: Path) -> dict:
     r |= {"method": inp["method"], "evader": inp["method"], "adversaries": inp["adversaries"]}
     r["evader_actions"] = "-" if inp["evader"] == "evade" else _actions(inp)
     r["training_seed"] = inp["seed"]
+    r |= players.adversary_controller(inp["adversaries"], inp.get("controller")) or {}
     atomic_write_text(root / job.out / "result.json", json.dumps(r, indent=1))
     return {k: r[k]["rate"] for k in ("failure", "partial", "success")}
 

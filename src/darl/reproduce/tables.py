@@ -277,6 +277,27 @@ def seeds_markdown(collected: dict, baseline: str = "BE") -> str:
     return head + "\n".join(lines) + "\n"
 
 
+def method_pairs_markdown(collected: dict, method: str = "DARL", others=("SA", "MA", "NSA")) -> str:
+    """``method`` minus each of ``others``, paired by training seed (percentage points, mean
+    over the seeds with a Student-t 95% interval), per adversary set: the paper's ordering
+    question (does DARL beat MA, NSA and SA?). Empty when fewer than two of them ran."""
+    lines = []
+    for other in others:
+        for spec, rows in seed_comparison(collected, other).items():
+            vs = rows.get(method, {}).get("vs_baseline")
+            if vs is None:
+                continue
+            per = ", ".join(_pp(vs["differences"][k]) for k in vs["keys"])
+            ci = _ci_pct(vs["ci95"], True)
+            lines.append(f"| {spec} | {method} − {other} | {per} | {_pp(vs['mean'])} {ci} |")
+    if not lines:
+        return ""
+    head = (
+        "| adversaries | difference | per seed (pp) | mean (pp) [95% t CI] |\n|---|---|---|---|\n"
+    )
+    return head + "\n".join(lines) + "\n"
+
+
 def crossplay_markdown(cp: dict) -> str:
     """The cross-play success rates (%) as a Markdown table."""
     head = "| evader \\ adversaries | " + " | ".join(cp["columns"]) + " |\n"
