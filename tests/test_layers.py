@@ -27,6 +27,7 @@ RANKS = {
     "darl.envs": 3.2,  # Gymnasium / PettingZoo adapters
     "darl.viz": 4.0,
     "darl.bench": 4.0,
+    "darl.export": 4.0,  # ONNX export: reads runs through darl.evaluate.loaders
     "darl.reproduce": 4.1,
     "darl.cli": 5,
 }

@@ -11,11 +11,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from darl.cli import bench, evaluate, render, report, reproduce, train
+from darl.cli import bench, evaluate, export, render, report, reproduce, train
 from darl.cli.args import positive_int
 from darl.errors import InsufficientMemory, TrainingDiverged
 
-COMMANDS = (train, evaluate, render, reproduce, report, bench)
+COMMANDS = (train, evaluate, render, reproduce, report, bench, export)
 
 
 def _demo(args):

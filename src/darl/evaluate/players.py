@@ -13,6 +13,8 @@ Evader specs (:func:`resolve_evader`):
 * ``reactive``: a rule-based evader that flies at the speed limit and sidesteps adversaries
   within 9 m (:func:`darl.agents.experts.reactive`; a probe of how beatable adversaries are);
 * a checkpoint directory written by training (:func:`load_evader_checkpoint`);
+* ``FILE.onnx``: an evader exported by ``darl export``, played by onnxruntime with its mean
+  action (:mod:`darl.evaluate.onnx_policy`; ``actions`` does not apply);
 * ``module:callable``: a user plugin (:mod:`darl.evaluate.plugins`).
 
 Adversary specs (:func:`resolve_adversaries`):
@@ -136,9 +138,15 @@ def world_params(
     found: tuple[str, CatMouseParams] | None = None
     for spec in evader_specs:
         spec = spec.strip() if isinstance(spec, str) else spec
-        if not isinstance(spec, str) or spec in EVADER_SPECS or not Path(spec).is_dir():
+        if isinstance(spec, str) and _is_onnx(spec) and Path(spec).expanduser().is_file():
+            from darl.evaluate.onnx_policy import model_config
+
+            config = model_config(spec)  # the world of the run the model was exported from
+        elif not isinstance(spec, str) or spec in EVADER_SPECS or not Path(spec).is_dir():
             continue
-        world = of(loaders.read_run_config(spec))
+        else:
+            config = loaders.read_run_config(spec)
+        world = of(config)
         if found is None:
             found = (spec, world)
         elif world != found[1]:
@@ -153,8 +161,15 @@ def world_params(
 
 def actions_label(spec: str, actions: str) -> str:
     """How the evader named by ``spec`` acts, for tables: ``actions`` for a learned evader (a
-    checkpoint directory), ``"-"`` for rule-based evaders and plugins, which have no choice."""
+    checkpoint directory), ``"mean"`` for an ONNX model (it plays its mean action), ``"-"``
+    for rule-based evaders and plugins, which have no choice."""
+    if _is_onnx(spec):
+        return "mean"
     return actions if Path(spec).expanduser().is_dir() else "-"
+
+
+def _is_onnx(spec: str) -> bool:
+    return spec.strip().lower().endswith(".onnx")
 
 
 def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -> Policy:
@@ -174,6 +189,10 @@ def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -
     if spec in EVADER_SPECS:
         return _named_evader(spec, params)
     path = Path(spec).expanduser()
+    if path.suffix.lower() == ".onnx":  # darl export's model, mean actions (onnx_policy)
+        from darl.evaluate.onnx_policy import load_onnx_evader
+
+        return validate_policy(load_onnx_evader(path, params), params, "evader", f"model {spec!r}")
     if path.is_dir():
         return validate_policy(
             load_evader_checkpoint(path, params, actions), params, "evader", f"checkpoint {spec!r}"

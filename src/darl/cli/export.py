@@ -1,0 +1,46 @@
+"""``darl export``: a trained policy as an ONNX model (needs the ``[export]`` extra).
+
+Usage::
+
+    darl export runs/s2_darl --out darl_evader.onnx               # the final evader
+    darl export runs/s2_darl --policy 1 --out darl_adversary1.onnx  # learned adversary policy 1
+    darl evaluate --evader darl_evader.onnx --preset quick         # play it (onnxruntime, mean)
+
+The model maps float32 observations (batch, D) to ``action`` (the mean action ``tanh(mu)``,
+normalised thrust in [-1, 1]^3, times 0.15 N in the env), ``log_std`` and ``mean``
+(pre-squash); its metadata states the observation layout (:mod:`darl.export.metadata`).
+Prints a JSON summary (file, observation size and layout, config sha256, the check's largest
+|ONNX - JAX|). Errors are one line (``darl: error: ...``, exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add ``darl export`` to the top-level sub-parsers."""
+    e = subparsers.add_parser(
+        "export", help="a trained evader or learned adversary policy as an ONNX model"
+    )
+    e.add_argument("run_dir", type=Path, help="a finished Stage I or Stage II run directory")
+    e.add_argument(
+        "--policy",
+        default="evader",
+        help="evader (default: the run's final evader) or k (learned adversary policy k of a "
+        "Stage II run)",
+    )
+    e.add_argument("--out", type=Path, required=True, help="the model file to write (FILE.onnx)")
+    e.set_defaults(func=run)
+    return e
+
+
+def run(args) -> int:
+    from darl.export.policy import export_policy
+
+    summary = export_policy(args.run_dir, args.out, args.policy)
+    summary.pop("metadata")
+    print(json.dumps(summary, indent=2))
+    return 0
