@@ -72,6 +72,9 @@ class CatMouseParams(WorldParams):
     adversary_goal_penalty: float = 1000.0
     adversary_capture_reward: float = 500.0
     adversary_leash_penalty: float = 1000.0
+    #: evader reward per step spent, beyond the dense -d / scale (a cost for waiting; 0 in
+    #: the paper and every preset: an option beyond the paper, issue 25)
+    evader_time_penalty: float = 0.0
 
     def validate(self) -> None:
         super().validate()
@@ -88,6 +91,7 @@ class CatMouseParams(WorldParams):
         check_float("adversary_goal_penalty", self.adversary_goal_penalty)
         check_float("adversary_capture_reward", self.adversary_capture_reward)
         check_float("adversary_leash_penalty", self.adversary_leash_penalty)
+        check_float("evader_time_penalty", self.evader_time_penalty, low=0.0)
         far = self.adversary_distance_max + self.adversary_offset_max - self.body_radius
         if self.num_adversaries and far <= self.collision_radius:
             raise ValueError(
@@ -298,6 +302,8 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         + jnp.where(hit, params.goal_reward, 0.0)
         - jnp.where(crash, params.crash_penalty, 0.0)
     )
+    if params.evader_time_penalty:  # a static option: the paper's reward is unchanged
+        r_e = r_e - params.evader_time_penalty
     r_a = (
         d / params.reward_distance_scale
         - jnp.where(hit, params.adversary_goal_penalty, 0.0)
