@@ -4,6 +4,7 @@
 a module may import only from its own layer or the layers below. Within a layer the order
 below fixes the direction (``evaluate`` reads training configs and checkpoints of ``train``,
 ``reproduce`` draws with ``viz``), so there are no import cycles between packages either.
+Inside ``darl.reproduce`` the modules' own import graph is checked for cycles as well.
 """
 
 from __future__ import annotations
@@ -116,3 +117,89 @@ def test_the_rule_catches_an_upward_import(tmp_path):
     own = _rank("darl.agents.probe")
     upward = [n for n in found if not n.startswith("importlib:") and _rank(n) > own]
     assert upward == ["darl.cli", "darl.train.config"]
+
+
+# --------------------------------------------------------------------------------------
+# no import cycle among the modules of darl.reproduce
+
+
+def _module_exists(name: str) -> bool:
+    rel = Path(*name.split("."))
+    return (SRC.parent / rel).with_suffix(".py").is_file() or (SRC.parent / rel).is_dir()
+
+
+def _module_edges(path: Path, module: str) -> set[str]:
+    """Every ``darl`` module ``module`` imports (function-level imports included), with
+    ``from darl.pkg import mod`` resolved to ``darl.pkg.mod`` when that is a module."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.split(".")[0] == "darl"}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            if name.split(".")[0] != "darl":
+                continue
+            for alias in node.names:
+                sub = f"{name}.{alias.name}"
+                found.add(sub if _module_exists(sub) else name)
+    return found - {module}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (node -> nodes it imports) as a path, or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: finished
+    path: list[str] = []
+
+    def visit(n: str) -> list[str] | None:
+        state[n] = 1
+        path.append(n)
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                return path[path.index(m) :] + [m]
+            if m not in state and (c := visit(m)) is not None:
+                return c
+        path.pop()
+        state[n] = 2
+        return None
+
+    for n in sorted(graph):
+        if n not in state and (c := visit(n)) is not None:
+            return c
+    return None
+
+
+def _package_graph(package: str) -> dict[str, set[str]]:
+    """The import graph among the modules of ``package`` (``darl.reproduce``)."""
+    files = sorted((SRC.parent / Path(*package.split("."))).glob("*.py"))
+    graph = {}
+    for path in files:
+        module = _module_name(path)
+        graph[module] = {m for m in _module_edges(path, module) if m.startswith(package + ".")}
+    return graph
+
+
+def test_reproduce_modules_import_no_cycle():
+    """``runner`` dispatches to ``onejob``, ``batch`` and ``ray_executor``; they share
+    ``jobdirs`` and ``jobs`` and import no module back (issue 26)."""
+    graph = _package_graph("darl.reproduce")
+    assert {"darl.reproduce.runner", "darl.reproduce.batch"} <= set(graph)
+    cycle = _cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+    for executor in ("batch", "ray_executor", "onejob", "jobdirs"):
+        assert "darl.reproduce.runner" not in graph[f"darl.reproduce.{executor}"], executor
+
+
+def test_the_cycle_check_finds_a_function_level_import_cycle(tmp_path):
+    """The checker itself: ``from darl.reproduce import runner`` inside a function counts."""
+    path = tmp_path / "probe.py"
+    path.write_text("def f():\n    from darl.reproduce import runner\n")
+    assert _module_edges(path, "darl.reproduce.probe") == {"darl.reproduce.runner"}
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycle(graph) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set(), "d": {"a", "b"}}) is None

@@ -38,17 +38,21 @@ from pathlib import Path
 import pytest
 
 from darl.cli import main
+from darl.reproduce import jobs as rj
 from darl.reproduce import ray_executor as rx
 from darl.reproduce import runner as rp
 
 SIZES = dict(
     methods="BE,DARL",
-    episodes=4,
-    evade_episodes=2,
-    crossplay_episodes=2,
-    batch=4,
-    expert_speeds=(),
-    expert_trackers=(),
+    sizes=rj.eval_sizes(
+        "smoke",
+        episodes=4,
+        evade_episodes=2,
+        crossplay_episodes=2,
+        batch=4,
+        expert_speeds=(),
+        expert_trackers=(),
+    ),
 )
 JOBS = {
     "stage1/seed0",
@@ -334,7 +338,7 @@ def test_states_match_the_local_runner(tmp_path, ray_instance):
     st = rx.run_jobs_ray(_bogus_plan(), tmp_path / "ray", max_concurrent=1, log=lambda s: None)
     assert st["x"]["state"] == st["w"]["state"] == "failed"
     assert st["x"]["error"] == "ValueError: unknown job kind 'bogus'; allowed: " + ", ".join(
-        rp.KINDS
+        rj.KINDS
     )
     assert st["y"] == {
         "state": "skipped",

@@ -19,12 +19,20 @@ import time
 import pytest
 
 from darl.reproduce import jobs as rj
+from darl.reproduce import onejob
 from darl.reproduce import runner as rp
 from darl.train.logger import read_jsonl
 
 EPISODES = dict(
     episodes=4, evade_episodes=2, crossplay_episodes=2, batch=4, expert_trackers=(1000.0,)
 )
+
+
+def _sizes():
+    """The module's evaluation sizes (``EPISODES``) as the one ``EvalSizes`` of ``reproduce``."""
+    return rj.eval_sizes("smoke", **EPISODES)
+
+
 REPORT_FILES = (
     "report.md",
     "results.json",
@@ -49,7 +57,7 @@ class Calls:
 def passes(tmp_path_factory):
     root = tmp_path_factory.mktemp("repro")
     mp = pytest.MonkeyPatch()
-    real1, real2 = rp.train_stage1, rp.train_stage2
+    real1, real2 = onejob.train_stage1, onejob.train_stage2
     calls = Calls()
 
     def s1(config, out, resume=False):
@@ -69,23 +77,23 @@ def passes(tmp_path_factory):
     out = {"root": root, "calls": []}
     logs = []
     try:
-        mp.setattr(rp, "train_stage1", s1)
-        mp.setattr(rp, "train_stage2", s2_failing)
+        mp.setattr(onejob, "train_stage1", s1)
+        mp.setattr(onejob, "train_stage2", s2_failing)
         t = time.perf_counter()
-        out["first"] = rp.reproduce(root, "smoke", 1, log=logs.append, **EPISODES)
+        out["first"] = rp.reproduce(root, "smoke", 1, log=logs.append, sizes=_sizes())
         out["first_s"] = time.perf_counter() - t
         out["first_md"] = (out["first"].report_dir / "report.md").read_text()
         out["first_status"] = json.loads((root / "status.json").read_text())
         out["calls"].append(calls)
         calls = Calls()
-        mp.setattr(rp, "train_stage2", s2)
+        mp.setattr(onejob, "train_stage2", s2)
         t = time.perf_counter()
-        out["second"] = rp.reproduce(root, "smoke", 1, log=logs.append, **EPISODES)
+        out["second"] = rp.reproduce(root, "smoke", 1, log=logs.append, sizes=_sizes())
         out["second_s"] = time.perf_counter() - t
         out["calls"].append(calls)
         calls = Calls()
         t = time.perf_counter()
-        out["third"] = rp.reproduce(root, "smoke", 1, log=logs.append, **EPISODES)
+        out["third"] = rp.reproduce(root, "smoke", 1, log=logs.append, sizes=_sizes())
         out["third_s"] = time.perf_counter() - t
         out["calls"].append(calls)
     finally:
@@ -242,7 +250,9 @@ def test_other_inputs_in_same_root_are_refused(passes):
     """Refused before anything is written: the root keeps its plan and status."""
     files = {f: (passes["root"] / f).read_text() for f in ("plan.json", "status.json")}
     with pytest.raises(ValueError, match="made from other inputs"):
-        rp.reproduce(passes["root"], "smoke", 1, episodes=5, log=lambda s: None)
+        rp.reproduce(
+            passes["root"], "smoke", 1, sizes=rj.eval_sizes("smoke", 5), log=lambda s: None
+        )
     assert {f: (passes["root"] / f).read_text() for f in files} == files
 
 
@@ -252,7 +262,7 @@ def test_single_job_mode(passes):
     (root / "seed0/eval/BE/done.json").unlink()
     before = (root / "status.json").read_text()
     r = rp.reproduce(
-        root, "smoke", 1, only=["eval/BE/seed0"], report=False, log=lambda s: None, **EPISODES
+        root, "smoke", 1, only=["eval/BE/seed0"], report=False, log=lambda s: None, sizes=_sizes()
     )
     assert r.exit_code == 0 and r.report_dir is None
     assert r.status["eval/BE/seed0"]["state"] == "ran"
@@ -260,7 +270,7 @@ def test_single_job_mode(passes):
     assert (root / "seed0/eval/BE/done.json").is_file()
     assert (root / "status.json").read_text() == before
     with pytest.raises(ValueError, match="unknown job id"):
-        rp.reproduce(root, "smoke", 1, only=["eval/XX/seed0"], **EPISODES)
+        rp.reproduce(root, "smoke", 1, only=["eval/XX/seed0"], sizes=_sizes())
 
 
 def test_killed_training_job_resumes(tmp_path):
@@ -584,11 +594,18 @@ def test_eval_section_leaves_training_jobs_done(tmp_path):
 
 
 def test_sizes_are_built_once(tmp_path):
-    """``reproduce(sizes=...)`` takes the CLI's one EvalSizes; loose counts beside it are an
-    error (before anything is written)."""
-    sizes = rj.eval_sizes("smoke", 4)
-    with pytest.raises(ValueError, match=r"either sizes or \['episodes'\]"):
-        rp.reproduce(tmp_path, "smoke", sizes=sizes, episodes=4)
+    """``reproduce`` takes the evaluation sizes as one ``EvalSizes`` (``sizes=``, built by
+    ``eval_sizes``), never as loose counts; a loose count is refused before anything is
+    written."""
+    import inspect
+
+    params = inspect.signature(rp.reproduce).parameters
+    assert "sizes" in params
+    loose = {"episodes", "evade_episodes", "crossplay_episodes", "batch", "expert_speeds"}
+    loose |= {"expert_trackers", "evader_actions", "controller"}
+    assert not loose & set(params)
+    with pytest.raises(TypeError, match="episodes"):
+        rp.reproduce(tmp_path, "smoke", sizes=rj.eval_sizes("smoke", 4), episodes=4)
     assert not any(tmp_path.iterdir())
 
 

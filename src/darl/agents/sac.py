@@ -1,34 +1,14 @@
 r"""Soft actor-critic (Haarnoja et al. 2018, "SAC: algorithms and applications") with an
 optional divergent-policy KL loss for populations of adversary policies.
 
-Notation (all quantities per transition ``(s, a, r, s', d)``, ``d = 1`` meaning "terminal,
-do not bootstrap"):
-
-* policy: ``a = tanh(u)``, ``u = mu_phi(s) + sigma_phi(s) * eps``, ``eps ~ N(0, I)``;
-* twin critics ``Q_theta_k``, ``k = 1, 2``, with Polyak-averaged targets ``Q_theta_bar_k``;
-* temperature ``alpha = exp(log_alpha)`` (units: return per nat of entropy);
-* target entropy ``H_bar`` (nats, of the squashed action distribution).
-
-Equations implemented (numbers refer to Haarnoja et al. 2018b, arXiv:1812.05905):
-
-* (TD)    ``y = r + gamma (1 - d) (min_k Q_theta_bar_k(s', a') - alpha log pi(a'|s'))``,
-  ``a' ~ pi(.|s')``                                                       [eq. 3 / 5]
-* (Q)     ``J_Q(theta) = sum_k E[0.5 (Q_theta_k(s, a) - y)^2]``, ``y`` held fixed   [eq. 5]
-* (pi)    ``J_pi(phi) = E_s E_eps[alpha log pi(a~|s) - min_k Q_theta_k(s, a~)]``,
-  ``a~ = tanh(mu + sigma eps)`` (reparameterised)                          [eq. 7]
-* (alpha) ``J(alpha) = E[-alpha (log pi(a~|s) + H_bar)]``, ``log pi`` held fixed  [eq. 18]
-* (tanh)  ``log pi(a|s) = sum_i [log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2)]``,
-  with ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`` (numerically stable) [eq. 26]
-* (Polyak) ``theta_bar <- tau theta + (1 - tau) theta_bar``.
-
-Divergent loss (adversary population of ``n >= 2`` policies, policy ``i``, batch ``s`` from
-buffer ``i``; the other policies ``pi_j`` are evaluated on the same ``s`` and held fixed):
-
-    L_KL_i = w / (n - 1) * sum_{j != i} (c_KL - KL_ij)^2,
-    KL_ij  = mean_{s in batch, dims d} KL(N(mu_i,d(s), sigma_i,d(s)) || N(mu_j,d(s), sigma_j,d(s)))
-
-(KL between the PRE-squash diagonal Gaussians, in nats per action dimension), added to
-``J_pi`` of policy ``i``; ``w(t) = alpha_KL * schedule(t)`` (:func:`kl_schedule`).
+Three rooms: the hyperparameters (:class:`SACConfig`, :func:`updates_per_insert`) are
+:mod:`darl.agents.sac_config`; the pure loss functions with their notation and equations
+(soft TD target eq. 3 / 5, temperature loss eq. 18, tanh-Gaussian log-density eq. 26, the
+divergent KL loss ``L_KL_i = w / (n - 1) * sum_{j != i} (c_KL - KL_ij)^2`` and its schedule)
+are :mod:`darl.agents.sac_losses`; this module holds the learner state (:class:`SACState`),
+the optimiser (:func:`make_optimizer`) and :func:`make_sac`, which builds the networks, the
+critic loss (eq. 5), the actor loss (eq. 7 [+ L_KL] [+ anchor]) and the update step. It
+re-exports every name of the other two, so ``from darl.agents.sac import ...`` keeps working.
 
 All three gradient steps of :meth:`SAC.update` are computed from the same parameter
 snapshot (a simultaneous update, as in the original implementation, where the three losses
@@ -39,8 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import flax
 import jax
@@ -55,145 +34,64 @@ from darl.agents.networks import (
     Critic,
     cast_hidden_kernels,
 )
+from darl.agents.sac_config import (
+    DEFAULT_KL_ALPHA,
+    DEFAULT_KL_C,
+    DEFAULT_KL_T_START,
+    DEFAULT_KL_T_STOP,
+    SACConfig,
+    _is_int,
+    _is_real,
+    updates_per_insert,
+)
+from darl.agents.sac_losses import (
+    LOG_2,
+    LOG_SQRT_2PI,
+    Params,
+    alpha_loss,
+    anchor_kl_loss,
+    divergent_kl_loss,
+    gaussian_kl,
+    kl_schedule,
+    log1m_tanh_sq,
+    stack_others,
+    tanh_gaussian_log_prob,
+    td_target,
+)
 
-Params = Any
+__all__ = [
+    "ACTIVATIONS",
+    "ACTOR_OUTPUTS",
+    "DEFAULT_KL_ALPHA",
+    "DEFAULT_KL_C",
+    "DEFAULT_KL_T_START",
+    "DEFAULT_KL_T_STOP",
+    "LOG_2",
+    "LOG_SQRT_2PI",
+    "MATMUL_DTYPES",
+    "SAC",
+    "Actor",
+    "Batch",
+    "Critic",
+    "Params",
+    "SACConfig",
+    "SACState",
+    "alpha_loss",
+    "anchor_kl_loss",
+    "cast_hidden_kernels",
+    "divergent_kl_loss",
+    "gaussian_kl",
+    "kl_schedule",
+    "log1m_tanh_sq",
+    "make_optimizer",
+    "make_sac",
+    "stack_others",
+    "tanh_gaussian_log_prob",
+    "td_target",
+    "updates_per_insert",
+]
+
 Batch = dict[str, jax.Array]
-
-LOG_2 = math.log(2.0)
-LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
-
-#: Defaults of the divergent loss (SPEC): c_KL, alpha_KL and the linear decay window
-#: [t_start, t_stop] in environment steps.
-DEFAULT_KL_C = 1.0
-DEFAULT_KL_ALPHA = 100.0
-DEFAULT_KL_T_START = 0.0
-DEFAULT_KL_T_STOP = 10e6
-
-
-# --------------------------------------------------------------------------------------
-# Configuration
-# --------------------------------------------------------------------------------------
-
-
-def _is_int(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
-def _is_real(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
-
-
-@dataclass(frozen=True)
-class SACConfig:
-    """SAC hyperparameters (defaults follow the project SPEC).
-
-    Attributes:
-        gamma: discount factor, in [0, 1).
-        batch_size: transitions per gradient step (B), integer >= 1.
-        actor_lr, critic_lr, alpha_lr: Adam learning rates (> 0).
-        tau: Polyak coefficient of the target critic update, in (0, 1].
-        init_temperature: initial alpha (> 0); ``log_alpha_0 = log(init_temperature)``.
-        target_entropy: H_bar in nats of the squashed action distribution (finite; must be
-            below the maximum entropy ``act_dim * log 2`` of a density on ``[-1, 1]^act_dim``,
-            checked in :func:`make_sac`). The paper uses 0.3, the reference code used 0.1.
-        grad_clip: maximum global L2 norm of each gradient (critic, actor, temperature),
-            applied by ``optax.clip_by_global_norm`` before Adam; > 0.
-        hidden: hidden layer widths of both actor and critic, tuple of ints >= 1.
-        output: actor output activation, ``"linear"`` or ``"sine"``
-            (see :class:`darl.agents.networks.Actor`).
-        warmup_steps: environment steps of random actions before learning starts (>= 0).
-        training_intensity: RLlib meaning, transitions replayed / transitions inserted (> 0);
-            see :func:`updates_per_insert`.
-        buffer_capacity: replay capacity in transitions (>= 1).
-        matmul_dtype: precision of the hidden layers' matrix products, ``"float32"`` (default)
-            or ``"bfloat16"`` (mixed precision: bfloat16 kernels, inputs kept to ~16 bits,
-            float32 accumulation, parameters and everything else float32; see
-            :mod:`darl.agents.networks`). An addition to SPEC §7 for bfloat16 matrix hardware;
-            the presets keep float32.
-        activation: hidden-layer activation of actor and critic, ``"relu"`` (default, SPEC
-            §7) or ``"tanh"`` (the reference's go-to-goal controller recipe, SPEC §5).
-    """
-
-    gamma: float = 0.99
-    batch_size: int = 256
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    tau: float = 0.005
-    init_temperature: float = 1.0
-    target_entropy: float = 0.3
-    grad_clip: float = 10.0
-    hidden: tuple[int, ...] = (512, 512)
-    output: str = "linear"
-    warmup_steps: int = 1500
-    training_intensity: float = 3.0
-    buffer_capacity: int = 1_000_000
-    matmul_dtype: str = "float32"
-    activation: str = "relu"
-
-    def __post_init__(self) -> None:
-        if isinstance(self.hidden, list):
-            object.__setattr__(self, "hidden", tuple(self.hidden))
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first invalid field and its allowed range."""
-
-        def real(name: str) -> float:
-            v = getattr(self, name)
-            if not _is_real(v) or not math.isfinite(v):
-                raise ValueError(f"sac.{name} must be a finite real number, got {v!r}")
-            return float(v)
-
-        def integer(name: str, low: int) -> None:
-            v = getattr(self, name)
-            if not _is_int(v) or v < low:
-                raise ValueError(f"sac.{name} must be an integer >= {low}, got {v!r}")
-
-        if not 0.0 <= real("gamma") < 1.0:
-            raise ValueError(f"sac.gamma must be in [0, 1), got {self.gamma!r}")
-        integer("batch_size", 1)
-        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_temperature", "grad_clip"):
-            if not real(name) > 0.0:
-                raise ValueError(f"sac.{name} must be in (0, inf), got {getattr(self, name)!r}")
-        if not 0.0 < real("tau") <= 1.0:
-            raise ValueError(f"sac.tau must be in (0, 1], got {self.tau!r}")
-        real("target_entropy")
-        if not real("training_intensity") > 0.0:
-            raise ValueError(
-                f"sac.training_intensity must be in (0, inf), got {self.training_intensity!r}"
-            )
-        if (
-            not isinstance(self.hidden, tuple)
-            or len(self.hidden) == 0
-            or not all(_is_int(h) and h >= 1 for h in self.hidden)
-        ):
-            raise ValueError(
-                f"sac.hidden must be a non-empty tuple of integers >= 1, got {self.hidden!r}"
-            )
-        if self.output not in ACTOR_OUTPUTS:
-            raise ValueError(f"sac.output must be one of {ACTOR_OUTPUTS}, got {self.output!r}")
-        integer("warmup_steps", 0)
-        integer("buffer_capacity", 1)
-        if self.matmul_dtype not in MATMUL_DTYPES:
-            raise ValueError(
-                f"sac.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
-            )
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(
-                f"sac.activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}"
-            )
-
-
-def updates_per_insert(config: SACConfig) -> float:
-    """Gradient updates per inserted transition: ``training_intensity / batch_size``.
-
-    RLlib meaning of training intensity: ``intensity = replayed / inserted`` transitions.
-    One update replays ``B = batch_size`` transitions, so one update is done per
-    ``B / intensity`` inserted transitions. Defaults: ``3 / 256 ~ 0.0117`` updates per
-    transition, i.e. one update every ~85.3 environment transitions.
-    """
-    return config.training_intensity / config.batch_size
 
 
 # --------------------------------------------------------------------------------------
@@ -217,164 +115,6 @@ class SACState:
     critic_opt_state: optax.OptState
     alpha_opt_state: optax.OptState
     step: jax.Array
-
-
-# --------------------------------------------------------------------------------------
-# Pure math helpers
-# --------------------------------------------------------------------------------------
-
-
-def log1m_tanh_sq(u: jax.Array) -> jax.Array:
-    """``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``, exact and stable for all u.
-
-    Derivation: ``1 - tanh^2 u = sech^2 u = 4 / (e^u + e^-u)^2`` and
-    ``log(e^u + e^-u) = u + softplus(-2u)``.
-    """
-    return 2.0 * (LOG_2 - u - jax.nn.softplus(-2.0 * u))
-
-
-def tanh_gaussian_log_prob(u: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
-    """Log-density of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std)^2)`` (diagonal), at ``tanh(u)``.
-
-    ``log pi(a) = sum_i [-0.5 ((u_i - mean_i)/std_i)^2 - log_std_i - 0.5 log(2 pi)
-    - log(1 - tanh(u_i)^2)]`` (change of variables, SAC eq. 26). Sum over the last axis.
-    """
-    z = (u - mean) * jnp.exp(-log_std)
-    gauss = -0.5 * jnp.square(z) - log_std - LOG_SQRT_2PI
-    return jnp.sum(gauss - log1m_tanh_sq(u), axis=-1)
-
-
-def td_target(
-    reward: jax.Array,
-    terminal: jax.Array,
-    next_q: jax.Array,
-    next_log_prob: jax.Array,
-    alpha: jax.Array | float,
-    gamma: float,
-) -> jax.Array:
-    """Soft TD target ``y = r + gamma (1 - d) (min_k Q_bar_k(s', a') - alpha log pi(a'|s'))``.
-
-    Args:
-        reward: ``r``, shape ``[B]``.
-        terminal: ``d`` in {0, 1}, shape ``[B]`` (1 = terminal, no bootstrap).
-        next_q: target-critic values ``Q_bar_k(s', a')``, shape ``[B, 2]`` (min over last axis).
-        next_log_prob: ``log pi(a'|s')``, shape ``[B]``.
-        alpha: temperature.
-        gamma: discount.
-
-    Returns ``y`` of shape ``[B]`` (callers apply ``stop_gradient``).
-    """
-    soft_value = jnp.min(next_q, axis=-1) - alpha * next_log_prob
-    return reward + gamma * (1.0 - terminal) * soft_value
-
-
-def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:
-    """Temperature loss ``J(alpha) = mean[-alpha (log pi + H_bar)]``, ``alpha = exp(log_alpha)``.
-
-    SAC eq. 18, optimised over ``log_alpha``: ``dJ/dlog_alpha = alpha (H - H_bar)`` with the
-    batch entropy estimate ``H = -mean(log pi)``; so alpha decreases when the entropy is above
-    the target and increases when below. ``log_prob`` is held fixed (stop_gradient).
-    """
-    log_prob = jax.lax.stop_gradient(log_prob)
-    return -jnp.exp(log_alpha) * jnp.mean(log_prob + target_entropy)
-
-
-def gaussian_kl(
-    mean_p: jax.Array, log_std_p: jax.Array, mean_q: jax.Array, log_std_q: jax.Array
-) -> jax.Array:
-    """Elementwise KL(N(mean_p, std_p^2) || N(mean_q, std_q^2)) in nats (per dimension).
-
-    ``KL = log(std_q / std_p) + (std_p^2 + (mean_p - mean_q)^2) / (2 std_q^2) - 1/2``.
-    No reduction: the result has the broadcast shape of the inputs.
-    """
-    var_ratio = jnp.exp(2.0 * (log_std_p - log_std_q))
-    mahal = jnp.square((mean_p - mean_q) * jnp.exp(-log_std_q))
-    return (log_std_q - log_std_p) + 0.5 * (var_ratio + mahal) - 0.5
-
-
-def divergent_kl_loss(
-    mean_i: jax.Array,
-    log_std_i: jax.Array,
-    means_j: jax.Array,
-    log_stds_j: jax.Array,
-    c_kl: float,
-    weight: jax.Array | float,
-) -> tuple[jax.Array, jax.Array]:
-    """Divergent loss ``L_KL_i = w / (n-1) * sum_j (c_KL - KL_ij)^2`` and the pair KLs.
-
-    ``KL_ij = mean over batch and action dims of gaussian_kl(pi_i, pi_j)`` on the same states.
-    The other policies are held fixed: ``stop_gradient`` is applied to ``means_j`` and
-    ``log_stds_j``, so no gradient reaches them.
-
-    Args:
-        mean_i, log_std_i: pre-squash Gaussian of policy i, shape ``[B, act_dim]``.
-        means_j, log_stds_j: the n-1 other policies on the same states, ``[n-1, B, act_dim]``.
-        c_kl: target KL ``c_KL`` (nats per action dimension).
-        weight: ``w`` (e.g. :func:`kl_schedule`).
-
-    Returns:
-        ``(loss, kl_pairs)`` with ``loss`` a scalar and ``kl_pairs`` of shape ``[n-1]``.
-    """
-    means_j = jax.lax.stop_gradient(means_j)
-    log_stds_j = jax.lax.stop_gradient(log_stds_j)
-    kl = gaussian_kl(mean_i[None], log_std_i[None], means_j, log_stds_j)
-    kl_pairs = jnp.mean(kl, axis=tuple(range(1, kl.ndim)))
-    loss = weight * jnp.mean(jnp.square(c_kl - kl_pairs))
-    return loss, kl_pairs
-
-
-def anchor_kl_loss(
-    mean: jax.Array,
-    log_std: jax.Array,
-    mean_0: jax.Array,
-    log_std_0: jax.Array,
-    weight: jax.Array | float,
-) -> tuple[jax.Array, jax.Array]:
-    """Trust-region loss to a fixed anchor policy: ``w * KL(pi || pi_0)`` and the KL.
-
-    ``KL`` is the mean over batch and action dimensions of :func:`gaussian_kl` of the
-    pre-squash Gaussians (tanh is a bijection, so it equals the KL of the squashed policies).
-    The anchor's outputs are stop-gradiented. Not in the paper: a Stage II option (darl's
-    ``stage2.anchor_kl``) that keeps the evader near its Stage I policy (issue 17).
-    """
-    mean_0 = jax.lax.stop_gradient(mean_0)
-    log_std_0 = jax.lax.stop_gradient(log_std_0)
-    kl = jnp.mean(gaussian_kl(mean, log_std, mean_0, log_std_0))
-    return weight * kl, kl
-
-
-def kl_schedule(
-    t: jax.Array | float,
-    alpha: float = DEFAULT_KL_ALPHA,
-    t_start: float = DEFAULT_KL_T_START,
-    t_stop: float = DEFAULT_KL_T_STOP,
-) -> jax.Array:
-    """Divergent-loss weight ``w(t) = alpha * schedule(t)`` at environment step ``t``.
-
-    ``schedule(t) = 1`` for ``t <= t_start``, ``(t_stop - t) / (t_stop - t_start)`` in between,
-    ``0`` for ``t >= t_stop`` (a step at ``t_start`` when ``t_stop == t_start``). Jit-able in
-    ``t``; returns a float32 scalar/array of the shape of ``t``.
-    """
-    if _is_real(t_start) and _is_real(t_stop) and t_stop < t_start:
-        raise ValueError(f"kl_schedule needs t_stop >= t_start, got {t_start=} {t_stop=}")
-    t = jnp.asarray(t, jnp.float32)
-    span = jnp.maximum(jnp.float32(t_stop) - jnp.float32(t_start), jnp.float32(1e-30))
-    frac = jnp.clip((t - t_start) / span, 0.0, 1.0)
-    return jnp.float32(alpha) * (1.0 - frac)
-
-
-def stack_others(stacked: Params) -> Params:
-    """For a pytree stacked on a leading axis of size n, return the "others" stack.
-
-    Output leaves have shape ``[n, n-1, ...]``: entry ``[i]`` holds all policies ``j != i``
-    in increasing ``j``. Use as ``other_actor_params`` when vmapping :meth:`SAC.update` over
-    n learners (``kl_{k}`` metrics of learner i then refer to the k-th j != i).
-    """
-    n = jax.tree_util.tree_leaves(stacked)[0].shape[0]
-    if n < 2:
-        raise ValueError(f"stack_others needs n >= 2 stacked policies, got {n}")
-    idx = jnp.array([[j for j in range(n) if j != i] for i in range(n)], dtype=jnp.int32)
-    return jax.tree_util.tree_map(lambda x: x[idx], stacked)
 
 
 def make_optimizer(learning_rate: float, grad_clip: float) -> optax.GradientTransformation:

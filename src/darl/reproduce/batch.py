@@ -10,6 +10,7 @@ or all checkpointed at the same step) train with it in one program, each into it
 directory, each resuming from its own checkpoint. Anything else (one sibling left, uneven
 checkpoints, configs that differ in more than the seed) runs one job at a time as before.
 A batched run that fails fails every job of the group (same error, one traceback each).
+The job directories are handled as for one job (:mod:`darl.reproduce.jobdirs`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,14 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 
+from darl.reproduce.jobdirs import (
+    failed_entry,
+    job_config,
+    open_job_dir,
+    train_summary,
+    training_resumes,
+    write_done,
+)
 from darl.reproduce.jobs import Job
 
 TRAINING = ("stage1", "stage2")
@@ -62,32 +71,22 @@ def _checkpoint_step(out: Path) -> int | None | str:
 def batchable(group: list[Job], root: Path) -> bool:
     """Whether ``group`` (>= 2 jobs) can train as one batched run: the same resume point and
     configs that differ only in the seed."""
-    from darl.reproduce.runner import _config
-
     if len(group) < 2:
         return False
     steps = {_checkpoint_step(root / j.out) for j in group}
     if len(steps) != 1 or "?" in steps:
         return False
-    base = _config(group[0].inputs)
-    return all(_config(j.inputs) == base.for_seed(j.inputs["seed"]) for j in group)
+    base = job_config(group[0].inputs)
+    return all(job_config(j.inputs) == base.for_seed(j.inputs["seed"]) for j in group)
 
 
 def run_group(group: list[Job], root: Path) -> dict[str, dict]:
     """Train the jobs of ``group`` together (see :func:`batchable`) and write every job's
     ``done.json``; returns ``{id: done}``. Raises what the training raises (partial runs are
     kept: running the jobs again resumes them, together or one by one)."""
-    from darl.reproduce.runner import (
-        _config,
-        open_job_dir,
-        train_summary,
-        training_resumes,
-        write_done,
-    )
-
     outs = [open_job_dir(j, root) for j in group]
     resume = all([training_resumes(out) for out in outs])  # batchable: all or none
-    base = _config(group[0].inputs)
+    base = job_config(group[0].inputs)
     seeds = tuple(j.inputs["seed"] for j in group)
     config = dataclasses.replace(base, run=dataclasses.replace(base.run, seeds=seeds))
     t0 = time.perf_counter()
@@ -112,8 +111,6 @@ def run_batched(group: list[Job], root: Path, status: dict, log: Callable[[str],
     """Run ``group`` with :func:`run_group` and record every job's entry in ``status``:
     ``ran`` (with ``batched_with``) or, when the batched run raises, ``failed`` with the
     error and one traceback file per job (``root/logs``), as the local runner records a job."""
-    from darl.reproduce.runner import failed_entry
-
     ids = [k.id for k in group]
     t0 = time.perf_counter()
     try:

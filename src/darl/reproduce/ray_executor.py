@@ -4,10 +4,10 @@
 jobs, the same status (states ``done`` / ``ran`` / ``failed`` / ``skipped`` /
 ``not_selected`` / ``blocked``, the same keys), the same ``status.json`` rewritten as each job
 finishes and the same resume (finished jobs are skipped through their ``done.json``; a
-killed training job resumes from its checkpoint inside :func:`~darl.reproduce.runner.run_job`).
+killed training job resumes from its checkpoint inside :func:`~darl.reproduce.onejob.run_job`).
 The driver schedules: a job is submitted as soon as every job it depends on has finished
 successfully, at most ``max_concurrent`` at a time; each task calls
-:func:`~darl.reproduce.runner.run_job` with the job's JSON description and the root, and
+:func:`~darl.reproduce.onejob.run_job` with the job's JSON description and the root, and
 nothing else. A job that raises is recorded as failed (``"ExcType: message"`` of the original
 exception, the traceback in ``root/logs/<id>.traceback.txt``); its dependents are skipped and
 every other job still runs.
@@ -44,8 +44,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from darl.files import atomic_write_text
-from darl.reproduce import runner
+from darl.reproduce.jobdirs import check_plan, is_done, log_name, write_status
 from darl.reproduce.jobs import Job
+from darl.reproduce.onejob import run_job
 
 RAY_MISSING = "--executor ray needs Ray: pip install 'darl[cluster]'"
 MAX_RETRIES = 3
@@ -115,16 +116,16 @@ def worker_env(gpus_per_job: float) -> dict[str, str]:
 
 
 def run_job_task(job: dict, root: str) -> dict:
-    """The body of a job's Ray task: :func:`runner.run_job` of the job description ``job``
-    into ``root``; a job that raises gives ``{"ok": False, "error", "traceback"}`` (its
-    traceback written under ``root/logs``) instead of a Ray error, so the original type and
-    message are kept."""
+    """The body of a job's Ray task: :func:`~darl.reproduce.onejob.run_job` of the job
+    description ``job`` into ``root``; a job that raises gives ``{"ok": False, "error",
+    "traceback"}`` (its traceback written under ``root/logs``) instead of a Ray error, so the
+    original type and message are kept."""
     j = Job.from_dict(job)
     t0 = time.perf_counter()
     try:
-        done = runner.run_job(j, root)
+        done = run_job(j, root)
     except Exception as e:  # one job's failure must not lose the others' results
-        tb = Path(root) / "logs" / f"{runner._log_name(j.id)}.traceback.txt"
+        tb = Path(root) / "logs" / f"{log_name(j.id)}.traceback.txt"
         atomic_write_text(tb, traceback.format_exc())
         return {
             "ok": False,
@@ -173,7 +174,7 @@ def run_jobs_ray(
     check_options(address, max_concurrent, cpus_per_job, gpus_per_job)
     root = Path(root).resolve()  # the tasks get the absolute path (shared storage)
     root.mkdir(parents=True, exist_ok=True)
-    runner.check_plan(jobs, root, only)
+    check_plan(jobs, root, only)
     by_id = {j.id: j for j in jobs}
     ray = require_ray()
 
@@ -182,11 +183,11 @@ def run_jobs_ray(
     def record(job_id: str, entry: dict) -> None:
         status[job_id] = entry
         if status_file:
-            runner._write_status(root, {k: status[k] for k in by_id if k in status})
+            write_status(root, {k: status[k] for k in by_id if k in status})
 
     waiting: list[Job] = []
     for j in jobs:
-        if runner.is_done(j, root):
+        if is_done(j, root):
             status[j.id] = {"state": "done", "kind": j.kind, "out": j.out}
         elif only is not None and j.id not in only:
             status[j.id] = {"state": "not_selected", "kind": j.kind, "out": j.out}
@@ -194,7 +195,7 @@ def run_jobs_ray(
             waiting.append(j)
     if not waiting:
         if status_file:
-            runner._write_status(root, status)
+            write_status(root, status)
         return status
 
     started = _connect(ray, address)
@@ -249,7 +250,7 @@ def run_jobs_ray(
                 try:
                     r = ray.get(ref)
                 except Exception as e:  # the task itself died (worker lost, cancelled)
-                    tb = root / "logs" / f"{runner._log_name(j.id)}.traceback.txt"
+                    tb = root / "logs" / f"{log_name(j.id)}.traceback.txt"
                     atomic_write_text(tb, traceback.format_exc())
                     r = {
                         "ok": False,
@@ -275,5 +276,5 @@ def run_jobs_ray(
             ray.shutdown()
     status = {j.id: status[j.id] for j in jobs}
     if status_file:
-        runner._write_status(root, status)
+        write_status(root, status)
     return status

@@ -1,0 +1,144 @@
+"""The configuration of a SAC learner (:mod:`darl.agents.sac`): :class:`SACConfig` (the
+hyperparameters of SPEC §7, validated on construction), :func:`updates_per_insert` (what
+``training_intensity`` means) and the defaults of the divergent loss
+(:func:`darl.agents.sac_losses.kl_schedule`).
+
+Everything here is plain Python (no JAX arrays); :mod:`darl.agents.sac` re-exports it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from darl.agents.networks import ACTIVATIONS, ACTOR_OUTPUTS, MATMUL_DTYPES
+
+#: Defaults of the divergent loss (SPEC): c_KL, alpha_KL and the linear decay window
+#: [t_start, t_stop] in environment steps.
+DEFAULT_KL_C = 1.0
+DEFAULT_KL_ALPHA = 100.0
+DEFAULT_KL_T_START = 0.0
+DEFAULT_KL_T_STOP = 10e6
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_real(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC hyperparameters (defaults follow the project SPEC).
+
+    Attributes:
+        gamma: discount factor, in [0, 1).
+        batch_size: transitions per gradient step (B), integer >= 1.
+        actor_lr, critic_lr, alpha_lr: Adam learning rates (> 0).
+        tau: Polyak coefficient of the target critic update, in (0, 1].
+        init_temperature: initial alpha (> 0); ``log_alpha_0 = log(init_temperature)``.
+        target_entropy: H_bar in nats of the squashed action distribution (finite; must be
+            below the maximum entropy ``act_dim * log 2`` of a density on ``[-1, 1]^act_dim``,
+            checked in :func:`darl.agents.sac.make_sac`). The paper uses 0.3, the reference
+            code used 0.1.
+        grad_clip: maximum global L2 norm of each gradient (critic, actor, temperature),
+            applied by ``optax.clip_by_global_norm`` before Adam; > 0.
+        hidden: hidden layer widths of both actor and critic, tuple of ints >= 1.
+        output: actor output activation, ``"linear"`` or ``"sine"``
+            (see :class:`darl.agents.networks.Actor`).
+        warmup_steps: environment steps of random actions before learning starts (>= 0).
+        training_intensity: RLlib meaning, transitions replayed / transitions inserted (> 0);
+            see :func:`updates_per_insert`.
+        buffer_capacity: replay capacity in transitions (>= 1).
+        matmul_dtype: precision of the hidden layers' matrix products, ``"float32"`` (default)
+            or ``"bfloat16"`` (mixed precision: bfloat16 kernels, inputs kept to ~16 bits,
+            float32 accumulation, parameters and everything else float32; see
+            :mod:`darl.agents.networks`). An addition to SPEC §7 for bfloat16 matrix hardware;
+            the presets keep float32.
+        activation: hidden-layer activation of actor and critic, ``"relu"`` (default, SPEC
+            §7) or ``"tanh"`` (the reference's go-to-goal controller recipe, SPEC §5).
+    """
+
+    gamma: float = 0.99
+    batch_size: int = 256
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    tau: float = 0.005
+    init_temperature: float = 1.0
+    target_entropy: float = 0.3
+    grad_clip: float = 10.0
+    hidden: tuple[int, ...] = (512, 512)
+    output: str = "linear"
+    warmup_steps: int = 1500
+    training_intensity: float = 3.0
+    buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
+    activation: str = "relu"
+
+    def __post_init__(self) -> None:
+        if isinstance(self.hidden, list):
+            object.__setattr__(self, "hidden", tuple(self.hidden))
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first invalid field and its allowed range."""
+
+        def real(name: str) -> float:
+            v = getattr(self, name)
+            if not _is_real(v) or not math.isfinite(v):
+                raise ValueError(f"sac.{name} must be a finite real number, got {v!r}")
+            return float(v)
+
+        def integer(name: str, low: int) -> None:
+            v = getattr(self, name)
+            if not _is_int(v) or v < low:
+                raise ValueError(f"sac.{name} must be an integer >= {low}, got {v!r}")
+
+        if not 0.0 <= real("gamma") < 1.0:
+            raise ValueError(f"sac.gamma must be in [0, 1), got {self.gamma!r}")
+        integer("batch_size", 1)
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_temperature", "grad_clip"):
+            if not real(name) > 0.0:
+                raise ValueError(f"sac.{name} must be in (0, inf), got {getattr(self, name)!r}")
+        if not 0.0 < real("tau") <= 1.0:
+            raise ValueError(f"sac.tau must be in (0, 1], got {self.tau!r}")
+        real("target_entropy")
+        if not real("training_intensity") > 0.0:
+            raise ValueError(
+                f"sac.training_intensity must be in (0, inf), got {self.training_intensity!r}"
+            )
+        if (
+            not isinstance(self.hidden, tuple)
+            or len(self.hidden) == 0
+            or not all(_is_int(h) and h >= 1 for h in self.hidden)
+        ):
+            raise ValueError(
+                f"sac.hidden must be a non-empty tuple of integers >= 1, got {self.hidden!r}"
+            )
+        if self.output not in ACTOR_OUTPUTS:
+            raise ValueError(f"sac.output must be one of {ACTOR_OUTPUTS}, got {self.output!r}")
+        integer("warmup_steps", 0)
+        integer("buffer_capacity", 1)
+        if self.matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(
+                f"sac.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
+            )
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"sac.activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}"
+            )
+
+
+def updates_per_insert(config: SACConfig) -> float:
+    """Gradient updates per inserted transition: ``training_intensity / batch_size``.
+
+    RLlib meaning of training intensity: ``intensity = replayed / inserted`` transitions.
+    One update replays ``B = batch_size`` transitions, so one update is done per
+    ``B / intensity`` inserted transitions. Defaults: ``3 / 256 ~ 0.0117`` updates per
+    transition, i.e. one update every ~85.3 environment transitions.
+    """
+    return config.training_intensity / config.batch_size
