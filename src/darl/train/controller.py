@@ -171,6 +171,17 @@ def train_controller(
                 extra=dict(best),
             )  # fmt: skip
 
+    def meta(trained: dict) -> dict:
+        """The sidecar ``extra`` of an actor of this run (network, input scaling, ``trained``)."""
+        return controller_meta(
+            hidden=config.controller_sac.hidden,
+            output=config.controller_sac.output,
+            activation=config.controller_sac.activation,
+            position_scale=env.input_position_scale,
+            velocity_scale=env.velocity_scale,
+            trained=trained,
+        )
+
     interval = config.controller.candidate_interval
     saved = (
         {int(p.name.removeprefix("step")) // interval for p in candidate_dirs(out)}
@@ -187,21 +198,14 @@ def train_controller(
             k: float(ev[f"eval{p}/success_rate"])
             for k, p in (("mean", ""), ("sampled", "_stochastic"))
         }
-        meta = controller_meta(
-            hidden=config.controller_sac.hidden,
-            output=config.controller_sac.output,
-            activation=config.controller_sac.activation,
-            position_scale=env.input_position_scale,
-            velocity_scale=env.velocity_scale,
-            trained={
-                "command": command, "preset": config.preset, "seed": config.run.seed,
-                "env_steps": step, "candidate_of": str(out), "candidate_at_env_step": step,
-                "goal_rates": rates,
-            },
-        )  # fmt: skip
+        trained = {
+            "command": command, "preset": config.preset, "seed": config.run.seed,
+            "env_steps": step, "candidate_of": str(out), "candidate_at_env_step": step,
+            "goal_rates": rates,
+        }  # fmt: skip
         ckpt.save_checkpoint(
             out / CANDIDATES / f"step{step:09d}", state.learner.actor_params, kind="controller",
-            step=step, name="controller", extra=meta,
+            step=step, name="controller", extra=meta(trained),
         )  # fmt: skip
 
     def selected(state):
@@ -210,13 +214,8 @@ def train_controller(
         return params
 
     def extra(wall_s: float, steps: int) -> dict:
-        return controller_meta(
-            hidden=config.controller_sac.hidden,
-            output=config.controller_sac.output,
-            activation=config.controller_sac.activation,
-            position_scale=env.input_position_scale,
-            velocity_scale=env.velocity_scale,
-            trained={
+        return meta(
+            {
                 "command": command,
                 "preset": config.preset,
                 "env_steps": steps,
@@ -224,7 +223,7 @@ def train_controller(
                 "seed": config.run.seed,
                 "selected_at_env_step": best["step"],
                 "selected_goal_rates_sum": best["score"],
-            },
+            }
         )
 
     return drive(
