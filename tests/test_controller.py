@@ -60,8 +60,8 @@ def test_rewards_and_endings():
 def test_shipped_controller_reaches_the_goals_in_closed_loop():
     """From the task's starts (40 m goals), fed goal - state every step, the shipped controller
     ends at least 90% of 200 episodes within 1 m of the goal (SPEC §5's go-to-goal check), with
-    mean and sampled actions; sampled, it reaches the task's 6-D tolerance (0.1) in most. The
-    strong controller reaches the 6-D tolerance with both."""
+    mean and sampled actions; sampled, it reaches the task's 6-D tolerance (0.1) in 90%. The
+    strong controller reaches the 6-D tolerance in 95% with both (its bound as the shipped one)."""
     for name, six_d in (("calibrated", (False, True)), ("strong", (True, True))):
         ctrl = shipped_controller(name)
         for det, tight in zip((True, False), six_d, strict=True):
@@ -73,8 +73,9 @@ def test_shipped_controller_reaches_the_goals_in_closed_loop():
             reached = np.asarray(res["cause"]) == GOAL
             near = reached | (np.asarray(res["final_distance"]) < 1.0)
             assert float(np.mean(near)) >= 0.9, (name, det, float(np.mean(near)))
-            if tight:
-                assert float(np.mean(reached)) >= 0.9, (name, det, float(np.mean(reached)))
+            if tight:  # the strong controller keeps the bound it had as the shipped one
+                floor = 0.95 if name == "strong" else 0.9
+                assert float(np.mean(reached)) >= floor, (name, det, float(np.mean(reached)))
             assert np.all(np.asarray(res["length"]) <= P.max_steps)
 
 

@@ -54,6 +54,14 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
+def _from_name(node: ast.ImportFrom, package: str) -> str:
+    """The module a ``from ... import`` names, relative imports resolved against ``package``."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def _imports(path: Path, module: str):
     """(imported module, line) for every ``import darl...`` / ``from darl... import`` in the file,
     function-level imports included; relative imports resolved against ``module``."""
@@ -65,11 +73,7 @@ def _imports(path: Path, module: str):
                 if alias.name.split(".")[0] == "darl":
                     yield alias.name, node.lineno
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                name = ".".join(base + ([node.module] if node.module else []))
-            else:
-                name = node.module or ""
+            name = _from_name(node, package)
             if name.split(".")[0] == "darl":
                 yield name, node.lineno
         elif isinstance(node, ast.Call):
@@ -138,11 +142,7 @@ def _module_edges(path: Path, module: str) -> set[str]:
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names if a.name.split(".")[0] == "darl"}
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                name = ".".join(base + ([node.module] if node.module else []))
-            else:
-                name = node.module or ""
+            name = _from_name(node, package)
             if name.split(".")[0] != "darl":
                 continue
             for alias in node.names:
