@@ -141,8 +141,10 @@ def _drift_velocities(key: jax.Array, params: ObstacleAvoidanceParams) -> jnp.nd
         return jnp.zeros(shape, jnp.float32)
     k_dir, k_speed = jax.random.split(jax.random.fold_in(key, 0x0B57))
     speed = jax.random.uniform(k_speed, (params.max_obstacles, 1)) * params.obstacle_speed
-    return (uniform_direction(k_dir, (params.max_obstacles,)) * speed).reshape(shape).astype(
-        jnp.float32
+    return (
+        (uniform_direction(k_dir, (params.max_obstacles,)) * speed)
+        .reshape(shape)
+        .astype(jnp.float32)
     )
 
 
