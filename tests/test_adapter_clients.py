@@ -267,7 +267,10 @@ def test_forked_child_fails_fast():
             )
             with pytest.raises(RuntimeError, match="spawn") as err:
                 vec.reset(seed=0)
-        assert "forked" in str(err.value) and "vector_entry_point" in str(err.value)
+        message = str(err.value)
+        assert "forked" in message and "vector_entry_point" in message
+        # the fix for spawned workers, which have not imported darl: the darl: id form
+        assert "'darl:darl/ObstacleAvoidance-v0'" in message and "forkserver" in message
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)

@@ -232,10 +232,12 @@ def make_sb3_vec_env(env_id: str, n_envs: int, seed: int | None = None, **env_kw
     """A :class:`DarlVecEnv` of ``n_envs`` envs of the darl id ``env_id`` (``**env_kwargs``:
     the single env's parameter overrides, e.g. ``num_obstacles=3``); with ``seed``, the first
     ``reset()`` starts env i as the single env's ``reset(seed=seed + i)`` (as SB3's
-    ``make_vec_env(..., seed=seed)``)."""
+    ``make_vec_env(..., seed=seed)``). ``env_id`` may also be written in Gymnasium's module form
+    (``"darl:darl/ObstacleAvoidance-v0"``, the form for worker processes)."""
     ids = _darl_ids()
-    if env_id not in ids:
-        raise ValueError(f"env_id must be one of {ids}, got {env_id!r}")
+    name = env_id.removeprefix("darl:") if isinstance(env_id, str) else env_id
+    if name not in ids:
+        raise ValueError(f"env_id must be one of {ids} (or 'darl:' + one), got {env_id!r}")
     if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
         raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
@@ -247,7 +249,7 @@ def make_sb3_vec_env(env_id: str, n_envs: int, seed: int | None = None, **env_kw
                 "native vector env); remove it from the keyword arguments"
             )
     venv = gymnasium.make_vec(
-        env_id,
+        name,
         num_envs=int(n_envs),
         vectorization_mode="vector_entry_point",
         autoreset_mode="SameStep",
