@@ -1,0 +1,88 @@
+"""Paired comparison of two `darl reproduce` roots (a lever against its baseline), by seed.
+
+    python scripts/lever_pairs.py BASE_ROOT LEVER_ROOT [--methods BE,DARL]
+
+For every adversary set (the test `experts` and each sensitivity variant) and method, prints the
+success % (failure %, time-out %) of each seed in both roots, and the paired difference
+lever - base with its 95% t-interval over the seeds that finished in both; then, inside each
+root, DARL - BE paired by seed. Reads the evaluation jobs' result.json only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+
+import numpy as np
+from scipy import stats
+
+
+def load(root: str) -> dict:
+    """{(adversaries, method): {seed: (success %, failure %, time-out %)}}"""
+    out: dict = {}
+    pats = ("seed*/eval/*/result.json", "seed*/sensitivity/*/*/result.json")
+    for pat in pats:
+        for f in glob.glob(os.path.join(root, pat)):
+            r = json.load(open(f))
+            seed = int(f[len(root) :].strip("/").split("/")[0][4:])
+            n = r["episodes"]
+            cell = (
+                100 * r["success"]["rate"],
+                100 * r["failure"]["rate"],
+                100 * r["causes"]["timeout"] / n,
+            )
+            out.setdefault((r["adversaries"], r["method"]), {})[seed] = cell
+    return out
+
+
+def interval(d: list[float]) -> str:
+    d = np.asarray(d, float)
+    if len(d) < 2:
+        return f"{d.mean():+.1f} (1 seed)" if len(d) else "-"
+    h = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+    return f"{d.mean():+.1f} [{d.mean() - h:+.1f}, {d.mean() + h:+.1f}] ({len(d)} seeds)"
+
+
+def cell(v) -> str:
+    return f"{v[0]:.1f} ({v[1]:.1f}, {v[2]:.1f})"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])
+    ap.add_argument("base")
+    ap.add_argument("lever")
+    ap.add_argument("--methods", default="BE,DARL")
+    a = ap.parse_args()
+    base, lever = load(a.base), load(a.lever)
+    methods = a.methods.split(",")
+    advs = sorted({k[0] for k in base} | {k[0] for k in lever}, key=lambda s: (s != "experts", s))
+    for adv in advs:
+        print(f"\n### {adv}\n")
+        print("| method | seed | base | lever | lever - base |")
+        print("|---|---|---|---|---|")
+        for m in methods:
+            b, v = base.get((adv, m), {}), lever.get((adv, m), {})
+            diffs = []
+            for s in sorted(set(b) | set(v)):
+                d = f"{v[s][0] - b[s][0]:+.1f}" if s in b and s in v else "-"
+                if s in b and s in v:
+                    diffs.append(v[s][0] - b[s][0])
+                print(
+                    f"| {m} | {s} | {cell(b[s]) if s in b else '-'} | "
+                    f"{cell(v[s]) if s in v else '-'} | {d} |"
+                )
+            print(f"| {m} | paired mean | | | {interval(diffs)} |")
+        for name, root in (("base", base), ("lever", lever)):
+            be, da = root.get((adv, "BE"), {}), root.get((adv, "DARL"), {})
+            d = [da[s][0] - be[s][0] for s in sorted(set(be) & set(da))]
+            if d:
+                print(
+                    f"\nDARL - BE in {name}: {', '.join(f'{x:+.1f}' for x in d)}; "
+                    f"mean {interval(d)}"
+                )
+
+
+if __name__ == "__main__":
+    main()
