@@ -9,7 +9,8 @@ Ray instance for the module (loopback, 2 CPUs), ONE smoke reproduction of BE and
 -> Stage II -> evaluations and cross-play: 8 jobs) is run twice, with the local executor into
 one root and with Ray into another:
 
-1. the two reports' ``results.json`` are equal, timings (``wall_s``) removed;
+1. the two reports' ``results.json`` are equal, timings (``wall_s``) and Ray's ``attempts``
+   removed; every job's status has the local runner's keys and ``attempts`` 1 (started once);
 2. rerunning with Ray runs nothing (every job ``done``);
 3. in a copy of the finished root, DARL's Stage II checkpoints are damaged and the job made to
    run again (its ``done.json`` and those of its dependents and of one independent evaluation
@@ -23,8 +24,11 @@ one root and with Ray into another:
    states failed / skipped / blocked / not_selected, with and without ``only``, equal the
    local runner's.
 
+Killed workers (Ray's reruns, ``--max-retries``): ``tests/test_ray_faults.py``.
+
 Cost: dominated by XLA compilation, in the test process and again in the Ray workers: about
-3-5 minutes on the shared 2-core CPU (measured 3.0 and 4.8 min).
+3-5 minutes on the shared 2-core CPU (measured 3.0 and 4.8 min; 15.5 min with the machine at
+load 20-25, 2026-12-17).
 """
 
 import json
@@ -72,6 +76,7 @@ S2_DEPENDENTS = {
     "crossplay/DARL-vs-DARL/seed0",
 }
 TIMING_KEYS = {"wall_s"}
+RUN_KEYS = TIMING_KEYS | {"attempts"}  # the report's job status: Ray's own count of starts
 
 
 # --------------------------------------------------------------------------------------
@@ -103,11 +108,16 @@ def test_executor_options_are_checked(tmp_path, capsys):
         (dict(gpus_per_job=-1), "gpus_per_job must be 0, a fraction in"),
         (dict(gpus_per_job=1.5), "gpus_per_job must be 0, a fraction in"),
         (dict(address="head-node"), "ray_address must be 'auto', HOST:PORT"),
+        (dict(max_retries=-1), "max_retries must be an integer >= 0, got -1"),
+        (dict(max_retries=True), "max_retries must be an integer >= 0, got True"),
     ]:
         with pytest.raises(ValueError, match=msg):
             rx.check_options(**kw)
     rx.check_options("auto", 4, 2, 0.5)
     rx.check_options("10.0.0.1:6379", None, 1, 2)
+    rx.check_options(max_retries=0)
+    with pytest.raises(ValueError, match="max_retries apply only with executor='ray'"):
+        rp.reproduce(tmp_path, "smoke", max_retries=3)
     assert list(tmp_path.iterdir()) == []
     assert rx.worker_env(0) == {"JAX_PLATFORMS": "cpu"}
     assert rx.worker_env(0.5) == {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
@@ -116,6 +126,8 @@ def test_executor_options_are_checked(tmp_path, capsys):
     base = ["reproduce", "--preset", "smoke", "--out", str(tmp_path / "r")]
     assert main(base + ["--ray-address", "auto"]) == 2
     assert "--ray-address: only with --executor ray" in capsys.readouterr().err
+    assert main(base + ["--max-retries", "0"]) == 2
+    assert "--max-retries: only with --executor ray" in capsys.readouterr().err
     assert main(base + ["--executor", "ray", "--job", "stage1/seed0"]) == 2
     assert "--job runs its job(s) in this process" in capsys.readouterr().err
     for flag, value, msg in [
@@ -123,6 +135,8 @@ def test_executor_options_are_checked(tmp_path, capsys):
         ("--gpus-per-job", "1.5", "--gpus-per-job takes 0, a fraction in (0, 1]"),
         ("--ray-address", "head", "--ray-address takes auto, HOST:PORT"),
         ("--max-concurrent", "0", "--max-concurrent must be an integer >= 1"),
+        ("--max-retries", "-1", "--max-retries must be an integer >= 0, got -1"),
+        ("--max-retries", "two", "--max-retries must be an integer >= 0, got 'two'"),
         ("--executor", "slurm", "invalid choice: 'slurm'"),
     ]:
         with pytest.raises(SystemExit) as e:
@@ -171,11 +185,11 @@ def ray_run(tmp_path_factory, ray_instance, local_run):
     return r, logs
 
 
-def _drop_timings(x):
+def _drop_timings(x, keys=TIMING_KEYS):
     if isinstance(x, dict):
-        return {k: _drop_timings(v) for k, v in x.items() if k not in TIMING_KEYS}
+        return {k: _drop_timings(v, keys) for k, v in x.items() if k not in keys}
     if isinstance(x, list):
-        return [_drop_timings(v) for v in x]
+        return [_drop_timings(v, keys) for v in x]
     return x
 
 
@@ -185,8 +199,9 @@ def test_ray_gives_the_local_results(local_run, ray_run):
     assert set(ray_r.status) == JOBS
     assert all(v["state"] == "ran" for v in ray_r.status.values())
     assert list(ray_r.status) == list(local_run.status)  # plan order, as the local runner
-    for k, v in ray_r.status.items():
-        assert set(v) == set(local_run.status[k]) == {"state", "kind", "out", "wall_s"}
+    for k, v in ray_r.status.items():  # the same keys, and how often the job was started
+        assert set(local_run.status[k]) == {"state", "kind", "out", "wall_s"}
+        assert set(v) == set(local_run.status[k]) | {"attempts"} and v["attempts"] == 1
     saved = json.loads((ray_r.root / "status.json").read_text())
     assert saved == ray_r.status
     assert any(s.startswith("[run ] stage2/darl/seed0") for s in logs)
@@ -196,7 +211,8 @@ def test_ray_gives_the_local_results(local_run, ray_run):
     assert events.index(("[done]", S2)) < events.index(("[run ]", "eval/DARL/seed0"))
     local = json.loads((local_run.report_dir / "results.json").read_text())
     remote = json.loads((ray_r.report_dir / "results.json").read_text())
-    assert _drop_timings(remote) == _drop_timings(local)
+    assert {k: v["attempts"] for k, v in remote["jobs"].items()} == dict.fromkeys(JOBS, 1)
+    assert _drop_timings(remote, RUN_KEYS) == _drop_timings(local, RUN_KEYS)
 
 
 @pytest.mark.cluster
@@ -208,6 +224,7 @@ def test_rerun_on_ray_resumes(ray_run):
     r = rp.reproduce(root, "smoke", 1, log=logs.append, report=False, executor="ray", **SIZES)
     assert r.exit_code == 0
     assert {k: v["state"] for k, v in r.status.items()} == {j: "done" for j in JOBS}
+    assert not any("attempts" in v for v in r.status.values())  # none started
     assert json.loads((root / "status.json").read_text()) == r.status
     assert not any(s.startswith("[run ]") for s in logs)
     after = {j: (root / ray_r.status[j]["out"] / "done.json").read_text() for j in JOBS}
@@ -245,7 +262,9 @@ def test_a_failing_job_on_ray_skips_its_dependents_only(tmp_path, local_run, ray
         "error",
         "traceback",
         "wall_s",
+        "attempts",
     }
+    assert f["attempts"] == 1  # a job that raises is not rerun
     # the checkpoint loader's own exception, as raised in the worker
     assert f["error"].startswith(f"ValueError: no usable checkpoint in {root}")
     assert "corrupt checkpoint" in f["error"]
@@ -257,7 +276,7 @@ def test_a_failing_job_on_ray_skips_its_dependents_only(tmp_path, local_run, ray
         assert st[j]["state"] == "skipped", j
         assert st[j]["reason"] == f"dependency {S2} failed"
         assert not (root / st[j]["out"] / "done.json").exists()
-    assert st["eval/BE/seed0"]["state"] == "ran"
+    assert st["eval/BE/seed0"]["state"] == "ran" and st["eval/BE/seed0"]["attempts"] == 1
     out = "seed0/eval/BE/result.json"
     again, first = (json.loads((r / out).read_text()) for r in (root, ray_r.root))
     assert _drop_timings(again) == _drop_timings(first)
@@ -271,11 +290,16 @@ def test_a_failing_job_on_ray_skips_its_dependents_only(tmp_path, local_run, ray
 
     def norm(status, root):
         return {
-            k: {f: str(v[f]).replace(str(root), "ROOT") for f in v if f != "wall_s"}
+            k: {
+                f: str(v[f]).replace(str(root), "ROOT")
+                for f in v
+                if f not in ("wall_s", "attempts")
+            }
             for k, v in status.items()
         }
 
     assert norm(st, root) == norm(lr.status, local)
+    assert {k for k, v in st.items() if "attempts" in v} == {S2, "eval/BE/seed0"}  # started
 
 
 @pytest.mark.cluster
@@ -302,6 +326,7 @@ def test_cli_on_ray_starts_its_own_instance_and_runs_what_is_missing(tmp_path, r
     assert "Started a local Ray instance" in p.stderr
     st = json.loads((root / "status.json").read_text())
     assert st["sensitivity/BE-vs-zero/seed0"]["state"] == "ran"
+    assert st["sensitivity/BE-vs-zero/seed0"]["attempts"] == 1
     assert {k for k, v in st.items() if v["state"] == "done"} == JOBS - {
         "sensitivity/BE-vs-zero/seed0"
     }
@@ -325,8 +350,9 @@ def test_states_match_the_local_runner(tmp_path, ray_instance):
     """Failed, skipped, blocked and not_selected, with and without ``only``, state for state as
     :func:`runner.run_jobs` (jobs that fail in the worker at once: no training)."""
 
-    def strip(status):
-        return {k: {f: v for f, v in e.items() if f != "wall_s"} for k, e in status.items()}
+    def strip(status):  # timings, and the attempts that only Ray counts
+        drop = ("wall_s", "attempts")
+        return {k: {f: v for f, v in e.items() if f not in drop} for k, e in status.items()}
 
     for i, only in enumerate([None, ["x", "y"], ["y", "w"]]):
         a, b = tmp_path / f"ray{i}", tmp_path / f"local{i}"
@@ -337,6 +363,11 @@ def test_states_match_the_local_runner(tmp_path, ray_instance):
         assert (a / "logs/x.traceback.txt").exists() == (only is None or "x" in only)
     st = rx.run_jobs_ray(_bogus_plan(), tmp_path / "ray", max_concurrent=1, log=lambda s: None)
     assert st["x"]["state"] == st["w"]["state"] == "failed"
+    assert st["x"]["attempts"] == st["w"]["attempts"] == 1
+    again = rx.run_jobs_ray(_bogus_plan(), tmp_path / "ray", log=lambda s: None)
+    assert again["x"]["attempts"] == 1  # this run's starts, not the earlier run's
+    recs = rx.read_attempts(tmp_path / "ray", "x")
+    assert [r["attempt"] for r in recs] == [1, 1] and recs[0]["run"] != recs[1]["run"]
     assert st["x"]["error"] == "ValueError: unknown job kind 'bogus'; allowed: " + ", ".join(
         rj.KINDS
     )

@@ -25,6 +25,7 @@ import math
 import sys
 from pathlib import Path
 
+from darl.cli.args import int_at_least
 from darl.cli.args import positive_int as _positive
 from darl.cli.render import add_player_options
 
@@ -191,6 +192,15 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="GPUs for each job (default 0: JAX on the CPU; 1: one GPU per job, JAX CUDA build "
         "on the workers; a fraction such as 0.5 shares a GPU)",
     )
+    ray.add_argument(
+        "--max-retries",
+        type=int_at_least("--max-retries", 0),
+        default=None,
+        metavar="N",
+        help="Ray reruns a job whose worker died (killed, out of memory, node lost) at most N "
+        "times, a training job from its last checkpoint (default 3; 0: never); status.json "
+        "gives each job's attempts",
+    )
     r.set_defaults(func=run)
     return r
 
@@ -239,7 +249,7 @@ def _address(text: str) -> str:
     return text
 
 
-RAY_OPTIONS = ("ray_address", "max_concurrent", "cpus_per_job", "gpus_per_job")
+RAY_OPTIONS = ("ray_address", "max_concurrent", "cpus_per_job", "gpus_per_job", "max_retries")
 
 
 def _executor_options(args) -> dict:

@@ -12,6 +12,16 @@ nothing else. A job that raises is recorded as failed (``"ExcType: message"`` of
 exception, the traceback in ``root/logs/<id>.traceback.txt``); its dependents are skipped and
 every other job still runs.
 
+Worker deaths: Ray reruns a task whose worker process died (killed, out of memory, its node
+lost) up to ``max_retries`` times (default :data:`MAX_RETRIES`); the rerun of a training job
+resumes from the job's last checkpoint, so it ends as an uninterrupted run would. Each start
+of a job's task appends a line to ``root/logs/<id>.attempts.jsonl`` (:func:`record_attempt`:
+this run's id, the attempt number, pid, host, the step of the checkpoint it found); the
+driver logs a rerun (``[rerun]``) and puts the job's ``attempts`` (its starts in this run)
+into its status entry. A job whose worker died more often than allowed is failed with
+``"worker died (WorkerCrashedError) after N attempts ..."``; its dependents are skipped, as
+for any failure.
+
 Where things live:
 
 * The run root must be on storage every worker reads and writes (a shared file system such
@@ -35,12 +45,16 @@ When Ray is already initialised in this process, that instance is used as it is.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import socket
 import time
 import traceback
+import uuid
 import warnings
 from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 
 from darl.files import atomic_write_text
@@ -50,8 +64,11 @@ from darl.reproduce.onejob import run_job
 
 RAY_MISSING = "--executor ray needs Ray: pip install 'darl[cluster]'"
 MAX_RETRIES = 3
-"""Ray reruns a task whose worker died (killed, node lost) this many times; a training job
-resumes from its last checkpoint. A job that raises is not retried."""
+"""Ray reruns a task whose worker died (killed, node lost) this many times by default
+(``max_retries``); a training job resumes from its last checkpoint. A job that raises is not
+retried."""
+WORKER_DEATHS = ("WorkerCrashedError", "NodeDiedError", "OutOfMemoryError", "LocalRayletDiedError")
+"""The ``ray.exceptions`` of a task whose worker process died (the ones Ray reruns)."""
 
 
 OK = ("done", "ran")
@@ -75,12 +92,13 @@ def check_options(
     max_concurrent: int | None = None,
     cpus_per_job: int = 1,
     gpus_per_job: float = 0,
+    max_retries: int = MAX_RETRIES,
 ) -> None:
     """Raise ``ValueError`` naming the field and the allowed values for a bad option."""
 
-    def positive_int(name, v):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    def at_least(name, v, low=1):
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
 
     if address is not None and not (
         isinstance(address, str) and (address == "auto" or ":" in address)
@@ -90,8 +108,9 @@ def check_options(
             f"Ray instance), got {address!r}"
         )
     if max_concurrent is not None:
-        positive_int("max_concurrent", max_concurrent)
-    positive_int("cpus_per_job", cpus_per_job)
+        at_least("max_concurrent", max_concurrent)
+    at_least("cpus_per_job", cpus_per_job)
+    at_least("max_retries", max_retries, 0)
     ok = (
         not isinstance(gpus_per_job, bool)
         and isinstance(gpus_per_job, int | float)
@@ -115,12 +134,65 @@ def worker_env(gpus_per_job: float) -> dict[str, str]:
     return {}
 
 
-def run_job_task(job: dict, root: str) -> dict:
-    """The body of a job's Ray task: :func:`~darl.reproduce.onejob.run_job` of the job
-    description ``job`` into ``root``; a job that raises gives ``{"ok": False, "error",
-    "traceback"}`` (its traceback written under ``root/logs``) instead of a Ray error, so the
-    original type and message are kept."""
+def attempts_file(root: Path, job_id: str) -> Path:
+    """``root/logs/<id>.attempts.jsonl``: one line per start of the job's task."""
+    return root / "logs" / f"{log_name(job_id)}.attempts.jsonl"
+
+
+def read_attempts(root: Path, job_id: str, run_id: str | None = None) -> list[dict]:
+    """The job's attempt records (of the run ``run_id`` only, when given)."""
+    p = attempts_file(root, job_id)
+    rows = []
+    if p.is_file():
+        for line in p.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except ValueError:  # a line cut short by a kill
+                continue
+    return [r for r in rows if run_id is None or r.get("run") == run_id]
+
+
+def _checkpoint_step(job: Job, root: Path) -> int | None:
+    """The step of the training checkpoint in ``job``'s directory (None: none, or not a
+    training job): where the job resumes from."""
+    if job.kind not in ("stage1", "stage2"):
+        return None
+    from darl.train import checkpoint as ckpt
+
+    for name in ("checkpoint", "checkpoint.prev"):
+        try:
+            return int(ckpt.read_metadata(root / job.out, name)["step"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return None
+
+
+def record_attempt(job: Job, root: Path, run_id: str) -> dict:
+    """Append this start of ``job``'s task (in the run ``run_id``) to its attempts file."""
+    rec = {
+        "run": run_id,
+        "attempt": len(read_attempts(root, job.id, run_id)) + 1,
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "checkpoint_step": _checkpoint_step(job, root),
+    }
+    p = attempts_file(root, job.id)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with open(p, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    return rec
+
+
+def run_job_task(job: dict, root: str, run_id: str = "") -> dict:
+    """The body of a job's Ray task: :func:`record_attempt`, then
+    :func:`~darl.reproduce.onejob.run_job` of the job description ``job`` into ``root``; a job
+    that raises gives ``{"ok": False, "error", "traceback"}`` (its traceback written under
+    ``root/logs``) instead of a Ray error, so the original type and message are kept."""
     j = Job.from_dict(job)
+    record_attempt(j, Path(root), run_id)
     t0 = time.perf_counter()
     try:
         done = run_job(j, root)
@@ -153,6 +225,20 @@ def _connect(ray, address: str | None) -> bool:
     return True
 
 
+def _died_message(e: Exception, attempts: int, max_retries: int) -> str | None:
+    """The status error of a task whose worker died (None: another Ray error)."""
+    import ray.exceptions as rex
+
+    deaths = tuple(getattr(rex, n) for n in WORKER_DEATHS if hasattr(rex, n))
+    if not isinstance(e, deaths):
+        return None
+    s = "" if attempts == 1 else "s"
+    return (
+        f"worker died ({type(e).__name__}) after {attempts} attempt{s} (--max-retries "
+        f"{max_retries}); rerun the command to resume it"
+    )
+
+
 def run_jobs_ray(
     jobs: Sequence[Job],
     root: str | Path,
@@ -163,15 +249,17 @@ def run_jobs_ray(
     cpus_per_job: int = 1,
     gpus_per_job: float = 0,
     status_file: bool = True,
+    max_retries: int = MAX_RETRIES,
 ) -> dict[str, dict]:
     """Run ``jobs`` into ``root`` as Ray tasks (dependencies first); return their status,
     as :func:`darl.reproduce.runner.run_jobs` does (same states and keys, ``status.json``
-    rewritten as each job finishes when ``status_file``). ``address``, ``max_concurrent``
-    (in-flight tasks; None: no limit beyond the cluster's resources), ``cpus_per_job`` and
-    ``gpus_per_job``: see the module docstring. Raises ``ValueError`` for a bad option, an
-    unknown dependency or ``only`` id, or a job directory holding other inputs, before any
-    job runs; :class:`RayNotInstalled` without Ray."""
-    check_options(address, max_concurrent, cpus_per_job, gpus_per_job)
+    rewritten as each job finishes when ``status_file``), plus ``attempts`` in the entry of
+    each job started here. ``address``, ``max_concurrent`` (in-flight tasks; None: no limit
+    beyond the cluster's resources), ``cpus_per_job``, ``gpus_per_job`` and ``max_retries``
+    (reruns of a task whose worker died): see the module docstring. Raises ``ValueError`` for
+    a bad option, an unknown dependency or ``only`` id, or a job directory holding other
+    inputs, before any job runs; :class:`RayNotInstalled` without Ray."""
+    check_options(address, max_concurrent, cpus_per_job, gpus_per_job, max_retries)
     root = Path(root).resolve()  # the tasks get the absolute path (shared storage)
     root.mkdir(parents=True, exist_ok=True)
     check_plan(jobs, root, only)
@@ -202,11 +290,13 @@ def run_jobs_ray(
     task = ray.remote(run_job_task).options(
         num_cpus=cpus_per_job,
         num_gpus=gpus_per_job,
-        max_retries=MAX_RETRIES,
+        max_retries=max_retries,
         runtime_env={"env_vars": worker_env(gpus_per_job)},
     )
     n_todo, n_started = len(waiting), 0
     in_flight: dict = {}  # ObjectRef -> (job, start time)
+    run_id = uuid.uuid4().hex  # tells this run's attempt records from earlier runs'
+    seen: dict[str, int] = {}  # job id -> attempts seen so far
     try:
         while waiting or in_flight:
             changed = True
@@ -236,7 +326,7 @@ def run_jobs_ray(
                         waiting.remove(j)
                         n_started += 1
                         log(f"[run ] {j.id} ({n_started} of {n_todo} to run, on Ray)")
-                        ref = task.remote(j.to_dict(), str(root))
+                        ref = task.remote(j.to_dict(), str(root), run_id)
                         in_flight[ref] = (j, time.perf_counter())
             if not in_flight:  # only jobs whose dependencies never finish (a cycle)
                 for j in waiting:
@@ -244,27 +334,36 @@ def run_jobs_ray(
                     entry = {"state": "skipped", "kind": j.kind, "out": j.out}
                     record(j.id, entry | {"reason": "dependency cycle in the plan"})
                 break
-            ready, _ = ray.wait(list(in_flight), num_returns=1)
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=2.0)
+            for j, _t in in_flight.values():  # say when Ray reran a job whose worker died
+                n = len(read_attempts(root, j.id, run_id))
+                if n > seen.get(j.id, 1):
+                    log(f"[rerun] {j.id}: attempt {n} (its worker died; Ray reran it)")
+                    seen[j.id] = n
             for ref in ready:
                 j, t0 = in_flight.pop(ref)
+                attempts = len(read_attempts(root, j.id, run_id))
                 try:
                     r = ray.get(ref)
                 except Exception as e:  # the task itself died (worker lost, cancelled)
                     tb = root / "logs" / f"{log_name(j.id)}.traceback.txt"
                     atomic_write_text(tb, traceback.format_exc())
+                    died = _died_message(e, attempts, max_retries)
                     r = {
                         "ok": False,
-                        "error": f"{type(e).__name__}: {e}",
+                        "error": died or f"{type(e).__name__}: {e}",
                         "traceback": str(tb.relative_to(root)),
                         "wall_s": time.perf_counter() - t0,
                     }
                 if r["ok"]:
                     log(f"[done] {j.id} in {r['wall_s']:.1f} s")
                     entry = {"state": "ran", "kind": j.kind, "out": j.out, "wall_s": r["wall_s"]}
+                    entry["attempts"] = attempts
                 else:
                     log(f"[FAIL] {j.id}: {r['error']} (traceback: {root / r['traceback']})")
                     entry = {"state": "failed", "kind": j.kind, "out": j.out}
                     entry |= {k: r[k] for k in ("error", "traceback", "wall_s")}
+                    entry["attempts"] = attempts
                 record(j.id, entry)
     finally:
         for ref in in_flight:  # interrupted: stop the running jobs (they resume later)

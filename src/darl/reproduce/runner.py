@@ -164,6 +164,11 @@ def _batch(batch_seeds: bool | None) -> bool:
     return jax.default_backend() != "cpu"
 
 
+RAY_DEFAULTS = (None, None, 1, 0, None)
+"""``ray_address``, ``max_concurrent``, ``cpus_per_job``, ``gpus_per_job``, ``max_retries`` of
+:func:`reproduce` unset (the only values the local executor takes)."""
+
+
 @dataclass
 class Reproduction:
     """Result of :func:`reproduce`: the jobs, their status, the report dir and the exit code
@@ -195,6 +200,7 @@ def reproduce(
     cpus_per_job: int = 1,
     gpus_per_job: float = 0,
     batch_seeds: bool | None = None,
+    max_retries: int | None = None,
 ) -> Reproduction:
     """Plan, run (skipping finished jobs) and report a reproduction into ``out``.
 
@@ -217,7 +223,9 @@ def reproduce(
     ``"ray"`` (:func:`darl.reproduce.ray_executor.run_jobs_ray`: one Ray task per job, on a
     local Ray instance or, with ``ray_address`` ``"auto"`` / ``"HOST:PORT"``, a cluster whose
     workers share ``out``; at most ``max_concurrent`` at once, each with ``cpus_per_job``
-    CPUs and ``gpus_per_job`` GPUs). The Ray options are ``ValueError`` with ``"local"``;
+    CPUs and ``gpus_per_job`` GPUs; a job whose worker died is rerun up to ``max_retries``
+    times, None: :data:`~darl.reproduce.ray_executor.MAX_RETRIES`). The Ray options are
+    ``ValueError`` with ``"local"``;
     without Ray installed, ``"ray"`` raises
     :class:`~darl.reproduce.ray_executor.RayNotInstalled` before anything is written.
     """
@@ -227,12 +235,16 @@ def reproduce(
     if executor == "ray":
         from darl.reproduce import ray_executor
 
-        ray_executor.check_options(ray_address, max_concurrent, cpus_per_job, gpus_per_job)
+        if max_retries is None:
+            max_retries = ray_executor.MAX_RETRIES
+        ray_executor.check_options(
+            ray_address, max_concurrent, cpus_per_job, gpus_per_job, max_retries
+        )
         ray_executor.require_ray()
-    elif (ray_address, max_concurrent, cpus_per_job, gpus_per_job) != (None, None, 1, 0):
+    elif (ray_address, max_concurrent, cpus_per_job, gpus_per_job, max_retries) != RAY_DEFAULTS:
         raise ValueError(
-            "ray_address, max_concurrent, cpus_per_job and gpus_per_job apply only with "
-            "executor='ray'"
+            "ray_address, max_concurrent, cpus_per_job, gpus_per_job and max_retries apply "
+            "only with executor='ray'"
         )
     root = Path(out)
     if sizes is None:
@@ -263,6 +275,7 @@ def reproduce(
             cpus_per_job=cpus_per_job,
             gpus_per_job=gpus_per_job,
             status_file=only is None,
+            max_retries=max_retries,
         )
     else:
         status = run_jobs(
