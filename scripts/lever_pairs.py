@@ -15,8 +15,7 @@ import glob
 import json
 import os
 
-import numpy as np
-from scipy import stats
+from darl.evaluate.stats import paired_differences
 
 
 def load(root: str) -> dict:
@@ -37,12 +36,15 @@ def load(root: str) -> dict:
     return out
 
 
-def interval(d: list[float]) -> str:
-    d = np.asarray(d, float)
-    if len(d) < 2:
-        return f"{d.mean():+.1f} (1 seed)" if len(d) else "-"
-    h = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
-    return f"{d.mean():+.1f} [{d.mean() - h:+.1f}, {d.mean() + h:+.1f}] ({len(d)} seeds)"
+def paired(a: dict, b: dict) -> tuple[list[float], str]:
+    """Success differences a - b (pp) over the seeds both hold, and their mean with its 95%
+    t-interval (darl.evaluate.stats.paired_differences)."""
+    r = paired_differences({s: v[0] for s, v in a.items()}, {s: v[0] for s, v in b.items()})
+    d = list(r["differences"].values())
+    if not d:
+        return d, "-"
+    ci = f" [{r['ci95'][0]:+.1f}, {r['ci95'][1]:+.1f}]" if r["ci95"] else ""
+    return d, f"{r['mean']:+.1f}{ci} ({len(d)} seed{'s' if len(d) > 1 else ''})"
 
 
 def cell(v) -> str:
@@ -64,24 +66,17 @@ def main() -> None:
         print("|---|---|---|---|---|")
         for m in methods:
             b, v = base.get((adv, m), {}), lever.get((adv, m), {})
-            diffs = []
             for s in sorted(set(b) | set(v)):
                 d = f"{v[s][0] - b[s][0]:+.1f}" if s in b and s in v else "-"
-                if s in b and s in v:
-                    diffs.append(v[s][0] - b[s][0])
                 print(
                     f"| {m} | {s} | {cell(b[s]) if s in b else '-'} | "
                     f"{cell(v[s]) if s in v else '-'} | {d} |"
                 )
-            print(f"| {m} | paired mean | | | {interval(diffs)} |")
+            print(f"| {m} | paired mean | | | {paired(v, b)[1]} |")
         for name, root in (("base", base), ("lever", lever)):
-            be, da = root.get((adv, "BE"), {}), root.get((adv, "DARL"), {})
-            d = [da[s][0] - be[s][0] for s in sorted(set(be) & set(da))]
+            d, summary = paired(root.get((adv, "DARL"), {}), root.get((adv, "BE"), {}))
             if d:
-                print(
-                    f"\nDARL - BE in {name}: {', '.join(f'{x:+.1f}' for x in d)}; "
-                    f"mean {interval(d)}"
-                )
+                print(f"\nDARL - BE in {name}: {', '.join(f'{x:+.1f}' for x in d)}; mean {summary}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ Cost: every worker imports JAX and compiles its env (tens of seconds on a busy 2
 from __future__ import annotations
 
 import os
-import warnings
 
 import gymnasium
 import numpy as np
@@ -107,24 +106,6 @@ def test_gymnasium_async_vector_env_spawn_with_the_module_id():
 
 
 # ----------------------------------------------------------------------------- RLlib
-
-
-@pytest.fixture(scope="module")
-def ray_instance():
-    ray = pytest.importorskip("ray")
-
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    with warnings.catch_warnings():  # Ray starts its processes by fork + exec
-        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-        ray.init(
-            address="local",
-            num_cpus=2,
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            log_to_driver=False,
-        )
-    yield ray
-    ray.shutdown()
 
 
 def _tiny_ppo(config):

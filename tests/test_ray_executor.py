@@ -36,7 +36,6 @@ import os
 import shutil
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
@@ -148,23 +147,6 @@ def test_executor_options_are_checked(tmp_path, capsys):
 
 # --------------------------------------------------------------------------------------
 # with Ray
-
-
-@pytest.fixture(scope="module")
-def ray_instance():
-    ray = pytest.importorskip("ray")
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    with warnings.catch_warnings():  # Ray starts its processes by fork + exec
-        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-        ray.init(
-            address="local",
-            num_cpus=2,
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            log_to_driver=False,
-        )
-    yield ray
-    ray.shutdown()
 
 
 @pytest.fixture(scope="module")

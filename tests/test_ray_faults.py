@@ -30,7 +30,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import pytest
@@ -48,23 +47,6 @@ SIZES = rj.eval_sizes(
     "smoke", episodes=2, evade_episodes=2, crossplay_episodes=2, batch=2, expert_speeds=()
 )
 S1 = "stage1/seed0"
-
-
-@pytest.fixture(scope="module")
-def ray_instance():
-    ray = pytest.importorskip("ray")
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    with warnings.catch_warnings():  # Ray starts its processes by fork + exec
-        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-        ray.init(
-            address="local",
-            num_cpus=2,
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            log_to_driver=False,
-        )
-    yield ray
-    ray.shutdown()
 
 
 def _stage1_job():
