@@ -136,16 +136,12 @@ def _drift_velocities(key: jax.Array, params: ObstacleAvoidanceParams) -> jnp.nd
     """(O, 3) obstacle velocities (m/s): uniform directions, speeds uniform in [0,
     ``obstacle_speed``]; zeros (and no draw) when it is 0. The key is folded from the reset
     key, so the static task's draws are unchanged."""
-    shape = (params.max_obstacles, 3)
+    n = params.max_obstacles
     if params.obstacle_speed == 0.0:
-        return jnp.zeros(shape, jnp.float32)
+        return jnp.zeros((n, 3), jnp.float32)
     k_dir, k_speed = jax.random.split(jax.random.fold_in(key, 0x0B57))
-    speed = jax.random.uniform(k_speed, (params.max_obstacles, 1)) * params.obstacle_speed
-    return (
-        (uniform_direction(k_dir, (params.max_obstacles,)) * speed)
-        .reshape(shape)
-        .astype(jnp.float32)
-    )
+    speed = jax.random.uniform(k_speed, (n, 1)) * params.obstacle_speed
+    return (uniform_direction(k_dir, (n,)) * speed).astype(jnp.float32)
 
 
 def observe(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarray:
