@@ -81,6 +81,7 @@ def test_vector_bench_helper():
     assert rate > 0
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bench_envs_cli_small(tmp_path, capsys):
     # darl bench envs at tiny sizes: the adapters' rows beside the raw batched env (no timing
     # asserts); N = 256 is not measured, so the target is not decided

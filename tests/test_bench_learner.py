@@ -69,6 +69,7 @@ def test_critic_split_first_layer_matches_concatenation():
     np.testing.assert_allclose(critic.apply(params, obs[0], act[0]), q[0], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bench_learner_cli_json(tmp_path, capsys):
     out = tmp_path / "learner.json"
     assert main(["bench", "learner", *TINY_RUN, "--out", str(out)]) == 0
@@ -207,6 +208,7 @@ def test_torch_reference_matches_jax_losses(output):
     np.testing.assert_allclose(ref.log_alpha.item(), float(new_state.log_alpha), atol=1e-6)
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bench_learner_bfloat16(capsys):
     """``--matmul-dtype bfloat16``: the learner, the peak matmuls and (when torch is there)
     the reference run in bfloat16, and the JSON says so."""

@@ -7,6 +7,7 @@ import pytest
 from darl.cli import main
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bench_train_smoke(tmp_path, capsys):
     out = tmp_path / "bench" / "train.json"
     rc = main(
@@ -75,6 +76,7 @@ def test_bench_config_matmul_dtype():
     assert bench_config("smoke", 4, 8).sac.matmul_dtype == "float32"
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bench_train_seeds_smoke(tmp_path, capsys):
     """``--seeds 1,2``: per seed count and phase, env steps/s summed over seeds and the wall
     time against one seed (the one-seed chunk of a separate run)."""

@@ -107,6 +107,7 @@ def test_shipped_sidecar_records_how_it_was_trained():
     assert all(isinstance(v[1], list) for v in meta["shapes"].values())
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_train_controller_command_smoke_resume_and_table(tmp_path, capsys):
     out = tmp_path / "ctl"
     argv = ["train", "controller", "--preset", "smoke", "--out", str(out), "--no-progress"]

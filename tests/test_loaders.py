@@ -21,6 +21,8 @@ from darl.train.stage1 import train_stage1
 from darl.train.stage2 import train_stage2
 
 OVERRIDES = ["run.seed=0", "run.progress=false"]
+# every test loads the module's trained runs: the slow CI step (docs/test-suite.md)
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

@@ -111,6 +111,7 @@ def test_config_rejects_unknown_dtype():
         )
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bfloat16_updates_fit_a_q_target_like_float32():
     """300 bfloat16 updates fit Q* = 1 (terminal reward 1) as float32 updates do."""
     key = jax.random.PRNGKey(5)

@@ -36,6 +36,7 @@ def batched(tmp_path_factory):
     return root, r, logs
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_seeds_of_stage1_train_together_as_per_seed_jobs(batched):
     root, r, logs = batched
     assert r.exit_code == 0
@@ -56,6 +57,7 @@ def test_seeds_of_stage1_train_together_as_per_seed_jobs(batched):
     assert {v["state"] for v in again.status.values()} == {"done"}
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_plan_is_unchanged_and_one_job_runs_alone(batched, tmp_path):
     _, r, _ = batched
     jobs = rj.plan_jobs("smoke", 2, methods="BE", sizes=_sizes())

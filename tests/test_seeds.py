@@ -52,6 +52,7 @@ def _metrics(path):
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_batched_run_writes_each_seed_in_the_separate_layout(runs):
     root, _ = runs
     listing = json.loads((root / "batch" / "seeds.json").read_text())
@@ -74,6 +75,7 @@ def test_batched_run_writes_each_seed_in_the_separate_layout(runs):
             np.testing.assert_allclose(x, y, atol=ATOL, rtol=RTOL)
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_each_seed_matches_its_separate_run(runs):
     root, separate = runs
     cfg = load_config("smoke")
@@ -109,6 +111,7 @@ def test_each_seed_matches_its_separate_run(runs):
     assert max(diff) > 1e-3
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_batched_run_resumes_exactly(runs, tmp_path):
     root, _ = runs
     cfg = load_config("smoke", ["run.seeds=[0, 1]"])
@@ -131,6 +134,7 @@ def test_batched_run_resumes_exactly(runs, tmp_path):
         assert [r["step"] for r in rows_a] == [r["step"] for r in rows_b]
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_resume_refuses_seeds_at_different_steps(runs, tmp_path):
     cfg = load_config("smoke", ["run.seeds=2"])
     out = tmp_path / "uneven"

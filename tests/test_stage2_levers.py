@@ -77,6 +77,7 @@ def test_defaults_keep_the_paper_schedule(configs, evader):
     assert state.anchor is None and not bool(np.any(np.asarray(state.unopposed)))
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_levers_change_nothing_in_the_adversary_phase(configs, evader):
     """Until the handover the options are inert: the same adversaries, envs and evader, bit for
     bit, as a run without them."""
@@ -97,6 +98,7 @@ def test_levers_change_nothing_in_the_adversary_phase(configs, evader):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_adaptive_handover_and_its_measurement(lever_run, configs):
     summary, rows = lever_run
     warmup = configs[1].adversary_sac.warmup_steps
@@ -117,6 +119,7 @@ def test_adaptive_handover_and_its_measurement(lever_run, configs):
     assert int(summary["evader_updates"]) > 0
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_anchor_and_unopposed_episodes_in_the_evader_phase(lever_run):
     _, rows = lever_run
     t_switch = next(r["handover/t_switch"] for r in rows if "handover/t_switch" in r)
@@ -129,6 +132,7 @@ def test_anchor_and_unopposed_episodes_in_the_evader_phase(lever_run):
     assert 0.3 < float(np.mean(shares)) < 0.7  # stage2.unopposed_fraction = 0.5
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_evaluations_include_unopposed_success(lever_run):
     _, rows = lever_run
     evals = [r for r in rows if "eval/success_rate" in r]

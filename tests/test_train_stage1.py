@@ -160,6 +160,7 @@ def test_sample_many_draws_only_sampleable_rows():
     assert np.all(nxt == 1.0)
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bfloat16_run_independent_of_chunking():
     """bfloat16 acting kernels are cast once per update round; the run must not depend on
     where chunks end (1-iteration vs 6-iteration chunks, bit for bit)."""

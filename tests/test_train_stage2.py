@@ -86,6 +86,7 @@ def test_kl_schedule_values(trainer, config):
     assert trainer.adversary_sac.config.output == "sine"
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_kl_weight_used_in_updates(phases, config):
     _, accs = phases
     n = config.run.num_envs
@@ -106,6 +107,7 @@ def test_kl_weight_used_in_updates(phases, config):
     assert seen > 20
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_phases_freeze_the_right_learner(phases, evader, config):
     snaps, accs = phases
     t_update = config.stage2.t_update
@@ -131,6 +133,7 @@ def test_phases_freeze_the_right_learner(phases, evader, config):
     assert abs(draws[0] / draws.sum() - 0.5) < 0.05
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_adversary_updates_exact_per_policy_and_flush_at_t_update(evader):
     """At a low update rate (about 1.4 due updates per policy and group), every policy runs
     each of its due updates at the group end where it falls due: updates x q + credit = p x
@@ -248,6 +251,7 @@ def test_stage2_from_stage1_dir_errors(tmp_path, capsys):
     assert rc == 2 and "Stage I" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_policy_updates_equal_masked_vmapped_rounds(trainer):
     """The per-policy updates (one state per policy, each updated only when due) equal the
     reference sequence of vmapped rounds of both policies, masked by ``u < n_eff``: the
@@ -308,6 +312,7 @@ def test_policy_updates_equal_masked_vmapped_rounds(trainer):
                 assert _same(pick, jax.tree.map(lambda x, i=i: np.asarray(x[i]), learners))
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bfloat16_run_independent_of_chunking():
     """With ``matmul_dtype="bfloat16"`` acting uses kernels cast once per update round
     (:func:`darl.train.toolkit.refresh_acting`); 40 one-iteration chunks and 5
