@@ -73,8 +73,10 @@ def test_make_vec_same_step_and_errors():
         venv.reset(options={"foo": 1})
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_vector_bench_helper():
-    # SameStep at N = 4: shares its compilation with test_bench_envs_cli_small
+    # SameStep at N = 4: shares its compilation with test_bench_envs_cli_small (all three
+    # bench tests of the module run in the slow step)
     rate = adapter_bench.vector_steps_per_second(
         IDS[0], num_envs=4, n_steps=5, seed=0, autoreset_mode="SameStep"
     )
@@ -116,6 +118,7 @@ def test_bench_envs_cli_small(tmp_path, capsys):
     assert rep["target"]["description"] == adapter_bench.TARGET
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_adapter_report_without_sb3(monkeypatch):
     # SB3 absent (None in sys.modules makes the import fail): its rows say so; the compiled
     # programs are those of test_bench_envs_cli_small (same module), so this is cheap

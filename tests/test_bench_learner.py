@@ -129,6 +129,7 @@ def test_bench_learner_torch_device_errors(capsys):
     assert "torch sees no CUDA device" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_bench_learner_no_torch(capsys):
     assert main(["bench", "learner", *TINY_RUN, "--no-torch", "--repeats", "1"]) == 0
     d = json.loads(capsys.readouterr().out)

@@ -117,6 +117,7 @@ def test_judge_scores_against_the_spec_table():
     assert checks["reactive/success"]["pass"]
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_calibrate_command_writes_targets_and_rates(tmp_path, capsys):
     out = tmp_path / "cal"
     argv = ["controller", "calibrate", "--episodes", "6", "--batch", "6", "--out", str(out)]

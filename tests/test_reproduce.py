@@ -302,6 +302,7 @@ def test_single_job_mode(passes):
         )
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_killed_training_job_resumes(tmp_path):
     """A Stage I job killed after 2 of 8 chunks resumes from its checkpoint."""
     from darl.train.config import load_config

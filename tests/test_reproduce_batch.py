@@ -68,6 +68,7 @@ def test_plan_is_unchanged_and_one_job_runs_alone(batched, tmp_path):
     assert status["stage1/seed0"]["state"] == "not_selected"
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_killed_batch_resumes_together(tmp_path):
     jobs = rj.plan_jobs("smoke", 2, methods="BE", sizes=_sizes())
     s1 = _stage1_jobs(jobs)
