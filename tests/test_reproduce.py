@@ -1,20 +1,19 @@
 """``darl reproduce`` end to end at smoke size (1 seed, tiny episode counts).
 
-The module runs a reproduction in three passes over the same root:
+The module runs ONE full reproduction, in three passes over the same root:
 
-1. with the last Stage II trainer made to fail: every other job finishes, its dependents are
+1. with the NSA Stage II trainer made to fail: every other job finishes, NSA's dependents are
    skipped, the failure is reported (message + traceback file) and the exit status is 1;
 2. again without the fault: only the failed job and its dependents run (Stage I and the other
    Stage II runs are not retrained), exit status 0, every report file;
 3. again: nothing runs.
 
-The reproduction is of all six methods (the fault in NSA, the last Stage II method of the
-set); the fixture takes the method set as its parameter, and the tests follow the set. Its
-tests run in the ``slow`` CI step (docs/test-suite.md); the rest of the module (planning,
-options, errors, the CLI) in the default suite.
+The tests of that reproduction (the ``passes`` fixture) and the killed-and-resumed Stage I job
+are whole runs: they run in the ``slow`` CI step (docs/test-suite.md); the rest of the module
+(planning, options, errors, the CLI) in the default suite.
 
 Cost: dominated by XLA compilation (the smoke runs themselves take < 1 s each): about 40 s for
-Stage I and 60-75 s per Stage II method on the shared 2-core CPU (~6 min for all methods).
+Stage I and 60-75 s per Stage II method on the shared 2-core CPU, ~6 min for the module.
 """
 
 import json
@@ -58,14 +57,8 @@ class Calls:
         self.stage1, self.stage2 = [], []
 
 
-@pytest.fixture(
-    scope="module",
-    params=[pytest.param(rj.METHODS, id="all-methods", marks=pytest.mark.slow)],
-)
-def passes(request, tmp_path_factory):
-    methods = request.param
-    learned = [m for m in rj.STAGE2_METHODS if m in methods]
-    failing = learned[-1].lower()  # the Stage II trainer made to fail in the first pass
+@pytest.fixture(scope="module")
+def passes(tmp_path_factory):
     root = tmp_path_factory.mktemp("repro")
     mp = pytest.MonkeyPatch()
     real1, real2 = onejob.train_stage1, onejob.train_stage2
@@ -77,30 +70,21 @@ def passes(request, tmp_path_factory):
 
     def s2_failing(config, out, evader_dir=None, resume=False):
         calls.stage2.append(config.stage2.method)
-        if config.stage2.method == failing:
-            raise RuntimeError(f"injected {failing.upper()} failure")
+        if config.stage2.method == "nsa":
+            raise RuntimeError("injected NSA failure")
         return real2(config, out, evader_dir=evader_dir, resume=resume)
 
     def s2(config, out, evader_dir=None, resume=False):
         calls.stage2.append(config.stage2.method)
         return real2(config, out, evader_dir=evader_dir, resume=resume)
 
-    out = {
-        "root": root,
-        "calls": [],
-        "methods": [m for m in rj.METHODS if m in methods],
-        "learned": learned,
-        "trained": [m for m in rj.TRAINED_EVADERS if m in methods],
-        "failing": failing,
-    }
-    run = dict(methods=",".join(methods), sizes=_sizes())
-    out["methods_arg"] = run["methods"]
+    out = {"root": root, "calls": []}
     logs = []
     try:
         mp.setattr(onejob, "train_stage1", s1)
         mp.setattr(onejob, "train_stage2", s2_failing)
         t = time.perf_counter()
-        out["first"] = rp.reproduce(root, "smoke", 1, log=logs.append, **run)
+        out["first"] = rp.reproduce(root, "smoke", 1, log=logs.append, sizes=_sizes())
         out["first_s"] = time.perf_counter() - t
         out["first_md"] = (out["first"].report_dir / "report.md").read_text()
         out["first_status"] = json.loads((root / "status.json").read_text())
@@ -108,12 +92,12 @@ def passes(request, tmp_path_factory):
         calls = Calls()
         mp.setattr(onejob, "train_stage2", s2)
         t = time.perf_counter()
-        out["second"] = rp.reproduce(root, "smoke", 1, log=logs.append, **run)
+        out["second"] = rp.reproduce(root, "smoke", 1, log=logs.append, sizes=_sizes())
         out["second_s"] = time.perf_counter() - t
         out["calls"].append(calls)
         calls = Calls()
         t = time.perf_counter()
-        out["third"] = rp.reproduce(root, "smoke", 1, log=logs.append, **run)
+        out["third"] = rp.reproduce(root, "smoke", 1, log=logs.append, sizes=_sizes())
         out["third_s"] = time.perf_counter() - t
         out["calls"].append(calls)
     finally:
@@ -122,53 +106,54 @@ def passes(request, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_failure_keeps_other_results_and_is_reported(passes):
     first = passes["first"]
     st = first.status
-    f, F = passes["failing"], passes["failing"].upper()
-    job, msg = f"stage2/{f}/seed0", f"injected {F} failure"
     assert first.exit_code == 1
-    assert st[job]["state"] == "failed"
-    assert msg in st[job]["error"]
-    tb = passes["root"] / st[job]["traceback"]
-    assert msg in tb.read_text() and "Traceback" in tb.read_text()
+    assert st["stage2/nsa/seed0"]["state"] == "failed"
+    assert "injected NSA failure" in st["stage2/nsa/seed0"]["error"]
+    tb = passes["root"] / st["stage2/nsa/seed0"]["traceback"]
+    assert "injected NSA failure" in tb.read_text() and "Traceback" in tb.read_text()
     dependents = (
         {
-            f"eval/{F}/seed0",
-            f"sensitivity/{F}-vs-zero/seed0",
-            f"sensitivity/{F}-vs-lqr-experts@0.5/seed0",
-            f"sensitivity/{F}-vs-lqr-experts,R=1000/seed0",
+            "eval/NSA/seed0",
+            "sensitivity/NSA-vs-zero/seed0",
+            "sensitivity/NSA-vs-lqr-experts@0.5/seed0",
+            "sensitivity/NSA-vs-lqr-experts,R=1000/seed0",
         }
-        | {f"crossplay/{e}-vs-{F}/seed0" for e in passes["trained"]}
-        | {f"crossplay/{F}-vs-{a}/seed0" for a in passes["learned"]}
+        | {f"crossplay/{e}-vs-NSA/seed0" for e in rj.TRAINED_EVADERS}
+        | {f"crossplay/NSA-vs-{a}/seed0" for a in rj.STAGE2_METHODS}
     )
     for j in dependents:
         assert st[j]["state"] == "skipped", j
-        assert job in st[j]["reason"]
-    others = set(st) - dependents - {job}
+        assert "stage2/nsa/seed0" in st[j]["reason"]
+    others = set(st) - dependents - {"stage2/nsa/seed0"}
     assert others and all(st[j]["state"] == "ran" for j in others)
     text = rp.summary_text(st)
-    assert f"FAILED  {job}: RuntimeError: {msg}" in text
-    assert f"logs/stage2__{f}__seed0.traceback.txt" in text
+    assert "FAILED  stage2/nsa/seed0: RuntimeError: injected NSA failure" in text
+    assert "logs/stage2__nsa__seed0.traceback.txt" in text
     # the report exists anyway and names the failure
     md = passes["first_md"]
-    assert job in md and msg in md
+    assert "stage2/nsa/seed0" in md and "injected NSA failure" in md
     saved = passes["first_status"]  # status.json as the first pass left it
-    assert saved[job]["state"] == "failed"
-    assert saved[f"eval/{F}/seed0"]["state"] == "skipped"
+    assert saved["stage2/nsa/seed0"]["state"] == "failed"
+    assert saved["eval/NSA/seed0"]["state"] == "skipped"
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_rerun_runs_only_the_failed_job_and_dependents(passes):
     second = passes["second"]
     assert second.exit_code == 0, rp.summary_text(second.status)
     calls = passes["calls"][1]
-    assert calls.stage1 == [] and calls.stage2 == [passes["failing"]]
+    assert calls.stage1 == [] and calls.stage2 == ["nsa"]
     ran = {k for k, v in second.status.items() if v["state"] == "ran"}
     skipped_before = {k for k, v in passes["first"].status.items() if v["state"] != "ran"}
     assert ran == skipped_before
     assert all(v["state"] in ("done", "ran") for v in second.status.values())
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_log_counts_the_jobs_to_run(passes):
     """``[run ] ID (k of N to run)``: N = the jobs not yet done when the pass starts."""
     import re
@@ -187,11 +172,12 @@ def test_log_counts_the_jobs_to_run(passes):
     n_jobs = len(json.loads((passes["root"] / "plan.json").read_text())["jobs"])
     first, second = passes_
     assert [k for k, _ in first] == list(range(1, len(first) + 1))
-    assert {n for _, n in first} == {n_jobs} and len(first) < n_jobs  # the dependents skipped
+    assert {n for _, n in first} == {n_jobs} and len(first) < n_jobs  # NSA's dependents skipped
     assert [k for k, _ in second] == list(range(1, len(second) + 1))
     assert {n for _, n in second} == {len(second)}  # every job left ran
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_third_run_is_fast_and_runs_nothing(passes):
     third = passes["third"]
     assert third.exit_code == 0
@@ -200,6 +186,7 @@ def test_third_run_is_fast_and_runs_nothing(passes):
     assert passes["third_s"] < passes["first_s"] / 2
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_every_report_file(passes):
     rep = passes["second"].report_dir
     for f in REPORT_FILES:
@@ -210,7 +197,7 @@ def test_every_report_file(passes):
     for link in re.findall(r"\]\(([^)]+)\)", md):
         assert (rep / link).is_file(), link
     res = json.loads((rep / "results.json").read_text())
-    assert list(res["methods"]) == passes["methods"]
+    assert list(res["methods"]) == list(rj.METHODS)
     for m, e in res["methods"].items():
         assert e["available"], m
         n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
@@ -220,20 +207,27 @@ def test_every_report_file(passes):
         assert 0.0 <= e["success"]["ci95"][0] <= e["success"]["rate"] <= e["success"]["ci95"][1]
         assert "paper" in e
     cp = res["crossplay"]
-    assert cp["rows"] == passes["trained"]
-    policies = {"SA": ["SA/0"], "MA": ["MA/0", "MA/1"], "DARL": ["DARL/0", "DARL/1"]}
-    policies["NSA"] = ["NSA/0", "NSA/1"]
-    assert cp["columns"] == ["experts"] + [p for m in passes["learned"] for p in policies[m]]
+    assert cp["rows"] == list(rj.TRAINED_EVADERS)
+    assert cp["columns"] == [
+        "experts",
+        "SA/0",
+        "MA/0",
+        "MA/1",
+        "DARL/0",
+        "DARL/1",
+        "NSA/0",
+        "NSA/1",
+    ]
     assert all(v is not None for row in cp["success_rate"] for v in row)
     table = (rep / "table1.md").read_text()
     assert "Learned evaders act with **sample** actions" in table
-    for m in passes["methods"]:
+    for m in rj.METHODS:
         assert f"| {m} |" in table
     assert "48.5" in table  # the paper's DARL success
     sens = res["sensitivity"]
     assert list(sens) == ["zero", "lqr-experts@0.5", "lqr-experts,R=1000"]
     for spec in sens:
-        assert set(sens[spec]) == set(passes["methods"])
+        assert set(sens[spec]) == set(rj.METHODS)
         for m, e in sens[spec].items():
             n = EPISODES["evade_episodes"] if m == "EVADE" else EPISODES["episodes"]
             assert e["episodes"] == n
@@ -248,6 +242,7 @@ def test_every_report_file(passes):
     assert "Sensitivity to the experts' strength" in md
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_job_outputs_and_stage2_curves(passes):
     root = passes["root"]
     rows = read_jsonl(root / "seed0/stage2_darl/metrics.jsonl")
@@ -261,35 +256,25 @@ def test_job_outputs_and_stage2_curves(passes):
         assert json.loads((root / j["out"] / "job.json").read_text())["id"] == j["id"]
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_other_inputs_in_same_root_are_refused(passes):
     """Refused before anything is written: the root keeps its plan and status."""
     files = {f: (passes["root"] / f).read_text() for f in ("plan.json", "status.json")}
     with pytest.raises(ValueError, match="made from other inputs"):
         rp.reproduce(
-            passes["root"],
-            "smoke",
-            1,
-            methods=passes["methods_arg"],
-            sizes=rj.eval_sizes("smoke", 5),
-            log=lambda s: None,
+            passes["root"], "smoke", 1, sizes=rj.eval_sizes("smoke", 5), log=lambda s: None
         )
     assert {f: (passes["root"] / f).read_text() for f in files} == files
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_single_job_mode(passes):
     """``only`` (``darl reproduce --job ID``) runs just that job; status.json is left alone."""
     root = passes["root"]
     (root / "seed0/eval/BE/done.json").unlink()
     before = (root / "status.json").read_text()
     r = rp.reproduce(
-        root,
-        "smoke",
-        1,
-        methods=passes["methods_arg"],
-        only=["eval/BE/seed0"],
-        report=False,
-        log=lambda s: None,
-        sizes=_sizes(),
+        root, "smoke", 1, only=["eval/BE/seed0"], report=False, log=lambda s: None, sizes=_sizes()
     )
     assert r.exit_code == 0 and r.report_dir is None
     assert r.status["eval/BE/seed0"]["state"] == "ran"
@@ -297,9 +282,7 @@ def test_single_job_mode(passes):
     assert (root / "seed0/eval/BE/done.json").is_file()
     assert (root / "status.json").read_text() == before
     with pytest.raises(ValueError, match="unknown job id"):
-        rp.reproduce(
-            root, "smoke", 1, methods=passes["methods_arg"], only=["eval/XX/seed0"], sizes=_sizes()
-        )
+        rp.reproduce(root, "smoke", 1, only=["eval/XX/seed0"], sizes=_sizes())
 
 
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
@@ -523,6 +506,7 @@ def test_expert_trackers_option(capsys):
     assert "--expert-trackers takes LQR thrust weights > 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_report_command_rewrites_the_report(passes, tmp_path, capsys):
     """``darl report ROOT --out DIR`` writes the same report from the finished jobs, running
     nothing; a root without a plan is a usage error."""
