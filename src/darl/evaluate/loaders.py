@@ -196,10 +196,10 @@ def _check_obs(what: str, d: Path, trained: int, params_dim: int, params: CatMou
     if trained != params_dim:
         hint = ""
         if what == "evader":
-            side = _bins(trained)
             hint = (
-                f" (6 + m² values: the run used a {side} × {side} histogram, params have "
-                f"histogram_bins={params.histogram_bins})"
+                f" (6 + k m² values: {_bins(trained)}; params have "
+                f"histogram_bins={params.histogram_bins}, "
+                f"histogram_stack={params.histogram_stack})"
             )
         else:
             hint = f" (12 + 6 (K - 1) values; params have num_adversaries={params.num_adversaries})"
@@ -210,8 +210,13 @@ def _check_obs(what: str, d: Path, trained: int, params_dim: int, params: CatMou
 
 
 def _bins(evader_obs_dim: int) -> str:
-    m = int(round(max(evader_obs_dim - 6, 0) ** 0.5))
-    return str(m) if m * m == evader_obs_dim - 6 else "?"
+    """What the trained size says: "the run used a 16 × 16 histogram" (k = 1 when it is a
+    square), else the histogram values it saw."""
+    n = max(evader_obs_dim - 6, 0)
+    m = int(round(n**0.5))
+    if m * m == n:
+        return f"the run used a {m} × {m} histogram"
+    return f"the run saw {n} histogram values"
 
 
 def _zeros_template(sac: SAC):

@@ -173,8 +173,10 @@ class OnnxActor:
 
 def _hint(actor: OnnxActor, params: CatMouseParams) -> str:
     bins = actor.metadata.get(KEY_HISTOGRAM_BINS, "?")
+    stack = actor.metadata.get("darl.histogram_stack", "1")
     return (
-        f" (6 + m² values: the model's run used a {bins} × {bins} histogram, the world has "
+        f" (6 + k m² values: the model's run used {stack} stacked {bins} × {bins} "
+        f"histogram(s), the world has histogram_stack={params.histogram_stack}, "
         f"histogram_bins={params.histogram_bins}; pass --preset of the run it was exported "
         "from)"
     )

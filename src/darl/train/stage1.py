@@ -46,7 +46,7 @@ import numpy as np
 
 from darl.agents.sac import SAC, SACState, make_sac
 from darl.train import checkpoint as ckpt
-from darl.train.config import TrainConfig
+from darl.train.config import TrainConfig, config_from_json
 from darl.train.driver import FinalSave, drive
 from darl.train.single import (  # noqa: F401  (re-exported: the Stage I names of the run state)
     AgentRunState,
@@ -225,4 +225,23 @@ def load_stage1_evader(directory: str | Path, sac: SAC) -> tuple[SACState, dict]
             f"no finished Stage I evader in {d} (expected {d / 'evader.msgpack'}; "
             "run `darl train stage1` to the end first)"
         )
-    return ckpt.load_checkpoint(d, template, kind="stage1_evader", name="evader")
+    try:
+        return ckpt.load_checkpoint(d, template, kind="stage1_evader", name="evader")
+    except ValueError as e:
+        raise ValueError(f"{e}{_world_hint(d, sac.obs_dim)}") from None
+
+
+def _world_hint(d: Path, obs_dim: int) -> str:
+    """Why a Stage I evader does not fit: its run's observation size, when its config says."""
+    try:
+        world = config_from_json((d / "config.json").read_text()).stage1_env()
+    except (OSError, ValueError, TypeError):
+        return ""
+    if world.evader_obs_dim == obs_dim:
+        return ""
+    return (
+        f" (the Stage I run saw {world.evader_obs_dim} observation values: histogram_bins="
+        f"{world.histogram_bins}, histogram_stack={world.histogram_stack}; this run's world "
+        f"implies {obs_dim}: give Stage II the same env settings, e.g. --set "
+        f"env.histogram_stack={world.histogram_stack})"
+    )

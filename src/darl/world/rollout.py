@@ -141,7 +141,7 @@ def rollout_catmouse(
                     goal=s.goal,
                     adversary_active=s.adv_active,
                     alive=alive,
-                    histogram=new["obs"]["evader"][6:],
+                    histogram=new["obs"]["evader"][6 : 6 + params.histogram_size],
                 )
             return new, out
 
@@ -153,7 +153,7 @@ def rollout_catmouse(
                 goal=state.goal,
                 adversary_active=state.adv_active,
                 alive=jnp.ones((), bool),
-                histogram=obs["evader"][6:],
+                histogram=obs["evader"][6 : 6 + params.histogram_size],
             )
             traj = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, traj)
         return EpisodeSummary(

@@ -43,6 +43,8 @@ from darl.world.common import (
     TIMEOUT,
     WorldParams,
     evader_observation,
+    initial_stack,
+    push_stack,
     uniform_direction,
     uniform_in_ball,
 )
@@ -107,6 +109,8 @@ class Stage1State:
     obstacle_vel: jnp.ndarray  # (O, 3) obstacle drift velocities, m/s (0 unless obstacle_speed)
     active: jnp.ndarray  # (O,) bool, which obstacles exist
     t: jnp.ndarray  # int32, steps taken
+    #: (k, m²) the last k histograms, newest first, when ``histogram_stack`` k > 1; else None
+    hists: jnp.ndarray | None = None
 
 
 def _place_obstacle(key, goal, params: ObstacleAvoidanceParams):
@@ -145,12 +149,15 @@ def _drift_velocities(key: jax.Array, params: ObstacleAvoidanceParams) -> jnp.nd
 
 
 def observe(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarray:
-    """The evader observation (906 values by default), float32."""
-    pts = sensing.body_points(state.obstacles, params.body_radius, params.points_per_body)
-    hist = sensing.proximity_histogram(
-        state.pos, pts, state.active, params.histogram_bins, params.sensor_range
+    """The evader observation (906 values by default), float32. With ``histogram_stack`` > 1
+    the stack is the state's (a state built without one gets the current histogram repeated)."""
+    if state.hists is not None:
+        return evader_observation(params, state.pos, state.vel, state.goal, state.hists)
+    hist = _histogram(state, params)
+    stack = initial_stack(params, hist)
+    return evader_observation(
+        params, state.pos, state.vel, state.goal, hist if stack is None else stack
     )
-    return evader_observation(params, state.pos, state.vel, state.goal, hist)
 
 
 def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
@@ -176,7 +183,16 @@ def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
         active=active,
         t=jnp.zeros((), jnp.int32),
     )
+    if params.histogram_stack > 1:
+        state = state.replace(hists=initial_stack(params, _histogram(state, params)))
     return state, observe(state, params)
+
+
+def _histogram(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarray:
+    pts = sensing.body_points(state.obstacles, params.body_radius, params.points_per_body)
+    return sensing.proximity_histogram(
+        state.pos, pts, state.active, params.histogram_bins, params.sensor_range
+    )
 
 
 def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: ObstacleAvoidanceParams):
@@ -203,6 +219,12 @@ def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: Obstac
     hist = sensing.proximity_histogram(
         pos, pts, new.active, params.histogram_bins, params.sensor_range
     )
+    if params.histogram_stack > 1:
+        stack = (
+            initial_stack(params, hist) if state.hists is None else push_stack(state.hists, hist)
+        )
+        new = new.replace(hists=stack)
+        hist = stack
     obs = evader_observation(params, pos, vel, new.goal, hist)
 
     d = jnp.linalg.norm(new.goal - pos)

@@ -52,6 +52,8 @@ from darl.world.common import (
     TIMEOUT,
     WorldParams,
     evader_observation,
+    initial_stack,
+    push_stack,
     uniform_direction,
 )
 
@@ -128,6 +130,9 @@ class Stage2State:
     first_goal: jnp.ndarray  # (3,) m
     goal_index: jnp.ndarray  # int32: 0 heading to the goal, 1 returning to the start
     t: jnp.ndarray  # int32 steps taken
+    #: (k, m²) the evader's last k histograms, newest first, when ``histogram_stack`` k > 1;
+    #: else None
+    hists: jnp.ndarray | None = None
 
     @property
     def goal(self) -> jnp.ndarray:
@@ -158,15 +163,26 @@ def _points(state: Stage2State, params: CatMouseParams) -> jnp.ndarray:
     return sensing.body_points(state.adv_pos, params.body_radius, params.points_per_body)
 
 
-def observe(state: Stage2State, params: CatMouseParams) -> dict:
-    """Observations of every agent: evader (6 + m²,) and adversaries (K, 12 + 6 (K-1))."""
-    hist = sensing.proximity_histogram(
+def _histogram(state: Stage2State, params: CatMouseParams) -> jnp.ndarray:
+    return sensing.proximity_histogram(
         state.evader_pos,
         _points(state, params),
         state.adv_active,
         params.histogram_bins,
         params.sensor_range,
     )
+
+
+def observe(state: Stage2State, params: CatMouseParams) -> dict:
+    """Observations of every agent: evader (6 + k m²,) and adversaries (K, 12 + 6 (K-1)).
+    With ``histogram_stack`` k > 1 the evader's stack is the state's (a state built without
+    one gets its current histogram repeated)."""
+    if state.hists is not None:
+        hist = state.hists
+    else:
+        hist = _histogram(state, params)
+        stack = initial_stack(params, hist)
+        hist = hist if stack is None else stack
     return {
         "evader": evader_observation(params, state.evader_pos, state.evader_vel, state.goal, hist),
         "adversary": _adversary_obs(state, params),
@@ -219,6 +235,8 @@ def reset(key: jax.Array, params: CatMouseParams):
         goal_index=jnp.zeros((), jnp.int32),
         t=jnp.zeros((), jnp.int32),
     )
+    if params.histogram_stack > 1:
+        state = state.replace(hists=initial_stack(params, _histogram(state, params)))
     return state, observe(state, params)
 
 
@@ -323,6 +341,13 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         goal_index=goal_index,
         t=t,
     )
+    if params.histogram_stack > 1:
+        hist = _histogram(new, params)
+        new = new.replace(
+            hists=initial_stack(params, hist)
+            if state.hists is None
+            else push_stack(state.hists, hist)
+        )
     obs = observe(new, params)
     cause = jnp.select(
         [collision, second, oob, truncated], [COLLISION, GOAL, OUT_OF_BOUNDS, TIMEOUT], RUNNING
