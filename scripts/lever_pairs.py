@@ -1,6 +1,10 @@
 """Paired comparison of two `darl reproduce` roots (a lever against its baseline), by seed.
 
     python scripts/lever_pairs.py BASE_ROOT LEVER_ROOT [--methods BE,DARL]
+    python scripts/lever_pairs.py BASE_ROOT 'runs/lever_set/eval_seed{s}' --method DARL
+
+The lever is a reproduction root, or (second form) `darl evaluate --out` directories of a
+Stage II lever run per seed (``{s}``: the seed), standing for method ``--method``.
 
 For every adversary set (the test `experts` and each sensitivity variant) and method, prints the
 success % (failure %, time-out %) of each seed in both roots, and the paired difference
@@ -36,6 +40,23 @@ def load(root: str) -> dict:
     return out
 
 
+def load_evaluations(pattern: str, method: str) -> dict:
+    """The same cells from `darl evaluate` outputs: ``pattern`` with ``{s}`` for the seed."""
+    out: dict = {}
+    head, _, tail = pattern.partition("{s}")
+    for d in glob.glob(head + "*" + tail):
+        seed = d[len(head) : len(d) - len(tail)]
+        f = os.path.join(d, "evaluation.json")
+        if not seed.isdigit() or not os.path.isfile(f):
+            continue
+        for r in json.load(open(f)):
+            n = r["episodes"]
+            c = (100 * r["success"]["rate"], 100 * r["failure"]["rate"],
+                 100 * r["causes"]["timeout"] / n)  # fmt: skip
+            out.setdefault((r["adversaries"], method), {})[int(seed)] = c
+    return out
+
+
 def paired(a: dict, b: dict) -> tuple[list[float], str]:
     """Success differences a - b (pp) over the seeds both hold, and their mean with its 95%
     t-interval (darl.evaluate.stats.paired_differences)."""
@@ -56,8 +77,17 @@ def main() -> None:
     ap.add_argument("base")
     ap.add_argument("lever")
     ap.add_argument("--methods", default="BE,DARL")
+    ap.add_argument("--method", default="DARL", help="the method a {s} lever pattern stands for")
     a = ap.parse_args()
-    base, lever = load(a.base), load(a.lever)
+    base = load(a.base)
+    if "{s}" in a.lever:
+        lever = load_evaluations(a.lever, a.method)
+        # the lever's method against the base's BE, paired by seed, under the lever's name
+        for (adv, m), v in list(base.items()):
+            if m == "BE":
+                lever.setdefault((adv, "BE"), v)
+    else:
+        lever = load(a.lever)
     methods = a.methods.split(",")
     advs = sorted({k[0] for k in base} | {k[0] for k in lever}, key=lambda s: (s != "experts", s))
     for adv in advs:
