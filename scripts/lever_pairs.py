@@ -22,6 +22,12 @@ import os
 from darl.evaluate.stats import paired_differences
 
 
+def rates(r: dict) -> tuple[float, float, float]:
+    """(success %, failure %, time-out %) of one evaluation result."""
+    n = r["episodes"]
+    return 100 * r["success"]["rate"], 100 * r["failure"]["rate"], 100 * r["causes"]["timeout"] / n
+
+
 def load(root: str) -> dict:
     """{(adversaries, method): {seed: (success %, failure %, time-out %)}}"""
     out: dict = {}
@@ -30,13 +36,7 @@ def load(root: str) -> dict:
         for f in glob.glob(os.path.join(root, pat)):
             r = json.load(open(f))
             seed = int(f[len(root) :].strip("/").split("/")[0][4:])
-            n = r["episodes"]
-            cell = (
-                100 * r["success"]["rate"],
-                100 * r["failure"]["rate"],
-                100 * r["causes"]["timeout"] / n,
-            )
-            out.setdefault((r["adversaries"], r["method"]), {})[seed] = cell
+            out.setdefault((r["adversaries"], r["method"]), {})[seed] = rates(r)
     return out
 
 
@@ -50,10 +50,7 @@ def load_evaluations(pattern: str, method: str) -> dict:
         if not seed.isdigit() or not os.path.isfile(f):
             continue
         for r in json.load(open(f)):
-            n = r["episodes"]
-            c = (100 * r["success"]["rate"], 100 * r["failure"]["rate"],
-                 100 * r["causes"]["timeout"] / n)  # fmt: skip
-            out.setdefault((r["adversaries"], method), {})[int(seed)] = c
+            out.setdefault((r["adversaries"], method), {})[int(seed)] = rates(r)
     return out
 
 

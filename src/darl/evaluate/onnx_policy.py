@@ -43,6 +43,7 @@ KEY_FORMAT = "darl.format"
 KEY_ROLE = "darl.role"  # "evader" | "adversary"
 KEY_OBS_DIM = "darl.obs_dim"
 KEY_HISTOGRAM_BINS = "darl.histogram_bins"
+KEY_HISTOGRAM_STACK = "darl.histogram_stack"
 ROLES = ("evader", "adversary")
 
 INPUT = "obs"
@@ -173,7 +174,7 @@ class OnnxActor:
 
 def _hint(actor: OnnxActor, params: CatMouseParams) -> str:
     bins = actor.metadata.get(KEY_HISTOGRAM_BINS, "?")
-    stack = actor.metadata.get("darl.histogram_stack", "1")
+    stack = actor.metadata.get(KEY_HISTOGRAM_STACK, "1")
     return (
         f" (6 + k m² values: the model's run used {stack} stacked {bins} × {bins} "
         f"histogram(s), the world has histogram_stack={params.histogram_stack}, "

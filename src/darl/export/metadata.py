@@ -31,6 +31,7 @@ from darl.evaluate.onnx_policy import (
     FORMAT,
     KEY_FORMAT,
     KEY_HISTOGRAM_BINS,
+    KEY_HISTOGRAM_STACK,
     KEY_OBS_DIM,
     KEY_ROLE,
 )
@@ -63,7 +64,7 @@ def evader_layout(world) -> list[dict]:
              "m", f"the proximity histogram of {j} environment step(s) earlier "
              f"({world.dt:g} s each), same layout; at an episode's start the first histogram "
              "repeated (histogram_stack, beyond the paper)")
-        for j in range(1, getattr(world, "histogram_stack", 1))
+        for j in range(1, world.histogram_stack)
     ]  # fmt: skip
 
 
@@ -181,7 +182,7 @@ def metadata(
     }
     if role == "evader":
         meta[KEY_HISTOGRAM_BINS] = world.histogram_bins
-        meta["darl.histogram_stack"] = world.histogram_stack
+        meta[KEY_HISTOGRAM_STACK] = world.histogram_stack
         meta["darl.sensor_range_m"] = world.sensor_range
     else:
         meta["darl.num_adversaries"] = world.num_adversaries

@@ -121,23 +121,25 @@ def evader_observation(
     """``[(goal - p) / goal_distance, v / velocity_scale, H_f]`` (SPEC §3), float32.
 
     ``hist``: the m² histogram, or with ``histogram_stack`` k > 1 the (k, m²) stack of the last
-    k histograms, newest first (flattened in that order)."""
+    k histograms, newest first (flattened in that order); with k > 1 a single histogram stands
+    for a stack of k copies of it (a state that holds no stack yet)."""
+    if params.histogram_stack > 1 and hist.ndim == 1:
+        hist = stack_histograms(params, None, hist)
     return jnp.concatenate(
         [(goal - pos) / params.goal_distance, vel / params.velocity_scale, hist.reshape(-1)],
         axis=-1,
     ).astype(jnp.float32)
 
 
-def initial_stack(params: WorldParams, hist: jnp.ndarray) -> jnp.ndarray | None:
-    """The histogram stack at reset: the first histogram repeated k times (nothing has moved
-    yet), shape (k, m²); ``None`` when ``histogram_stack`` is 1 (the state holds no stack)."""
-    if params.histogram_stack == 1:
+def stack_histograms(
+    params: WorldParams, stack: jnp.ndarray | None, hist: jnp.ndarray
+) -> jnp.ndarray | None:
+    """The (k, m²) histogram stack with ``hist`` newest: ``stack`` pushed by one (its oldest
+    dropped), or without a stack (a reset) ``hist`` repeated k times, nothing having moved yet.
+    ``None`` when ``histogram_stack`` k is 1 (the state holds no stack)."""
+    k = params.histogram_stack
+    if k == 1:
         return None
-    return jnp.broadcast_to(hist, (params.histogram_stack, hist.shape[-1]))
-
-
-def push_stack(stack: jnp.ndarray | None, hist: jnp.ndarray) -> jnp.ndarray | None:
-    """The stack after a step: ``hist`` in front, the oldest histogram dropped."""
     if stack is None:
-        return None
+        return jnp.broadcast_to(hist, (k, hist.shape[-1]))
     return jnp.concatenate([hist[None], stack[:-1]], axis=0)

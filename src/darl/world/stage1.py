@@ -43,8 +43,7 @@ from darl.world.common import (
     TIMEOUT,
     WorldParams,
     evader_observation,
-    initial_stack,
-    push_stack,
+    stack_histograms,
     uniform_direction,
     uniform_in_ball,
 )
@@ -151,13 +150,8 @@ def _drift_velocities(key: jax.Array, params: ObstacleAvoidanceParams) -> jnp.nd
 def observe(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarray:
     """The evader observation (906 values by default), float32. With ``histogram_stack`` > 1
     the stack is the state's (a state built without one gets the current histogram repeated)."""
-    if state.hists is not None:
-        return evader_observation(params, state.pos, state.vel, state.goal, state.hists)
-    hist = _histogram(state, params)
-    stack = initial_stack(params, hist)
-    return evader_observation(
-        params, state.pos, state.vel, state.goal, hist if stack is None else stack
-    )
+    hist = state.hists if state.hists is not None else _histogram(state, params)
+    return evader_observation(params, state.pos, state.vel, state.goal, hist)
 
 
 def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
@@ -184,7 +178,7 @@ def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
         t=jnp.zeros((), jnp.int32),
     )
     if params.histogram_stack > 1:
-        state = state.replace(hists=initial_stack(params, _histogram(state, params)))
+        state = state.replace(hists=stack_histograms(params, None, _histogram(state, params)))
     return state, observe(state, params)
 
 
@@ -220,11 +214,8 @@ def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: Obstac
         pos, pts, new.active, params.histogram_bins, params.sensor_range
     )
     if params.histogram_stack > 1:
-        stack = (
-            initial_stack(params, hist) if state.hists is None else push_stack(state.hists, hist)
-        )
-        new = new.replace(hists=stack)
-        hist = stack
+        new = new.replace(hists=stack_histograms(params, state.hists, hist))
+        hist = new.hists
     obs = evader_observation(params, pos, vel, new.goal, hist)
 
     d = jnp.linalg.norm(new.goal - pos)

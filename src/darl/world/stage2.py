@@ -52,8 +52,7 @@ from darl.world.common import (
     TIMEOUT,
     WorldParams,
     evader_observation,
-    initial_stack,
-    push_stack,
+    stack_histograms,
     uniform_direction,
 )
 
@@ -177,12 +176,7 @@ def observe(state: Stage2State, params: CatMouseParams) -> dict:
     """Observations of every agent: evader (6 + k m²,) and adversaries (K, 12 + 6 (K-1)).
     With ``histogram_stack`` k > 1 the evader's stack is the state's (a state built without
     one gets its current histogram repeated)."""
-    if state.hists is not None:
-        hist = state.hists
-    else:
-        hist = _histogram(state, params)
-        stack = initial_stack(params, hist)
-        hist = hist if stack is None else stack
+    hist = state.hists if state.hists is not None else _histogram(state, params)
     return {
         "evader": evader_observation(params, state.evader_pos, state.evader_vel, state.goal, hist),
         "adversary": _adversary_obs(state, params),
@@ -236,7 +230,7 @@ def reset(key: jax.Array, params: CatMouseParams):
         t=jnp.zeros((), jnp.int32),
     )
     if params.histogram_stack > 1:
-        state = state.replace(hists=initial_stack(params, _histogram(state, params)))
+        state = state.replace(hists=stack_histograms(params, None, _histogram(state, params)))
     return state, observe(state, params)
 
 
@@ -342,12 +336,7 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         t=t,
     )
     if params.histogram_stack > 1:
-        hist = _histogram(new, params)
-        new = new.replace(
-            hists=initial_stack(params, hist)
-            if state.hists is None
-            else push_stack(state.hists, hist)
-        )
+        new = new.replace(hists=stack_histograms(params, state.hists, _histogram(new, params)))
     obs = observe(new, params)
     cause = jnp.select(
         [collision, second, oob, truncated], [COLLISION, GOAL, OUT_OF_BOUNDS, TIMEOUT], RUNNING
