@@ -1,0 +1,84 @@
+"""Several Stage II lever runs side by side, each paired by seed with a reproduction's BE.
+
+    python scripts/lever_table.py runs/repro_quick \\
+        'DARL+levers=runs/lever_set/eval_seed{s}' 'MA+levers=runs/lever_set_ma/eval_seed{s}' \\
+        --pair DARL+levers:MA+levers [--root-methods DARL,MA]
+
+Each lever is ``NAME=PATTERN``, ``PATTERN`` the `darl evaluate --out` directory of seed
+``{s}``. ``--root-methods`` adds the reproduction's own methods (by their names) as columns.
+For every adversary set prints, per seed, success % (failure %, time-out %) of BE and of each
+column; then each column minus BE paired by seed (the per-seed differences, how many seeds lie
+above 0, the mean with its 95% t-interval) and the same for every ``--pair A:B``; and each
+column's success against `zero` as a share of its seed's BE (stalling). Reads only the
+evaluation files; pairs only the seeds both sides hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from lever_pairs import cell, load, load_evaluations, paired
+
+
+def diff_line(name: str, a: dict, b: dict) -> str:
+    d, summary = paired(a, b)
+    if not d:
+        return f"- {name}: no common seeds"
+    above = sum(x > 0 for x in d)
+    per = ", ".join(f"{x:+.1f}" for x in d)
+    return f"- {name}: {per}; above 0 on {above} of {len(d)}; mean {summary}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("base", help="a `darl reproduce` root (its BE is the baseline)")
+    ap.add_argument("levers", nargs="*", help="NAME=PATTERN, PATTERN with {s} for the seed")
+    ap.add_argument("--root-methods", default="", help="the root's methods to show, e.g. DARL,MA")
+    ap.add_argument("--pair", action="append", default=[], help="A:B, two column names")
+    a = ap.parse_args()
+    base = load(a.base)
+    cols: dict[str, dict] = {}
+    for m in filter(None, a.root_methods.split(",")):
+        cols[m] = {adv: v for (adv, mm), v in base.items() if mm == m}
+    for spec in a.levers:
+        name, sep, pattern = spec.partition("=")
+        if not sep or "{s}" not in pattern:
+            ap.error(f"lever {spec!r}: expected NAME=PATTERN with {{s}} in PATTERN")
+        cols[name] = {adv: v for (adv, _), v in load_evaluations(pattern, name).items()}
+    for p in a.pair:
+        x, _, y = p.partition(":")
+        if x not in cols or y not in cols:
+            ap.error(f"--pair {p!r}: both names must be columns ({', '.join(cols)})")
+    be = {adv: v for (adv, m), v in base.items() if m == "BE"}
+    advs = sorted(set(be) | {adv for c in cols.values() for adv in c})
+    advs.sort(key=lambda s: (s != "experts", s))
+    for adv in advs:
+        print(f"\n### {adv}\n")
+        names = ["BE", *cols]
+        print("| seed | " + " | ".join(names) + " |")
+        print("|---" * (len(names) + 1) + "|")
+        series = [be.get(adv, {})] + [c.get(adv, {}) for c in cols.values()]
+        for s in sorted({s for v in series for s in v}):
+            row = [cell(v[s]) if s in v else "-" for v in series]
+            print(f"| {s} | " + " | ".join(row) + " |")
+        print()
+        for name, c in cols.items():
+            print(diff_line(f"{name} - BE", c.get(adv, {}), be.get(adv, {})))
+        for p in a.pair:
+            x, _, y = p.partition(":")
+            print(diff_line(f"{x} - {y}", cols[x].get(adv, {}), cols[y].get(adv, {})))
+        if adv == "zero":
+            b = be.get(adv, {})
+            for name, c in cols.items():
+                v = c.get(adv, {})
+                kept = [100 * v[s][0] / b[s][0] for s in sorted(v) if s in b and b[s][0] > 0]
+                if kept:
+                    print(
+                        f"- {name}: % of BE's `zero` success per seed: "
+                        + ", ".join(f"{k:.0f}" for k in kept)
+                        + f" (min {min(kept):.0f})"
+                    )
+
+
+if __name__ == "__main__":
+    main()
