@@ -20,6 +20,11 @@ import argparse
 from lever_pairs import cell, load, load_evaluations, paired
 
 
+def of_method(cells: dict, method: str | None = None) -> dict:
+    """{adversaries: {seed: rates}} of one method (any method when ``None``) of a loaded set."""
+    return {adv: v for (adv, m), v in cells.items() if method is None or m == method}
+
+
 def diff_line(name: str, a: dict, b: dict) -> str:
     d, summary = paired(a, b)
     if not d:
@@ -39,19 +44,19 @@ def main() -> None:
     base = load(a.base)
     cols: dict[str, dict] = {}
     for m in filter(None, a.root_methods.split(",")):
-        cols[m] = {adv: v for (adv, mm), v in base.items() if mm == m}
+        cols[m] = of_method(base, m)
     for spec in a.levers:
         name, sep, pattern = spec.partition("=")
         if not sep or "{s}" not in pattern:
             ap.error(f"lever {spec!r}: expected NAME=PATTERN with {{s}} in PATTERN")
-        cols[name] = {adv: v for (adv, _), v in load_evaluations(pattern, name).items()}
-    for p in a.pair:
-        x, _, y = p.partition(":")
+        cols[name] = of_method(load_evaluations(pattern, name))
+    pairs = [p.partition(":")[::2] for p in a.pair]
+    for p, (x, y) in zip(a.pair, pairs, strict=True):
         if x not in cols or y not in cols:
             ap.error(f"--pair {p!r}: both names must be columns ({', '.join(cols)})")
-    be = {adv: v for (adv, m), v in base.items() if m == "BE"}
-    advs = sorted(set(be) | {adv for c in cols.values() for adv in c})
-    advs.sort(key=lambda s: (s != "experts", s))
+    be = of_method(base, "BE")
+    advs = set(be) | {adv for c in cols.values() for adv in c}
+    advs = sorted(advs, key=lambda s: (s != "experts", s))
     for adv in advs:
         print(f"\n### {adv}\n")
         names = ["BE", *cols]
@@ -64,8 +69,7 @@ def main() -> None:
         print()
         for name, c in cols.items():
             print(diff_line(f"{name} - BE", c.get(adv, {}), be.get(adv, {})))
-        for p in a.pair:
-            x, _, y = p.partition(":")
+        for x, y in pairs:
             print(diff_line(f"{x} - {y}", cols[x].get(adv, {}), cols[y].get(adv, {})))
         if adv == "zero":
             b = be.get(adv, {})
