@@ -49,6 +49,7 @@ from darl.train.sections import (
     EvalConfig,
     RunConfig,
     build_section,
+    check_bool,
     freeze,
     read_toml,
     resolve_preset,
@@ -155,6 +156,10 @@ class Stage2Config:
             episode is, with this probability, played against adversaries that do not thrust
             (as the ``zero`` adversaries of the test), so that the evader keeps flying to its
             goal around bodies that stand still.
+        evader_buffer_reset: not in the paper (off; the paper's evader buffer holds every
+            transition from the start of Stage II). At the handover the evader's replay
+            buffer is emptied, so that it learns only from games against the frozen
+            adversaries; its updates wait until the buffer holds one batch.
     """
 
     method: str = "darl"
@@ -169,6 +174,7 @@ class Stage2Config:
     anchor_kl: float = 0.0
     anchor_kl_decay: int = 0
     unopposed_fraction: float = 0.0
+    evader_buffer_reset: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -189,6 +195,7 @@ class Stage2Config:
         check_float(
             "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
         )
+        check_bool("stage2.evader_buffer_reset", self.evader_buffer_reset)
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(

@@ -13,7 +13,8 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
 2. the envs step (auto-reset); an env whose episode ended draws a new ``k_e`` uniformly in
    ``[0, n)`` (per-episode policy draw, SPEC §8);
 3. routing: the evader transition goes to the evader buffer (always, from the start of
-   Stage II); adversary slot ``(e, j)`` goes to column ``e * K + j`` of buffer ``k`` iff
+   Stage II; with ``stage2.evader_buffer_reset`` the buffer is emptied at the handover and
+   the evader's updates wait until it holds a batch); adversary slot ``(e, j)`` goes to column ``e * K + j`` of buffer ``k`` iff
    ``k_e == k`` and adversary ``j`` was still in the game (masked insertion). Each column of
    buffer ``k`` thus receives whole episodes; every episode's last row is terminal (capture,
    goal, leash: an adversary leaving terminates alone) or truncated (time limit), so the next
@@ -277,9 +278,13 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 {"evader": a_e, "adversary": a_a},
             )
             done = info["done"]
-            # evader buffer: every env, from the start of Stage II
+            # evader buffer: every env, from the start of Stage II (or of the evader phase)
+            eb = st.evader_buffer
+            if s2.evader_buffer_reset:  # static: the paper's buffer keeps the adversary phase
+                first_ev = ~adv_phase & (t - n_envs < st.t_switch)
+                eb = eb.replace(count=jnp.where(first_ev, 0, eb.count))
             eb = replay.insert(
-                st.evader_buffer,
+                eb,
                 st.obs["evader"],
                 a_e,
                 rew["evader"],
@@ -315,7 +320,10 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_credit = a_credit - n_a * qa
             advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t, axis)
             # evader updates (from t_update)
-            e_credit = st.evader_credit + jnp.where(adv_phase, 0, n_envs * pe)
+            e_gain = jnp.where(adv_phase, 0, n_envs * pe)
+            if s2.evader_buffer_reset:  # no updates until the emptied buffer holds a batch
+                e_gain = jnp.where((eb.count[0] - 1) * n_envs < ecfg.batch_size, 0, e_gain)
+            e_credit = st.evader_credit + e_gain
             n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
             e_credit = jnp.where(group_end, e_credit % qe, e_credit)
             evader, e_sums, e_done = run_updates(
