@@ -644,3 +644,20 @@ def test_cli_help_quotes_the_presets_eval_sections(capsys):
     for key in cli_reproduce.SIZE_OPTIONS[:-1]:
         assert f"[eval] {key}: {cli_reproduce.preset_defaults(key)}" in text, key
     assert "smoke 8, quick/paper 1000" in text
+
+
+def test_stage2_options_added_later_are_hash_neutral():
+    """Every Stage II field added after the first reproductions is listed in
+    HASH_NEUTRAL_DEFAULTS (at the value that runs the older code); otherwise adding it would
+    turn every finished root's Stage II jobs stale."""
+    import dataclasses
+
+    from darl.train.config import Stage2Config
+
+    first = {"method", "n_policies", "total_steps", "t_update", "kl_alpha", "kl_c"}
+    first |= {"kl_t_start", "kl_t_stop"}
+    names = {f.name for f in dataclasses.fields(Stage2Config)}
+    neutral = {key for section, key in rj.HASH_NEUTRAL_DEFAULTS if section == "stage2"}
+    assert names - first == neutral
+    for key in neutral:
+        assert getattr(Stage2Config(), key) == rj.HASH_NEUTRAL_DEFAULTS[("stage2", key)], key
