@@ -149,15 +149,15 @@ def test_evaluations_include_unopposed_success(lever_run):
 def test_evader_buffer_reset_at_the_handover(configs, evader):
     """With ``stage2.evader_buffer_reset`` the evader's buffer holds only the evader phase's
     transitions (here 1280 - 1024 env steps = 8 rows of 32 envs), without it every step since
-    the start (40 rows); the adversary phase is the same bit for bit, and the evader updates
-    start once the emptied buffer holds a batch (16)."""
+    the start (40 rows); the adversary phase is the same bit for bit, and the evader still
+    updates after the reset."""
     reset_cfg = load_config("smoke", BASE + ["stage2.evader_buffer_reset=true"])
     plain, reset = make_stage2_trainer(configs[0]), make_stage2_trainer(reset_cfg)
     a = plain.init(jax.random.PRNGKey(0), evader)
     b = reset.init(jax.random.PRNGKey(0), evader)
     for i in range(10):  # 10 chunks of 128 env steps; the handover at 1024 (8 chunks)
-        a, acc_a = plain.chunk(a)
-        b, acc_b = reset.chunk(b)
+        a, _ = plain.chunk(a)
+        b, _ = reset.chunk(b)
         if i == 7:  # the last adversary-phase chunk: nothing differs yet
             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
                 np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

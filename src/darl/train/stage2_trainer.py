@@ -14,11 +14,12 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
    ``[0, n)`` (per-episode policy draw, SPEC §8);
 3. routing: the evader transition goes to the evader buffer (always, from the start of
    Stage II; with ``stage2.evader_buffer_reset`` the buffer is emptied at the handover and
-   the evader's updates wait until it holds a batch); adversary slot ``(e, j)`` goes to column ``e * K + j`` of buffer ``k`` iff
-   ``k_e == k`` and adversary ``j`` was still in the game (masked insertion). Each column of
-   buffer ``k`` thus receives whole episodes; every episode's last row is terminal (capture,
-   goal, leash: an adversary leaving terminates alone) or truncated (time limit), so the next
-   episode routed to that column never needs :func:`darl.agents.replay.break_streams`;
+   the evader's updates wait until it holds a batch); adversary slot ``(e, j)`` goes to
+   column ``e * K + j`` of buffer ``k`` iff ``k_e == k`` and adversary ``j`` was still in
+   the game (masked insertion). Each column of buffer ``k`` thus receives whole episodes;
+   every episode's last row is terminal (capture, goal, leash: an adversary leaving
+   terminates alone) or truncated (time limit), so the next episode routed to that column
+   never needs :func:`darl.agents.replay.break_streams`;
 4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
    updates run every ``run.update_every`` iterations from one sampling pass):
    before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
