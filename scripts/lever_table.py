@@ -11,6 +11,10 @@ column; then each column minus BE paired by seed (the per-seed differences, how 
 above 0, the mean with its 95% t-interval) and the same for every ``--pair A:B``; and each
 column's success against `zero` as a share of its seed's BE (stalling). Reads only the
 evaluation files; pairs only the seeds both sides hold.
+
+``--summary`` prints instead one row per column: its seeds, − BE against the experts (seeds
+above 0, mean and 95% t-interval), its lowest `zero` success as a share of BE's, − BE against
+`lqr-experts,R=1000`, and its mean time-out % against the experts.
 """
 
 from __future__ import annotations
@@ -34,12 +38,27 @@ def diff_line(name: str, a: dict, b: dict) -> str:
     return f"- {name}: {per}; above 0 on {above} of {len(d)}; mean {summary}"
 
 
+def summary_row(name: str, c: dict, be: dict) -> str:
+    """One ``--summary`` row (see the module docstring)."""
+    ex, zero, lqr = (c.get(k, {}) for k in ("experts", "zero", "lqr-experts,R=1000"))
+    d, mean = paired(ex, be.get("experts", {}))
+    above = f"{sum(x > 0 for x in d)} of {len(d)}" if d else "-"
+    bz = be.get("zero", {})
+    kept = [100 * zero[s][0] / bz[s][0] for s in zero if s in bz and bz[s][0] > 0]
+    _, lqr_mean = paired(lqr, be.get("lqr-experts,R=1000", {}))
+    tout = f"{sum(v[2] for v in ex.values()) / len(ex):.0f}" if ex else "-"
+    zero_min = f"{min(kept):.0f}" if kept else "-"
+    seeds = ",".join(str(s) for s in sorted(ex))
+    return f"| {name} | {seeds} | {above} | {mean} | {zero_min} | {lqr_mean} | {tout} |"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("base", help="a `darl reproduce` root (its BE is the baseline)")
     ap.add_argument("levers", nargs="*", help="NAME=PATTERN, PATTERN with {s} for the seed")
     ap.add_argument("--root-methods", default="", help="the root's methods to show, e.g. DARL,MA")
     ap.add_argument("--pair", action="append", default=[], help="A:B, two column names")
+    ap.add_argument("--summary", action="store_true", help="one row per column (see above)")
     a = ap.parse_args()
     base = load(a.base)
     cols: dict[str, dict] = {}
@@ -55,6 +74,15 @@ def main() -> None:
         if x not in cols or y not in cols:
             ap.error(f"--pair {p!r}: both names must be columns ({', '.join(cols)})")
     be = of_method(base, "BE")
+    if a.summary:
+        print(
+            "| column | seeds | above BE (experts) | − BE, experts (pp) | `zero`, min % of BE "
+            "| − BE, lqr-experts,R=1000 (pp) | time-out % (experts) |"
+        )
+        print("|---" * 7 + "|")
+        for name, c in cols.items():
+            print(summary_row(name, c, be))
+        return
     advs = set(be) | {adv for c in cols.values() for adv in c}
     advs = sorted(advs, key=lambda s: (s != "experts", s))
     for adv in advs:
