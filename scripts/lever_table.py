@@ -38,13 +38,18 @@ def diff_line(name: str, a: dict, b: dict) -> str:
     return f"- {name}: {per}; above 0 on {above} of {len(d)}; mean {summary}"
 
 
+def zero_kept(c: dict, be: dict) -> list[float]:
+    """A column's success against `zero` as a % of its seed's BE, per seed (seed order)."""
+    v, b = c.get("zero", {}), be.get("zero", {})
+    return [100 * v[s][0] / b[s][0] for s in sorted(v) if s in b and b[s][0] > 0]
+
+
 def summary_row(name: str, c: dict, be: dict) -> str:
     """One ``--summary`` row (see the module docstring)."""
-    ex, zero, lqr = (c.get(k, {}) for k in ("experts", "zero", "lqr-experts,R=1000"))
+    ex, lqr = c.get("experts", {}), c.get("lqr-experts,R=1000", {})
     d, mean = paired(ex, be.get("experts", {}))
     above = f"{sum(x > 0 for x in d)} of {len(d)}" if d else "-"
-    bz = be.get("zero", {})
-    kept = [100 * zero[s][0] / bz[s][0] for s in zero if s in bz and bz[s][0] > 0]
+    kept = zero_kept(c, be)
     _, lqr_mean = paired(lqr, be.get("lqr-experts,R=1000", {}))
     tout = f"{sum(v[2] for v in ex.values()) / len(ex):.0f}" if ex else "-"
     zero_min = f"{min(kept):.0f}" if kept else "-"
@@ -100,10 +105,8 @@ def main() -> None:
         for x, y in pairs:
             print(diff_line(f"{x} - {y}", cols[x].get(adv, {}), cols[y].get(adv, {})))
         if adv == "zero":
-            b = be.get(adv, {})
             for name, c in cols.items():
-                v = c.get(adv, {})
-                kept = [100 * v[s][0] / b[s][0] for s in sorted(v) if s in b and b[s][0] > 0]
+                kept = zero_kept(c, be)
                 if kept:
                     print(
                         f"- {name}: % of BE's `zero` success per seed: "
