@@ -127,9 +127,45 @@ def test_outcome_at_the_envs_own_limit():
 # ----------------------------------------------------------------------------- PettingZoo
 
 
+class _NoLeash:
+    """catmouse_v0 with the leash off, for PettingZoo's ``max_cycles_test``. That test resets
+    unseeded and requires the median agent to live all ``max_cycles`` steps; with the
+    reference's start (adversaries 10-30 m down the line, offset up to 6 m) and 30 m leash
+    an adversary can start beyond the leash and leave on step 1 (both do in 1.6% of resets,
+    measured over seeds 0-1999; once in CI), which is the game's rule, not a max_cycles fault:
+    ``test_start_beyond_the_leash_leaves_on_step_one`` checks that rule."""
+
+    @staticmethod
+    def parallel_env(**kwargs):
+        return catmouse_v0.parallel_env(leash_distance=None, **kwargs)
+
+    @staticmethod
+    def env(**kwargs):
+        return catmouse_v0.env(leash_distance=None, **kwargs)
+
+
 @pytest.mark.clients
 def test_max_cycles():
-    max_cycles_test(catmouse_v0)
+    max_cycles_test(_NoLeash)
+
+
+@pytest.mark.clients
+def test_start_beyond_the_leash_leaves_on_step_one():
+    penv = catmouse_v0.parallel_env(max_cycles=4)
+    leash = penv.params.leash_distance
+    for seed in range(200):
+        _, info = penv.reset(seed=seed)
+        dist = np.linalg.norm(
+            np.asarray(info["evader"]["adversary_pos"]) - info["evader"]["evader_pos"], axis=-1
+        )
+        if dist.max() > leash + 0.5:  # beyond the leash even after one step of drift
+            break
+    else:
+        pytest.fail("no start beyond the leash in 200 seeds")
+    _, rew, term, trunc, _ = penv.step({})
+    far = catmouse_v0.adversary_name(int(dist.argmax()))
+    assert term[far] and not trunc[far] and rew[far] < -900
+    assert far not in penv.agents and "evader" in penv.agents
     assert catmouse_v0.parallel_env(max_cycles=7).params.max_steps == 7
     assert catmouse_v0.env(max_cycles=7).unwrapped.max_cycles == 7
     assert catmouse_v0.parallel_env(max_cycles=7, max_steps=7).max_cycles == 7
