@@ -220,3 +220,33 @@ def test_reactive_evader_beats_the_held_goal_experts_not_the_lqr_ones():
     assert success(zero_policy((2, 3))) >= 0.95
     with pytest.raises(ValueError, match=r"radius must be a number > 0 \(m\)"):
         reactive_evader(T, radius=0)
+
+
+def test_sensed_reactive_reads_only_the_observation_and_dodges():
+    """The reactive rule from the evader's own observation (goal offset, velocity, newest
+    histogram): it acts without the environment state, agrees with the privileged rule when no
+    body is within range, and beats the experts where the blind flyer does not. Measured
+    2026-12-18 (500 episodes, `quick` world, seed 10000): 93.0% success against the calibrated
+    experts (reactive 83.4%), 100% against `zero`."""
+    from darl.agents.policy import scripted_evader, sensed_reactive_evader
+    from darl.world.rollout import jit_rollout_catmouse
+
+    ev = players.resolve_evader("sensed-reactive", T)
+    assert ev.name == "sensed-reactive"
+    state, obs = stage2.reset(jax.random.key(5), T)
+    far = state.replace(adv_pos=state.adv_pos + 100.0)
+    far_obs = stage2.observe(far, T)["evader"]
+    assert not bool(jnp.any(far_obs[6:] > 0))  # nothing in range: the go-to-goal part alone
+    a, _ = ev.act(jax.random.key(0), far_obs, None, ())
+    np.testing.assert_allclose(a, experts.reactive(far, T), atol=1e-5)
+    a, _ = ev.act(jax.random.key(0), obs["evader"], None, ())  # no env state needed
+    assert a.shape == (3,) and bool(jnp.all(jnp.abs(a) <= 1.0))
+
+    def success(e):
+        s = jit_rollout_catmouse(jax.random.key(31), T, e, expert_adversaries(T), 64, False)
+        return float(np.mean(np.asarray(s.result) == stage2.SUCCESS))
+
+    sensed, blind = success(ev), success(scripted_evader(T))
+    assert sensed >= 0.5 and sensed > blind + 0.3, (sensed, blind)
+    with pytest.raises(ValueError, match=r"radius must be a number > 0 \(m\)"):
+        sensed_reactive_evader(T, radius=-1.0)

@@ -167,3 +167,32 @@ def test_evader_buffer_reset_at_the_handover(configs, evader):
     assert int(b.evader_updates) > 0 and int(a.evader_updates) > 0
     with pytest.raises(ValueError, match="stage2.evader_buffer_reset"):
         load_config("smoke", ["stage2.evader_buffer_reset=3"])
+
+
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
+def test_teacher_flies_its_envs_in_the_evader_phase(configs, evader):
+    """With ``stage2.teacher_fraction=0.25`` the first 8 of 32 envs are flown by the
+    ``sensed-reactive`` rule after the handover (their buffer rows hold its actions, computed
+    from the stored observation) and by the evader before it (bit for bit the plain run)."""
+    from darl.agents import experts, replay
+
+    cfg = load_config("smoke", BASE + ["stage2.teacher_fraction=0.25"])
+    plain, taught = make_stage2_trainer(configs[0]), make_stage2_trainer(cfg)
+    a = plain.init(jax.random.PRNGKey(0), evader)
+    b = taught.init(jax.random.PRNGKey(0), evader)
+    for i in range(10):  # the handover at 1024 env steps (8 chunks of 128)
+        a, _ = plain.chunk(a)
+        b, metrics = taught.chunk(b)
+        if i == 7:
+            for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert int(metrics["taught_episodes"]) > 0
+    buf = b.evader_buffer
+    obs = np.concatenate(
+        [np.asarray(buf.obs_float), np.asarray(replay.decode_hist(buf.obs_hist))], axis=-1
+    )[32:40]  # the 8 rows (env steps 1024-1279) of the evader phase
+    rule = np.asarray(experts.sensed_reactive(jax.numpy.asarray(obs), cfg.stage2_env()))
+    match = np.all(np.abs(rule - np.asarray(buf.action)[32:40]) < 1e-3, axis=-1)  # [8, 32]
+    assert match[:, :8].mean() > 0.9 and match[:, 8:].mean() < 0.1, match.mean(axis=0)
+    with pytest.raises(ValueError, match="stage2.teacher_fraction"):
+        load_config("smoke", ["stage2.teacher_fraction=1.5"])

@@ -26,6 +26,7 @@ drive any slot; the test protocol uses one of each (``roles=(BLOCKER, COLLIDER)`
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from darl.agents.control import TrackerConfig, track, tracker_gains
@@ -148,3 +149,36 @@ def reactive(state: Stage2State, params: CatMouseParams, radius: float = REACTIV
     push = jnp.where(near, rel / jnp.maximum(r, 1e-6) * (radius - r) / radius, 0.0)
     v_des = v_des + 1.5 * v_max * jnp.sum(push, axis=0)
     return jnp.clip((v_des - state.evader_vel) / dv_step, -1.0, 1.0)
+
+
+def _bin_directions(m: int) -> np.ndarray:
+    """(m², 3) unit vectors at the centres of the histogram's bins (index azimuth * m +
+    elevation, as :func:`darl.world.sensing.proximity_histogram`)."""
+    az = (np.arange(m) + 0.5) / m * 2.0 * np.pi - np.pi
+    el = (np.arange(m) + 0.5) / m * np.pi - np.pi / 2.0
+    a, e = np.meshgrid(az, el, indexing="ij")
+    return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
+
+
+def sensed_reactive(obs: jnp.ndarray, params: CatMouseParams, radius: float = REACTIVE_RADIUS):
+    """:func:`reactive` reading only the evader's own observation (what a learned evader
+    sees): the goal offset, its velocity and the newest proximity histogram. Every occupied
+    bin whose closest point lies within ``radius`` (m, measured to the body's centre: bin
+    distance + ``body_radius``) pushes away along the bin's centre direction with weight
+    (radius - r) / radius; the pushes are summed and divided by √(occupied bins), so a near
+    body covering many bins does not count as many bodies. A probe and a teacher (beyond the
+    paper), not a method of the paper."""
+    m = params.histogram_bins
+    v_max = params.max_speed if params.max_speed is not None else params.velocity_scale
+    dv_step = params.max_thrust / params.mass * params.dt  # m/s per step at full thrust
+    to_goal = obs[..., :3] * params.goal_distance
+    vel = obs[..., 3:6] * params.velocity_scale
+    hist = obs[..., 6 : 6 + m * m]  # the newest histogram comes first in a stack
+    d = jnp.linalg.norm(to_goal, axis=-1, keepdims=True)
+    v_des = to_goal / jnp.maximum(d, 1e-6) * jnp.minimum(v_max, 0.02 * d)
+    r = params.sensor_range * (1.0 - hist) + params.body_radius
+    w = jnp.where(hist > 0, jnp.clip((radius - r) / radius, 0.0, None), 0.0)
+    n = jnp.maximum(jnp.sum(w > 0, axis=-1, keepdims=True), 1)
+    push = -(w @ jnp.asarray(_bin_directions(m), jnp.float32)) / jnp.sqrt(n)
+    v_des = v_des + 1.5 * v_max * push
+    return jnp.clip((v_des - vel) / dv_step, -1.0, 1.0)

@@ -76,6 +76,21 @@ def reactive_evader(params: CatMouseParams, radius: float = experts.REACTIVE_RAD
     return Policy(_no_carry, act, "reactive")
 
 
+def sensed_reactive_evader(
+    params: CatMouseParams, radius: float = experts.REACTIVE_RADIUS
+) -> Policy:
+    """The reactive rule reading only the evader's observation
+    (:func:`darl.agents.experts.sensed_reactive`): what a learned evader could do with what it
+    sees; ``radius`` m (> 0)."""
+    if isinstance(radius, bool) or not isinstance(radius, int | float) or not radius > 0:
+        raise ValueError(f"radius must be a number > 0 (m), got {radius!r}")
+
+    def act(key, obs, state, carry):
+        return experts.sensed_reactive(obs, params, float(radius)), carry
+
+    return Policy(_no_carry, act, "sensed-reactive")
+
+
 def expert_adversaries(
     params: CatMouseParams,
     roles=None,

@@ -32,7 +32,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--evader",
         action="append",
         metavar="SPEC",
-        help="scripted | evade | reactive | CHECKPOINT_DIR | FILE.onnx (a `darl export`ed "
+        help="scripted | evade | reactive | sensed-reactive | CHECKPOINT_DIR | FILE.onnx (a `darl export`ed "
         "evader, mean actions, the [export] extra) | module:callable (repeatable; "
         "default: scripted)",
     )

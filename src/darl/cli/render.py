@@ -17,7 +17,7 @@ from pathlib import Path
 
 # kept in sync with darl.evaluate.players / render (tested); not imported here so that
 # building the ``darl`` parser stays cheap (no jax import)
-EVADER_SPECS = ("scripted", "evade", "reactive")
+EVADER_SPECS = ("scripted", "evade", "reactive", "sensed-reactive")
 ADVERSARY_SPECS = (
     "experts",
     "blocker",

@@ -12,6 +12,8 @@ Evader specs (:func:`resolve_evader`):
 * ``evade``: the EVADE planner baseline (SPEC §6, :mod:`darl.agents.evade`);
 * ``reactive``: a rule-based evader that flies at the speed limit and sidesteps adversaries
   within 9 m (:func:`darl.agents.experts.reactive`; a probe of how beatable adversaries are);
+* ``sensed-reactive``: the same rule reading only the evader's observation (goal offset,
+  velocity, histogram; :func:`darl.agents.experts.sensed_reactive`);
 * a checkpoint directory written by training (:func:`load_evader_checkpoint`);
 * ``FILE.onnx``: an evader exported by ``darl export``, played by onnxruntime with its mean
   action (:mod:`darl.evaluate.onnx_policy`; ``actions`` does not apply);
@@ -61,6 +63,7 @@ from darl.agents.policy import (
     lqr_expert_adversaries,
     random_policy,
     reactive_evader,
+    sensed_reactive_evader,
     scripted_evader,
     zero_policy,
 )
@@ -72,7 +75,7 @@ from darl.evaluate.plugins import (  # noqa: F401  (re-exported: darl.evaluate.p
 from darl.world import stage2
 from darl.world.stage2 import CatMouseParams
 
-EVADER_SPECS = ("scripted", "evade", "reactive")
+EVADER_SPECS = ("scripted", "evade", "reactive", "sensed-reactive")
 """Named evader specs; a checkpoint directory or ``module:callable`` are accepted too."""
 ADVERSARY_SPECS = (
     "experts",
@@ -212,6 +215,8 @@ def _named_evader(spec: str, params: CatMouseParams) -> Policy:
         return scripted_evader(params)
     if spec == "reactive":
         return reactive_evader(params)
+    if spec == "sensed-reactive":
+        return sensed_reactive_evader(params)
     from darl.agents.evade import evade_policy
 
     return evade_policy(params)

@@ -160,6 +160,13 @@ class Stage2Config:
             transition from the start of Stage II). At the handover the evader's replay
             buffer is emptied, so that it learns only from games against the frozen
             adversaries; its updates wait until the buffer holds one batch.
+        teacher_fraction: not in the paper (0 = off). In the evader phase the first
+            ``round(f * run.num_envs)`` training envs are flown by the ``sensed-reactive``
+            rule (:func:`darl.agents.experts.sensed_reactive`, which reads only the evader's
+            observation) instead of the evader; their transitions enter the evader's replay
+            buffer like its own (off-policy demonstrations), so its critic sees games in
+            which a body is passed. Its episodes count in the training rates (logged as
+            ``train/taught_episodes``).
     """
 
     method: str = "darl"
@@ -175,6 +182,7 @@ class Stage2Config:
     anchor_kl_decay: int = 0
     unopposed_fraction: float = 0.0
     evader_buffer_reset: bool = False
+    teacher_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -196,6 +204,7 @@ class Stage2Config:
             "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
         )
         check_bool("stage2.evader_buffer_reset", self.evader_buffer_reset)
+        check_float("stage2.teacher_fraction", self.teacher_fraction, low=0.0, high=1.0)
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(

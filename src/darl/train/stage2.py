@@ -63,6 +63,8 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
     out["train/episodes"] = eps
     if int(acc["unopposed_episodes"]):
         out["train/unopposed_episodes"] = int(acc["unopposed_episodes"])
+    if int(acc.get("taught_episodes", 0)):
+        out["train/taught_episodes"] = int(acc["taught_episodes"])
     if eps:
         out["train/evader_return_mean"] = float(acc["evader_return_sum"]) / eps
         for i, name in enumerate(stage2.RESULT_NAMES):

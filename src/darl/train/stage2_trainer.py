@@ -52,7 +52,7 @@ import flax
 import jax
 import jax.numpy as jnp
 
-from darl.agents import replay
+from darl.agents import experts, replay
 from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
 from darl.train.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
@@ -181,6 +181,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
     cols = n_envs * k_adv
     iters = config.run.chunk_iterations
+    taught = jnp.arange(n_envs) < round(s2.teacher_fraction * n_envs)  # stage2.teacher_fraction
 
     def kl_weight(t):
         if not spec.divergent:
@@ -256,6 +257,9 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_e = sac_e.act(
                 acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
             )
+            if s2.teacher_fraction > 0:  # beyond the paper: the rule flies some envs
+                a_rule = experts.sensed_reactive(st.obs["evader"], env)
+                a_e = jnp.where((taught & ~adv_phase)[:, None], a_rule, a_e)
             k_pol = jax.random.split(k_aa, n_pol)
             a_all = jnp.stack(
                 [
@@ -373,6 +377,8 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 kl_weight=kl_weight(t),
                 unopposed_episodes=acc["unopposed_episodes"]
                 + jnp.sum(done & ~opposed_done, dtype=jnp.int32),
+                taught_episodes=acc["taught_episodes"]
+                + jnp.sum(done & taught & ~adv_phase, dtype=jnp.int32),
             )
             new = st.replace(
                 evader=evader,
@@ -407,6 +413,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             adversary_metric_sums={k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a},
             kl_weight=jnp.zeros((), jnp.float32),
             unopposed_episodes=jnp.zeros((), jnp.int32),
+            taught_episodes=jnp.zeros((), jnp.int32),
         )
         # inside the chunk the policies' learners are a tuple (one state per policy, see
         # policy_updates); the state keeps them stacked
