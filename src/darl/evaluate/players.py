@@ -63,8 +63,8 @@ from darl.agents.policy import (
     lqr_expert_adversaries,
     random_policy,
     reactive_evader,
-    sensed_reactive_evader,
     scripted_evader,
+    sensed_reactive_evader,
     zero_policy,
 )
 from darl.evaluate.plugins import (  # noqa: F401  (re-exported: darl.evaluate.players.<name>)
