@@ -187,6 +187,7 @@ def test_teacher_flies_its_envs_in_the_evader_phase(configs, evader):
             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
                 np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert int(metrics["taught_episodes"]) > 0
+    assert int(np.sum(metrics["taught_results"])) == int(metrics["taught_episodes"])
     buf = b.evader_buffer
     obs = np.concatenate(
         [np.asarray(buf.obs_float), np.asarray(replay.decode_hist(buf.obs_hist))], axis=-1

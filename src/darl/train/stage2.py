@@ -63,8 +63,13 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
     out["train/episodes"] = eps
     if int(acc["unopposed_episodes"]):
         out["train/unopposed_episodes"] = int(acc["unopposed_episodes"])
-    if int(acc.get("taught_episodes", 0)):
-        out["train/taught_episodes"] = int(acc["taught_episodes"])
+    taught = int(acc["taught_episodes"])
+    if taught:  # stage2.teacher_fraction: the rule's own episodes, and the evader's alone
+        out["train/taught_episodes"] = taught
+        out["train/taught_success_rate"] = float(acc["taught_results"][2]) / taught
+        if eps > taught:
+            own = float(acc["results"][2] - acc["taught_results"][2])
+            out["train/evader_success_rate"] = own / (eps - taught)
     if eps:
         out["train/evader_return_mean"] = float(acc["evader_return_sum"]) / eps
         for i, name in enumerate(stage2.RESULT_NAMES):

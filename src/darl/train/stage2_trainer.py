@@ -379,6 +379,8 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 + jnp.sum(done & ~opposed_done, dtype=jnp.int32),
                 taught_episodes=acc["taught_episodes"]
                 + jnp.sum(done & taught & ~adv_phase, dtype=jnp.int32),
+                taught_results=acc["taught_results"]
+                + count_finished(info["result"], 3, done & taught & ~adv_phase),
             )
             new = st.replace(
                 evader=evader,
@@ -414,6 +416,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             kl_weight=jnp.zeros((), jnp.float32),
             unopposed_episodes=jnp.zeros((), jnp.int32),
             taught_episodes=jnp.zeros((), jnp.int32),
+            taught_results=jnp.zeros((3,), jnp.int32),
         )
         # inside the chunk the policies' learners are a tuple (one state per policy, see
         # policy_updates); the state keeps them stacked
