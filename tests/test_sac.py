@@ -467,3 +467,33 @@ def test_anchor_pulls_the_actor_towards_the_anchor(sac, state):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-7)
     assert "anchor_kl" in m1 and "anchor_kl" not in m0
     assert float(m1["anchor_kl"]) > 0.0
+
+
+# ---------------------------------------------------------------- imitation (teacher_bc)
+def test_imitation_loss_formula_and_pull(sac, state):
+    """``w * mean (tanh(mu) - a_T)^2``; updates with a heavy weight bring the actor's
+    deterministic action to a fixed teacher action, updates without it do not."""
+    mean = jnp.array([[0.0, 1.0, -2.0]])
+    target = jnp.array([[0.5, 0.0, -1.0]])
+    loss, mse = S.imitation_loss(mean, target, 3.0)
+    want = np.mean((np.tanh(np.asarray(mean)) - np.asarray(target)) ** 2)
+    assert float(mse) == pytest.approx(want, rel=1e-6) and float(loss) == pytest.approx(3 * want)
+    teacher = jnp.broadcast_to(jnp.array([0.6, -0.4], jnp.float32), (B, ACT_DIM))
+
+    @jax.jit
+    def run(s, w):
+        def body(i, s):
+            b = _batch(jax.random.fold_in(jax.random.PRNGKey(17), i))
+            return sac.update(s, b, jax.random.PRNGKey(i), 0.0, None, None, 0.0, teacher, w)[0]
+
+        return jax.lax.fori_loop(0, 150, body, s)
+
+    def error(p):
+        m, _ = sac.actor.apply(p, _batch(jax.random.PRNGKey(18))["obs"])
+        return float(jnp.mean(jnp.square(jnp.tanh(m) - teacher)))
+
+    free, pulled = run(state, 0.0), run(state, 100.0)
+    assert error(pulled.actor_params) < 0.5 * error(state.actor_params)
+    assert error(pulled.actor_params) < 0.5 * error(free.actor_params)
+    _, m = jax.jit(sac.update)(state, _batch(jax.random.PRNGKey(8)), jax.random.PRNGKey(9))
+    assert "teacher_mse" not in m

@@ -197,3 +197,19 @@ def test_teacher_flies_its_envs_in_the_evader_phase(configs, evader):
     assert match[:, :8].mean() > 0.9 and match[:, 8:].mean() < 0.1, match.mean(axis=0)
     with pytest.raises(ValueError, match="stage2.teacher_fraction"):
         load_config("smoke", ["stage2.teacher_fraction=1.5"])
+
+
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
+def test_teacher_bc_term_in_the_evader_phase(evader):
+    """``stage2.teacher_bc`` adds the imitation term to the evader's updates (its metric
+    ``teacher_mse`` in [0, 4], logged per chunk), with or without the anchor."""
+    cfg = load_config("smoke", BASE + ["stage2.teacher_bc=5.0"])
+    trainer = make_stage2_trainer(cfg)
+    st = trainer.init(jax.random.PRNGKey(0), evader)
+    for _ in range(10):
+        st, m = trainer.chunk(st)
+    assert int(m["evader_updates"]) > 0
+    mse = float(m["evader_metric_sums"]["teacher_mse"]) / int(m["evader_updates"])
+    assert 0.0 < mse <= 4.0
+    with pytest.raises(ValueError, match="stage2.teacher_bc"):
+        load_config("smoke", ["stage2.teacher_bc=-1.0"])

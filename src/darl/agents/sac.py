@@ -50,6 +50,7 @@ from darl.agents.sac_losses import (
     Params,
     alpha_loss,
     anchor_kl_loss,
+    imitation_loss,
     divergent_kl_loss,
     gaussian_kl,
     kl_schedule,
@@ -78,6 +79,7 @@ __all__ = [
     "SACState",
     "alpha_loss",
     "anchor_kl_loss",
+    "imitation_loss",
     "cast_hidden_kernels",
     "divergent_kl_loss",
     "gaussian_kl",
@@ -275,9 +277,12 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         other_actor_params: Params | None = None,
         anchor_actor_params: Params | None = None,
         anchor_weight: jax.Array | float = 0.0,
+        teacher_action: jax.Array | None = None,
+        teacher_weight: jax.Array | float = 0.0,
     ) -> tuple[jax.Array, dict]:
         """``J_pi = mean_B[alpha log pi(a~|s) - min_k Q_k(s, a~)]`` (eq. 7) + ``L_KL`` if given
-        + the anchor term :func:`anchor_kl_loss` if ``anchor_actor_params`` is given.
+        + the anchor term :func:`anchor_kl_loss` if ``anchor_actor_params`` is given
+        + the imitation term :func:`imitation_loss` if ``teacher_action`` ``[B, act_dim]`` is.
 
         ``alpha`` and the critic are held fixed (only ``actor_params`` is differentiated by
         :meth:`update`). ``other_actor_params``: the n-1 other policies stacked on axis 0
@@ -304,6 +309,10 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             a_loss, a_kl = anchor_kl_loss(mean, log_std, mean_0, log_std_0, anchor_weight)
             loss = loss + a_loss
             aux["anchor_kl"] = a_kl
+        if teacher_action is not None:
+            t_loss, t_mse = imitation_loss(mean, teacher_action, teacher_weight)
+            loss = loss + t_loss
+            aux["teacher_mse"] = t_mse
         return loss, aux
 
     def bound_alpha_loss(log_alpha: jax.Array, log_prob: jax.Array) -> jax.Array:
@@ -318,6 +327,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         other_actor_params: Params | None = None,
         anchor_actor_params: Params | None = None,
         anchor_weight: jax.Array | float = 0.0,
+        teacher_action: jax.Array | None = None,
+        teacher_weight: jax.Array | float = 0.0,
     ) -> tuple[SACState, dict]:
         """One simultaneous gradient step on critic (eq. 5), actor (eq. 7 [+ L_KL]) and
         temperature (eq. 18), each through ``clip_by_global_norm(grad_clip) -> adam``, then the
@@ -330,7 +341,7 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         {critic,actor,alpha}_grad_norm (global norms BEFORE clipping); with other policies:
         kl_loss, kl_weight, kl_mean and kl_{k} for k < n-1; with an anchor policy
         (``anchor_actor_params``, a fixed actor such as the Stage I evader): anchor_kl (nats
-        per action dimension) and anchor_weight.
+        per action dimension) and anchor_weight; with ``teacher_action``: teacher_mse.
         """
         k_critic, k_actor = jax.random.split(key)
         (c_loss, c_aux), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
@@ -351,6 +362,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             other_actor_params,
             anchor_actor_params,
             anchor_weight,
+            teacher_action,
+            teacher_weight,
         )
         t_loss, t_grad = jax.value_and_grad(bound_alpha_loss)(state.log_alpha, a_aux["log_prob"])
 
@@ -397,6 +410,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         if anchor_actor_params is not None:
             metrics["anchor_kl"] = a_aux["anchor_kl"]
             metrics["anchor_weight"] = jnp.asarray(anchor_weight, jnp.float32)
+        if teacher_action is not None:
+            metrics["teacher_mse"] = a_aux["teacher_mse"]
         return new_state, metrics
 
     return SAC(

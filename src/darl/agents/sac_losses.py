@@ -176,6 +176,18 @@ def anchor_kl_loss(
     return weight * kl, kl
 
 
+def imitation_loss(
+    mean: jax.Array, target_action: jax.Array, weight: jax.Array | float
+) -> tuple[jax.Array, jax.Array]:
+    """Behaviour-cloning term to a teacher's actions: ``w * mean_B,d (tanh(mu) - a_T)^2`` and
+    the mean squared error, ``mu`` the actor's pre-squash mean (so the policy's deterministic
+    action is pulled to the teacher's). ``target_action`` is stop-gradiented. Not in the
+    paper: a Stage II option (darl's ``stage2.teacher_bc``, issue 25)."""
+    target_action = jax.lax.stop_gradient(target_action)
+    mse = jnp.mean(jnp.square(jnp.tanh(mean) - target_action))
+    return weight * mse, mse
+
+
 def kl_schedule(
     t: jax.Array | float,
     alpha: float = DEFAULT_KL_ALPHA,

@@ -167,6 +167,10 @@ class Stage2Config:
             buffer like its own (off-policy demonstrations), so its critic sees games in
             which a body is passed. Its episodes count in the training rates (logged as
             ``train/taught_episodes``).
+        teacher_bc: not in the paper (0 = off). Weight w of a behaviour-cloning term
+            ``w * mean (tanh(mu(s)) - a_rule(s))^2`` in the evader's actor loss on every
+            sampled batch, ``a_rule`` the ``sensed-reactive`` rule's action for the batch's
+            observations (:func:`darl.agents.sac.imitation_loss`); evader phase only.
     """
 
     method: str = "darl"
@@ -183,6 +187,7 @@ class Stage2Config:
     unopposed_fraction: float = 0.0
     evader_buffer_reset: bool = False
     teacher_fraction: float = 0.0
+    teacher_bc: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -205,6 +210,7 @@ class Stage2Config:
         )
         check_bool("stage2.evader_buffer_reset", self.evader_buffer_reset)
         check_float("stage2.teacher_fraction", self.teacher_fraction, low=0.0, high=1.0)
+        check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(

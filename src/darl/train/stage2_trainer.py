@@ -177,6 +177,8 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     zeros_e = metric_template(sac_e, obs_e, act_dim)
     if s2.anchor_kl > 0:
         zeros_e = {**zeros_e, **{k: jnp.zeros((), jnp.float32) for k in ANCHOR_METRICS}}
+    if s2.teacher_bc > 0:
+        zeros_e = {**zeros_e, "teacher_mse": jnp.zeros((), jnp.float32)}
     with_others = n_pol - 1 if n_pol >= 2 else 0
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
     cols = n_envs * k_adv
@@ -189,11 +191,19 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         return kl_schedule(t, s2.kl_alpha, s2.kl_t_start, s2.kl_t_stop)
 
     def evader_update(st: Stage2TrainState, t):
-        """The evader's SAC update, with the anchor term when ``stage2.anchor_kl > 0``."""
-        if s2.anchor_kl <= 0:
+        """The evader's SAC update, with the anchor term when ``stage2.anchor_kl > 0`` and the
+        imitation term when ``stage2.teacher_bc > 0``."""
+        if s2.anchor_kl <= 0 and s2.teacher_bc <= 0:
             return sac_e.update
-        w = anchor_weight(t, st.t_switch, s2.anchor_kl, s2.anchor_kl_decay)
-        return lambda s, b, k: sac_e.update(s, b, k, 0.0, None, st.anchor, w)
+        anchor, w = None, 0.0
+        if s2.anchor_kl > 0:
+            anchor, w = st.anchor, anchor_weight(t, st.t_switch, s2.anchor_kl, s2.anchor_kl_decay)
+
+        def update(s, b, k):
+            rule = experts.sensed_reactive(b["obs"], env) if s2.teacher_bc > 0 else None
+            return sac_e.update(s, b, k, 0.0, None, anchor, w, rule, s2.teacher_bc)
+
+        return update
 
     step_auto = auto_reset(lambda k, p: stage2.reset(k, p), stage2.step, stage2.observe)
     vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
