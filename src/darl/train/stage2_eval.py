@@ -7,7 +7,8 @@
   trained adversary policies in the training world, as in training (sampled actions, one
   policy per episode), at the moment the evader starts learning;
 - :func:`anchor_weight`: the schedule of the optional trust-region term to the Stage I
-  evader (``stage2.anchor_kl``, ``stage2.anchor_kl_decay``).
+  evader (``stage2.anchor_kl``, ``stage2.anchor_kl_decay``);
+- :func:`evader_update`: the evader's update with the optional anchor and imitation terms.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from darl.agents import experts
 from darl.agents.policy import expert_adversaries, zero_policy
 from darl.agents.sac import SAC
 from darl.train.toolkit import EvalPolicy
@@ -118,3 +120,22 @@ def make_handover(
         }
 
     return handover
+
+
+def evader_update(sac: SAC, s2, env, anchor, t_switch, t):
+    """The evader's SAC update of a Stage II chunk: ``sac.update`` with the trust-region term
+    to ``anchor`` (the Stage I actor) when ``stage2.anchor_kl > 0`` and the imitation term to
+    the ``sensed-reactive`` rule on the batch's observations (world ``env``) when
+    ``stage2.teacher_bc > 0``; plain ``sac.update`` otherwise (the paper's)."""
+    if s2.anchor_kl <= 0 and s2.teacher_bc <= 0:
+        return sac.update
+    if s2.anchor_kl > 0:
+        w = anchor_weight(t, t_switch, s2.anchor_kl, s2.anchor_kl_decay)
+    else:
+        anchor, w = None, 0.0
+
+    def update(state, batch, key):
+        rule = experts.sensed_reactive(batch["obs"], env) if s2.teacher_bc > 0 else None
+        return sac.update(state, batch, key, 0.0, None, anchor, w, rule, s2.teacher_bc)
+
+    return update

@@ -58,7 +58,7 @@ from darl.train.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
 from darl.train.stage2_eval import (
     ANCHOR_METRICS,
-    anchor_weight,
+    evader_update,
     make_evaluate,
     make_handover,
 )
@@ -189,21 +189,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         if not spec.divergent:
             return jnp.float32(0.0)
         return kl_schedule(t, s2.kl_alpha, s2.kl_t_start, s2.kl_t_stop)
-
-    def evader_update(st: Stage2TrainState, t):
-        """The evader's SAC update, with the anchor term when ``stage2.anchor_kl > 0`` and the
-        imitation term when ``stage2.teacher_bc > 0``."""
-        if s2.anchor_kl <= 0 and s2.teacher_bc <= 0:
-            return sac_e.update
-        anchor, w = None, 0.0
-        if s2.anchor_kl > 0:
-            anchor, w = st.anchor, anchor_weight(t, st.t_switch, s2.anchor_kl, s2.anchor_kl_decay)
-
-        def update(s, b, k):
-            rule = experts.sensed_reactive(b["obs"], env) if s2.teacher_bc > 0 else None
-            return sac_e.update(s, b, k, 0.0, None, anchor, w, rule, s2.teacher_bc)
-
-        return update
 
     step_auto = auto_reset(lambda k, p: stage2.reset(k, p), stage2.step, stage2.observe)
     vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
@@ -342,7 +327,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
             e_credit = jnp.where(group_end, e_credit % qe, e_credit)
             evader, e_sums, e_done = run_updates(
-                evader_update(st, t),
+                evader_update(sac_e, s2, env, st.anchor, st.t_switch, t),
                 st.evader,
                 eb,
                 k_ue,
