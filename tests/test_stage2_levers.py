@@ -202,7 +202,8 @@ def test_teacher_flies_its_envs_in_the_evader_phase(configs, evader):
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_teacher_bc_term_in_the_evader_phase(evader):
     """``stage2.teacher_bc`` adds the imitation term to the evader's updates (its metric
-    ``teacher_mse`` in [0, 4], logged per chunk), with or without the anchor."""
+    ``teacher_mse`` in [0, 4], summed per chunk); here without the anchor (the study runs
+    it with the anchor, both terms through :func:`darl.train.stage2_eval.evader_update`)."""
     cfg = load_config("smoke", BASE + ["stage2.teacher_bc=5.0"])
     trainer = make_stage2_trainer(cfg)
     st = trainer.init(jax.random.PRNGKey(0), evader)

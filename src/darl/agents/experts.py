@@ -138,17 +138,24 @@ def reactive(state: Stage2State, params: CatMouseParams, radius: float = REACTIV
     0 at ``radius`` to 1.5 v_max at contact; thrust is a proportional velocity command. It
     reads the adversaries' exact positions (privileged, like the experts); ``radius`` 9 m is
     inside the 10 m sensor range."""
-    v_max = params.max_speed if params.max_speed is not None else params.velocity_scale
-    dv_step = params.max_thrust / params.mass * params.dt  # m/s per step at full thrust
-    to_goal = state.goal - state.evader_pos
-    d = jnp.linalg.norm(to_goal)
-    v_des = to_goal / jnp.maximum(d, 1e-6) * jnp.minimum(v_max, 0.02 * d)
     rel = state.evader_pos[None] - state.adv_pos
     r = jnp.linalg.norm(rel, axis=-1, keepdims=True)
     near = (r < radius) & state.adv_active[:, None]
     push = jnp.where(near, rel / jnp.maximum(r, 1e-6) * (radius - r) / radius, 0.0)
-    v_des = v_des + 1.5 * v_max * jnp.sum(push, axis=0)
-    return jnp.clip((v_des - state.evader_vel) / dv_step, -1.0, 1.0)
+    to_goal = state.goal - state.evader_pos
+    return _reactive_thrust(to_goal, state.evader_vel, jnp.sum(push, axis=0), params)
+
+
+def _reactive_thrust(to_goal, vel, push, params: CatMouseParams):
+    """The reactive rules' command: the speed limit towards the goal (slowing within 0.75 m
+    per 0.015 m/s), plus ``1.5 v_max * push``, as a proportional velocity command clipped to
+    [-1, 1]. ``to_goal`` (m), ``vel`` (m/s) and ``push`` have the action on their last axis."""
+    v_max = params.max_speed if params.max_speed is not None else params.velocity_scale
+    dv_step = params.max_thrust / params.mass * params.dt  # m/s per step at full thrust
+    d = jnp.linalg.norm(to_goal, axis=-1, keepdims=True)
+    v_des = to_goal / jnp.maximum(d, 1e-6) * jnp.minimum(v_max, 0.02 * d)
+    v_des = v_des + 1.5 * v_max * push
+    return jnp.clip((v_des - vel) / dv_step, -1.0, 1.0)
 
 
 def _bin_directions(m: int) -> np.ndarray:
@@ -169,16 +176,10 @@ def sensed_reactive(obs: jnp.ndarray, params: CatMouseParams, radius: float = RE
     body covering many bins does not count as many bodies. A probe and a teacher (beyond the
     paper), not a method of the paper."""
     m = params.histogram_bins
-    v_max = params.max_speed if params.max_speed is not None else params.velocity_scale
-    dv_step = params.max_thrust / params.mass * params.dt  # m/s per step at full thrust
-    to_goal = obs[..., :3] * params.goal_distance
-    vel = obs[..., 3:6] * params.velocity_scale
     hist = obs[..., 6 : 6 + m * m]  # the newest histogram comes first in a stack
-    d = jnp.linalg.norm(to_goal, axis=-1, keepdims=True)
-    v_des = to_goal / jnp.maximum(d, 1e-6) * jnp.minimum(v_max, 0.02 * d)
     r = params.sensor_range * (1.0 - hist) + params.body_radius
     w = jnp.where(hist > 0, jnp.clip((radius - r) / radius, 0.0, None), 0.0)
     n = jnp.maximum(jnp.sum(w > 0, axis=-1, keepdims=True), 1)
     push = -(w @ jnp.asarray(_bin_directions(m), jnp.float32)) / jnp.sqrt(n)
-    v_des = v_des + 1.5 * v_max * push
-    return jnp.clip((v_des - vel) / dv_step, -1.0, 1.0)
+    to_goal = obs[..., :3] * params.goal_distance
+    return _reactive_thrust(to_goal, obs[..., 3:6] * params.velocity_scale, push, params)

@@ -66,9 +66,10 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
     taught = int(acc["taught_episodes"])
     if taught:  # stage2.teacher_fraction: the rule's own episodes, and the evader's alone
         out["train/taught_episodes"] = taught
-        out["train/taught_success_rate"] = float(acc["taught_results"][2]) / taught
+        ok = stage2.SUCCESS
+        out["train/taught_success_rate"] = float(acc["taught_results"][ok]) / taught
         if eps > taught:
-            own = float(acc["results"][2] - acc["taught_results"][2])
+            own = float(acc["results"][ok] - acc["taught_results"][ok])
             out["train/evader_success_rate"] = own / (eps - taught)
     if eps:
         out["train/evader_return_mean"] = float(acc["evader_return_sum"]) / eps
