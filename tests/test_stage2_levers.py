@@ -214,3 +214,32 @@ def test_teacher_bc_term_in_the_evader_phase(evader):
     assert 0.0 < mse <= 4.0
     with pytest.raises(ValueError, match="stage2.teacher_bc"):
         load_config("smoke", ["stage2.teacher_bc=-1.0"])
+
+
+@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
+def test_teacher_bc_weight_decays_after_the_handover(evader):
+    """With ``stage2.teacher_bc_decay=128`` the cloning weight is 5 at the handover (1024 env
+    steps) and falls linearly to 0 at 1152: the chunk after the handover (1024-1151) updates
+    with weights in (0, 5), mean about 2.5; the next (1152-1279) with weight 0 while the
+    term's error is still measured; without the decay the weight stays 5."""
+    def weights(extra):
+        cfg = load_config("smoke", BASE + ["stage2.teacher_bc=5.0", *extra])
+        trainer = make_stage2_trainer(cfg)
+        st = trainer.init(jax.random.PRNGKey(0), evader)
+        out = []
+        for _ in range(10):
+            st, m = trainer.chunk(st)
+            n = int(m["evader_updates"])
+            sums = m["evader_metric_sums"]
+            out.append((n, float(sums["teacher_weight"]) / max(n, 1), float(sums["teacher_mse"])))
+        return out
+
+    decayed = weights(["stage2.teacher_bc_decay=128"])
+    (n9, w9, _), (n10, w10, mse10) = decayed[8], decayed[9]
+    assert n9 > 0 and n10 > 0
+    assert 1.0 < w9 < 4.0, w9
+    assert w10 == 0.0 and mse10 > 0.0
+    (_, w_const, _) = weights([])[9]
+    assert w_const == pytest.approx(5.0)
+    with pytest.raises(ValueError, match="stage2.teacher_bc_decay"):
+        load_config("smoke", ["stage2.teacher_bc_decay=-1"])

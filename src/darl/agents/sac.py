@@ -341,7 +341,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         {critic,actor,alpha}_grad_norm (global norms BEFORE clipping); with other policies:
         kl_loss, kl_weight, kl_mean and kl_{k} for k < n-1; with an anchor policy
         (``anchor_actor_params``, a fixed actor such as the Stage I evader): anchor_kl (nats
-        per action dimension) and anchor_weight; with ``teacher_action``: teacher_mse.
+        per action dimension) and anchor_weight; with ``teacher_action``: teacher_mse and
+        teacher_weight.
         """
         k_critic, k_actor = jax.random.split(key)
         (c_loss, c_aux), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
@@ -412,6 +413,7 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             metrics["anchor_weight"] = jnp.asarray(anchor_weight, jnp.float32)
         if teacher_action is not None:
             metrics["teacher_mse"] = a_aux["teacher_mse"]
+            metrics["teacher_weight"] = jnp.asarray(teacher_weight, jnp.float32)
         return new_state, metrics
 
     return SAC(

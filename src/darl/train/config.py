@@ -171,6 +171,9 @@ class Stage2Config:
             ``w * mean (tanh(mu(s)) - a_rule(s))^2`` in the evader's actor loss on every
             sampled batch, ``a_rule`` the ``sensed-reactive`` rule's action for the batch's
             observations (:func:`darl.agents.sac.imitation_loss`); evader phase only.
+        teacher_bc_decay: env steps after the handover over which the cloning weight falls
+            linearly from ``teacher_bc`` to 0 (0 = it stays ``teacher_bc``), so that the
+            evader's own SAC objective alone shapes the rest of its training.
     """
 
     method: str = "darl"
@@ -188,6 +191,7 @@ class Stage2Config:
     evader_buffer_reset: bool = False
     teacher_fraction: float = 0.0
     teacher_bc: float = 0.0
+    teacher_bc_decay: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -211,6 +215,7 @@ class Stage2Config:
         check_bool("stage2.evader_buffer_reset", self.evader_buffer_reset)
         check_float("stage2.teacher_fraction", self.teacher_fraction, low=0.0, high=1.0)
         check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
+        check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(

@@ -7,7 +7,8 @@
   trained adversary policies in the training world, as in training (sampled actions, one
   policy per episode), at the moment the evader starts learning;
 - :func:`anchor_weight`: the schedule of the optional trust-region term to the Stage I
-  evader (``stage2.anchor_kl``, ``stage2.anchor_kl_decay``);
+  evader (``stage2.anchor_kl``, ``stage2.anchor_kl_decay``), and of the optional cloning
+  term (``stage2.teacher_bc``, ``stage2.teacher_bc_decay``);
 - :func:`evader_update`: the evader's update with the optional anchor and imitation terms.
 """
 
@@ -33,6 +34,9 @@ that ended in the chunk) and ``eval/<cause>_rate`` (a success ends by ``goal``).
 
 ANCHOR_METRICS = ("anchor_kl", "anchor_weight")
 """The evader's extra update metrics when ``stage2.anchor_kl > 0``."""
+
+TEACHER_METRICS = ("teacher_mse", "teacher_weight")
+"""The evader's extra update metrics when ``stage2.teacher_bc > 0``."""
 
 
 def anchor_weight(t, t_switch, weight: float, decay: int):
@@ -126,16 +130,18 @@ def evader_update(sac: SAC, s2, env, anchor, t_switch, t):
     """The evader's SAC update of a Stage II chunk: ``sac.update`` with the trust-region term
     to ``anchor`` (the Stage I actor) when ``stage2.anchor_kl > 0`` and the imitation term to
     the ``sensed-reactive`` rule on the batch's observations (world ``env``) when
-    ``stage2.teacher_bc > 0``; plain ``sac.update`` otherwise (the paper's)."""
+    ``stage2.teacher_bc > 0`` (its weight falling to 0 over ``stage2.teacher_bc_decay`` env
+    steps after the handover, when that is set); plain ``sac.update`` otherwise (the paper's)."""
     if s2.anchor_kl <= 0 and s2.teacher_bc <= 0:
         return sac.update
     if s2.anchor_kl > 0:
         w = anchor_weight(t, t_switch, s2.anchor_kl, s2.anchor_kl_decay)
     else:
         anchor, w = None, 0.0
+    w_bc = anchor_weight(t, t_switch, s2.teacher_bc, s2.teacher_bc_decay)
 
     def update(state, batch, key):
         rule = experts.sensed_reactive(batch["obs"], env) if s2.teacher_bc > 0 else None
-        return sac.update(state, batch, key, 0.0, None, anchor, w, rule, s2.teacher_bc)
+        return sac.update(state, batch, key, 0.0, None, anchor, w, rule, w_bc)
 
     return update

@@ -58,6 +58,7 @@ from darl.train.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
 from darl.train.stage2_eval import (
     ANCHOR_METRICS,
+    TEACHER_METRICS,
     evader_update,
     make_evaluate,
     make_handover,
@@ -178,7 +179,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     if s2.anchor_kl > 0:
         zeros_e = {**zeros_e, **{k: jnp.zeros((), jnp.float32) for k in ANCHOR_METRICS}}
     if s2.teacher_bc > 0:
-        zeros_e = {**zeros_e, "teacher_mse": jnp.zeros((), jnp.float32)}
+        zeros_e = {**zeros_e, **{k: jnp.zeros((), jnp.float32) for k in TEACHER_METRICS}}
     with_others = n_pol - 1 if n_pol >= 2 else 0
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
     cols = n_envs * k_adv
