@@ -222,6 +222,7 @@ def test_teacher_bc_weight_decays_after_the_handover(evader):
     steps) and falls linearly to 0 at 1152: the chunk after the handover (1024-1151) updates
     with weights in (0, 5), mean about 2.5; the next (1152-1279) with weight 0 while the
     term's error is still measured; without the decay the weight stays 5."""
+
     def weights(extra):
         cfg = load_config("smoke", BASE + ["stage2.teacher_bc=5.0", *extra])
         trainer = make_stage2_trainer(cfg)
