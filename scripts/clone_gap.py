@@ -8,7 +8,7 @@ the cloned evaders): on the states the evader itself visits.
 Plays ``--episodes`` test-world episodes of the evader (its mean action; a named evader such
 as ``sensed-reactive`` as it is) against each adversary set and, at every step it is still
 playing, computes what the rule would do on the same observation. Steps are split by whether
-the rule's push is on (a body within its 9 m radius changes its action by more than 0.05 in
+the rule's push is on (the rule with time constant ``--tau`` steps) (a body within its 9 m radius changes its action by more than 0.05 in
 norm: ``near``) or off (``free``: the rule only flies to the goal). Per split: the share of
 steps, the mean action norm of the evader and of the rule, the mean squared difference per
 action dimension, the mean cosine between the two actions, the evader's mean speed (m/s) and
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from darl.agents import experts
+from darl.agents import experts, policy
 from darl.evaluate import players
 from darl.world import stage2
 from darl.world.common import TIMEOUT
@@ -32,7 +32,9 @@ from darl.world.common import TIMEOUT
 KEYS = ("near", "n_ev", "n_rule", "sq", "cos", "speed", "v_goal")
 
 
-def play(evader, adversary, params, n: int, seed: int) -> tuple[dict, np.ndarray, np.ndarray]:
+def play(
+    evader, adversary, params, n: int, seed: int, tau: float = 1.0
+) -> tuple[dict, np.ndarray, np.ndarray]:
     """Per-step records ``[n, T]`` (and ``alive``), the episodes' results and end causes."""
 
     def one(key):
@@ -47,8 +49,8 @@ def play(evader, adversary, params, n: int, seed: int) -> tuple[dict, np.ndarray
             o = obs["evader"]
             a_e, ce2 = evader.act(k1, o, state, ce)
             a_a, ca2 = adversary.act(k2, obs["adversary"], state, ca)
-            a_r = experts.sensed_reactive(o, params)
-            a_g = experts.sensed_reactive(o, params, radius=1e-3)  # no push: the goal alone
+            a_r = experts.sensed_reactive(o, params, tau=tau)
+            a_g = experts.sensed_reactive(o, params, 1e-3, tau)  # no push: the goal alone
             st, obs2, _, term, trunc, info = stage2.step(
                 k_t, state, {"evader": a_e, "adversary": a_a}, params
             )
@@ -108,12 +110,18 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=10000)
     ap.add_argument("--preset", help="the world of this preset (default: the run's own)")
+    ap.add_argument(
+        "--tau", type=float, default=1.0, help="the rule's time constant, steps (default 1)"
+    )
     args = ap.parse_args()
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     params = players.world_params([args.evader], preset=args.preset)
-    evader = players.resolve_evader(args.evader, params, "mean")
-    print(f"evader {args.evader} (mean action), {args.episodes} episodes, seed {args.seed}")
+    if args.evader == "sensed-reactive":
+        evader = policy.sensed_reactive_evader(params, tau=args.tau)
+    else:
+        evader = players.resolve_evader(args.evader, params, "mean")
+    print(f"evader {args.evader}, {args.episodes} episodes, seed {args.seed}, rule tau {args.tau}")
     print(
         "| adversaries | success % | time-out % | steps | share % | evader |a| | rule |a| | "
         "sq. diff | cos | speed m/s | v to goal m/s |"
@@ -121,7 +129,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for spec in args.adversaries:
         adv = players.resolve_adversaries(spec, params)
-        recs, result, cause = play(evader, adv, params, args.episodes, args.seed)
+        recs, result, cause = play(evader, adv, params, args.episodes, args.seed, args.tau)
         succ = 100 * np.mean(result == stage2.SUCCESS)
         tout = 100 * np.mean((result != stage2.SUCCESS) & (cause == TIMEOUT))
         for split, r in rows(recs).items():

@@ -250,3 +250,28 @@ def test_sensed_reactive_reads_only_the_observation_and_dodges():
     assert sensed >= 0.5 and sensed > blind + 0.3, (sensed, blind)
     with pytest.raises(ValueError, match=r"radius must be a number > 0 \(m\)"):
         sensed_reactive_evader(T, radius=-1.0)
+
+
+def test_sensed_reactive_time_constant():
+    """``tau`` closes the velocity error over tau steps of full thrust: tau = 1 is the rule
+    as it is; where neither command saturates, tau = 4 gives a quarter of its action; tau < 1
+    is refused by the policy (steps)."""
+    from darl.agents.policy import sensed_reactive_evader
+
+    state, obs = stage2.reset(jax.random.key(7), T)
+    far = state.replace(adv_pos=state.adv_pos + 100.0)
+    dv = T.max_thrust / T.mass * T.dt  # m/s per step at full thrust
+    v_max = T.max_speed if T.max_speed is not None else T.velocity_scale
+    to_goal = far.goal - far.evader_pos
+    v_des = to_goal / jnp.linalg.norm(to_goal) * jnp.minimum(v_max, 0.02 * jnp.linalg.norm(to_goal))
+    near_cmd = far.replace(evader_vel=v_des - 0.3 * dv)  # an error of 0.3 dv on every axis
+    o = stage2.observe(near_cmd, T)["evader"]
+    a1 = np.asarray(experts.sensed_reactive(o, T))
+    a4 = np.asarray(experts.sensed_reactive(o, T, tau=4.0))
+    np.testing.assert_allclose(a1, experts.sensed_reactive(o, T, tau=1.0))
+    assert np.all(np.abs(a1) < 0.99), a1
+    np.testing.assert_allclose(a4, a1 / 4.0, atol=1e-4)
+    ev = sensed_reactive_evader(T, tau=4.0)
+    np.testing.assert_allclose(ev.act(jax.random.key(0), o, None, ())[0], a4)
+    with pytest.raises(ValueError, match=r"tau must be a number >= 1 \(steps\)"):
+        sensed_reactive_evader(T, tau=0.5)

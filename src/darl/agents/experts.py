@@ -146,16 +146,18 @@ def reactive(state: Stage2State, params: CatMouseParams, radius: float = REACTIV
     return _reactive_thrust(to_goal, state.evader_vel, jnp.sum(push, axis=0), params)
 
 
-def _reactive_thrust(to_goal, vel, push, params: CatMouseParams):
+def _reactive_thrust(to_goal, vel, push, params: CatMouseParams, tau: float = 1.0):
     """The reactive rules' command: the speed limit towards the goal (slowing within 0.75 m
     per 0.015 m/s), plus ``1.5 v_max * push``, as a proportional velocity command clipped to
-    [-1, 1]. ``to_goal`` (m), ``vel`` (m/s) and ``push`` have the action on their last axis."""
+    [-1, 1] that closes the velocity error over ``tau`` steps of full thrust (``tau = 1``:
+    nearly bang-bang, full thrust for an error of one step's dv). ``to_goal`` (m), ``vel``
+    (m/s) and ``push`` have the action on their last axis."""
     v_max = params.max_speed if params.max_speed is not None else params.velocity_scale
     dv_step = params.max_thrust / params.mass * params.dt  # m/s per step at full thrust
     d = jnp.linalg.norm(to_goal, axis=-1, keepdims=True)
     v_des = to_goal / jnp.maximum(d, 1e-6) * jnp.minimum(v_max, 0.02 * d)
     v_des = v_des + 1.5 * v_max * push
-    return jnp.clip((v_des - vel) / dv_step, -1.0, 1.0)
+    return jnp.clip((v_des - vel) / (tau * dv_step), -1.0, 1.0)
 
 
 def _bin_directions(m: int) -> np.ndarray:
@@ -167,14 +169,21 @@ def _bin_directions(m: int) -> np.ndarray:
     return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
 
 
-def sensed_reactive(obs: jnp.ndarray, params: CatMouseParams, radius: float = REACTIVE_RADIUS):
+def sensed_reactive(
+    obs: jnp.ndarray, params: CatMouseParams, radius: float = REACTIVE_RADIUS, tau: float = 1.0
+):
     """:func:`reactive` reading only the evader's own observation (what a learned evader
     sees): the goal offset, its velocity and the newest proximity histogram. Every occupied
     bin whose closest point lies within ``radius`` (m, measured to the body's centre: bin
     distance + ``body_radius``) pushes away along the bin's centre direction with weight
     (radius - r) / radius; the pushes are summed and divided by √(occupied bins), so a near
-    body covering many bins does not count as many bodies. A probe and a teacher (beyond the
-    paper), not a method of the paper."""
+    body covering many bins does not count as many bodies. ``tau`` (steps, >= 1): the
+    command's time constant (:func:`_reactive_thrust`); 1, the rule's own, saturates at a
+    velocity error of one step's dv (its actions chatter between the bounds), while
+    ``v_max / dv_step`` (13.3 steps in the paper's world) makes the command linear in the
+    observed velocity error up to the speed limit (a probe of a smooth teacher, issue 25: too
+    slow to dodge, docs/results.md). A probe and a teacher (beyond the paper), not a method of
+    the paper."""
     m = params.histogram_bins
     hist = obs[..., 6 : 6 + m * m]  # the newest histogram comes first in a stack
     r = params.sensor_range * (1.0 - hist) + params.body_radius
@@ -182,4 +191,4 @@ def sensed_reactive(obs: jnp.ndarray, params: CatMouseParams, radius: float = RE
     n = jnp.maximum(jnp.sum(w > 0, axis=-1, keepdims=True), 1)
     push = -(w @ jnp.asarray(_bin_directions(m), jnp.float32)) / jnp.sqrt(n)
     to_goal = obs[..., :3] * params.goal_distance
-    return _reactive_thrust(to_goal, obs[..., 3:6] * params.velocity_scale, push, params)
+    return _reactive_thrust(to_goal, obs[..., 3:6] * params.velocity_scale, push, params, tau)

@@ -77,16 +77,18 @@ def reactive_evader(params: CatMouseParams, radius: float = experts.REACTIVE_RAD
 
 
 def sensed_reactive_evader(
-    params: CatMouseParams, radius: float = experts.REACTIVE_RADIUS
+    params: CatMouseParams, radius: float = experts.REACTIVE_RADIUS, tau: float = 1.0
 ) -> Policy:
     """The reactive rule reading only the evader's observation
     (:func:`darl.agents.experts.sensed_reactive`): what a learned evader could do with what it
-    sees; ``radius`` m (> 0)."""
+    sees; ``radius`` m (> 0), ``tau`` the command's time constant in steps (>= 1)."""
     if isinstance(radius, bool) or not isinstance(radius, int | float) or not radius > 0:
         raise ValueError(f"radius must be a number > 0 (m), got {radius!r}")
+    if isinstance(tau, bool) or not isinstance(tau, int | float) or not tau >= 1:
+        raise ValueError(f"tau must be a number >= 1 (steps), got {tau!r}")
 
     def act(key, obs, state, carry):
-        return experts.sensed_reactive(obs, params, float(radius)), carry
+        return experts.sensed_reactive(obs, params, float(radius), float(tau)), carry
 
     return Policy(_no_carry, act, "sensed-reactive")
 
