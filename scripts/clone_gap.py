@@ -7,9 +7,10 @@ the cloned evaders): on the states the evader itself visits.
 
 Plays ``--episodes`` test-world episodes of the evader (its mean action; a named evader such
 as ``sensed-reactive`` as it is) against each adversary set and, at every step it is still
-playing, computes what the rule would do on the same observation. Steps are split by whether
-the rule's push is on (the rule with time constant ``--tau`` steps) (a body within its 9 m radius changes its action by more than 0.05 in
-norm: ``near``) or off (``free``: the rule only flies to the goal). Per split: the share of
+playing, computes what the rule (time constant ``--tau`` steps) would do on the same
+observation. Steps are split by whether the rule's push is on (a body within its 9 m radius
+changes its action by more than 0.05 in norm: ``near``) or off (``free``: the rule only flies
+to the goal). Per split: the share of
 steps, the mean action norm of the evader and of the rule, the mean squared difference per
 action dimension, the mean cosine between the two actions, the evader's mean speed (m/s) and
 its mean velocity towards the goal (m/s); per set the success and time-out rates. Reads the
@@ -29,7 +30,7 @@ from darl.evaluate import players
 from darl.world import stage2
 from darl.world.common import TIMEOUT
 
-KEYS = ("near", "n_ev", "n_rule", "sq", "cos", "speed", "v_goal")
+KEYS = ("n_ev", "n_rule", "sq", "cos", "speed", "v_goal")  # averaged per split
 
 
 def play(
@@ -98,7 +99,7 @@ def rows(recs: dict) -> dict[str, dict[str, float]]:
     for name, mask in (("near", alive & recs["near"]), ("free", alive & ~recs["near"])):
         n = max(int(mask.sum()), 1)
         out[name] = {"share": 100 * mask.sum() / max(int(alive.sum()), 1)}
-        for k in KEYS[1:]:
+        for k in KEYS:
             out[name][k] = float((recs[k] * mask).sum() / n)
     return out
 

@@ -179,10 +179,9 @@ def sensed_reactive(
     (radius - r) / radius; the pushes are summed and divided by √(occupied bins), so a near
     body covering many bins does not count as many bodies. ``tau`` (steps, >= 1): the
     command's time constant (:func:`_reactive_thrust`); 1, the rule's own, saturates at a
-    velocity error of one step's dv (its actions chatter between the bounds), while
-    ``v_max / dv_step`` (13.3 steps in the paper's world) makes the command linear in the
-    observed velocity error up to the speed limit (a probe of a smooth teacher, issue 25: too
-    slow to dodge, docs/results.md). A probe and a teacher (beyond the paper), not a method of
+    velocity error of one step's dv, while ``v_max / dv_step`` (13.3 steps in the paper's
+    world) makes the command linear in the observed velocity error up to the speed limit (a
+    probe of a smooth teacher, issue 25: too slow to dodge, docs/results.md). A probe and a teacher (beyond the paper), not a method of
     the paper."""
     m = params.histogram_bins
     hist = obs[..., 6 : 6 + m * m]  # the newest histogram comes first in a stack
