@@ -1,4 +1,4 @@
-"""Where an evader's actions depart from the ``sensed-reactive`` rule's (issue 25's probe of
+"""Where an evader's actions depart from the ``sensed-reactive`` rule's (a probe of
 the cloned evaders): on the states the evader itself visits.
 
     python scripts/clone_gap.py runs/lever_bc50/seed0 --adversaries 'lqr-experts,R=1000' \\

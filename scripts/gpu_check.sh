@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One-shot GPU check of darl (README "paper on a GPU"), for a machine with a CUDA GPU whose
+# One-shot GPU check of darl (docs/scaling.md), for a machine with a CUDA GPU whose
 # Python has JAX with CUDA, Flax, Optax, NumPy, SciPy, matplotlib, rich and pytest (and
 # optionally PyTorch with CUDA for the learner's reference). Dependencies it lacks come from
 # .whl/ (scripts/gpu_wheels.sh); darl itself runs from src/ (nothing is installed).

@@ -10,7 +10,7 @@ evader-phase chunks (``train/success_rate``, every training episode that ended i
 the unopposed ones of ``stage2.unopposed_fraction`` included) with the time-out % of the
 last, and the mean ``evader/anchor_kl`` (nats per action dimension) of the last chunks. A
 seed whose run has no final ``evader.msgpack`` is skipped. Reads nothing of the test
-protocol, so it may choose between levers (issue 25's selection rule).
+protocol, so it may choose between levers (the selection rule: never choose on the test experts).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The SPEC §5 calibration of the experts' controller (``darl controller calibrate``), the
+"""The docs/spec.md §5 calibration of the experts' controller (``darl controller calibrate``), the
 reference recipe's config, the named shipped controllers and the ``experts,c=NAME`` variant."""
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def test_reference_recipe_config_and_activation_names():
     )
     assert (s.batch_size, s.gamma) == (256, 0.99)
     assert c.controller.total_steps == 20_000_000 and c.controller.candidate_interval > 0
-    assert c.sac.activation == "relu"  # the evader keeps SPEC §7's ReLU
+    assert c.sac.activation == "relu"  # the evader keeps the ReLU of docs/spec.md §7
     with pytest.raises(ValueError, match=r"controller_sac\.activation.*relu.*tanh"):
         load_config("smoke", ['controller_sac.activation="sigmoid"'])
     with pytest.raises(ValueError, match=r"controller\.candidate_interval"):
@@ -123,7 +123,7 @@ def test_calibrate_command_writes_targets_and_rates(tmp_path, capsys):
     argv = ["controller", "calibrate", "--episodes", "6", "--batch", "6", "--out", str(out)]
     assert cli.main(argv) == 0
     text = capsys.readouterr().out
-    assert "SPEC target" in text and "| scripted | success |" in text
+    assert "target % (docs/spec.md §5)" in text and "| scripted | success |" in text
     doc = json.loads((out / "calibration.json").read_text())
     assert doc["targets_pct"] == cal.SPEC_TARGETS
     assert doc["tolerance_pp"]["scripted/success"] == 6.0

@@ -1,4 +1,4 @@
-"""The controller task, its trainer and the shipped controller c() (SPEC §5)."""
+"""The controller task, its trainer and the shipped controller c() (docs/spec.md §5)."""
 
 import json
 
@@ -59,9 +59,10 @@ def test_rewards_and_endings():
 
 def test_shipped_controller_reaches_the_goals_in_closed_loop():
     """From the task's starts (40 m goals), fed goal - state every step, the shipped controller
-    ends at least 90% of 200 episodes within 1 m of the goal (SPEC §5's go-to-goal check), with
-    mean and sampled actions; sampled, it reaches the task's 6-D tolerance (0.1) in 90%. The
-    strong controller reaches the 6-D tolerance in 95% with both (its bound as the shipped one)."""
+    ends at least 90% of 200 episodes within 1 m of the goal (the go-to-goal check of
+    docs/spec.md §5), with mean and sampled actions; sampled, it reaches the task's 6-D
+    tolerance (0.1) in 90%. The strong controller reaches the 6-D tolerance in 95% with both
+    (its bound as the shipped one)."""
     for name, six_d in (("calibrated", (False, True)), ("strong", (True, True))):
         ctrl = shipped_controller(name)
         for det, tight in zip((True, False), six_d, strict=True):
@@ -99,7 +100,7 @@ def test_shipped_sidecar_records_how_it_was_trained():
     assert "darl train controller" in trained["command"]
     net = meta["extra"]["network"]
     assert (net["hidden"], net["activation"]) == ([256, 256], "tanh")  # the reference's recipe
-    cal = meta["extra"]["calibration"]  # how it was chosen (SPEC §5)
+    cal = meta["extra"]["calibration"]  # how it was chosen (docs/spec.md §5)
     assert cal["candidates_compared"] >= 10 and cal["seed11"]["score"] <= 1.0
     assert cal["seed12"]["score"] <= 1.0
     strong = json.loads((shipped_controller_dir("strong") / "controller.json").read_text())

@@ -1,4 +1,4 @@
-"""Stage II diagnostics of the report (issue 17) on hand-made run files (no training)."""
+"""Stage II diagnostics of the report on hand-made run files (no training)."""
 
 import json
 

@@ -1,4 +1,5 @@
-"""EVADE planner (SPEC §6): plans, replanning, Stage I episodes and the Stage II test protocol.
+"""EVADE planner (docs/spec.md §6): plans, replanning, Stage I episodes and the Stage II test
+protocol.
 
 Compiled functions are shared through module-scoped fixtures; every Stage I check runs the same
 batch-of-4 episode program.

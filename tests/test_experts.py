@@ -1,4 +1,5 @@
-"""The test protocol's experts (SPEC §5): held relative goals fed to the learned controller."""
+"""The test protocol's experts (docs/spec.md §5): held relative goals fed to the learned
+controller."""
 
 import jax
 import jax.numpy as jnp
@@ -180,7 +181,7 @@ def test_held_goal_blocker_overshoots_where_the_lqr_blocker_holds(games):
     """The blind go-to-goal flyer against a blocker pair: the held-goal blocker overshoots its
     stale target, so the flyer gets past it in a share of episodes (measured 2026-12-15, 500
     episodes: first goal reached in 32%), while the LQR blocker, with full state feedback,
-    holds the midpoint. Against the full expert pair (the calibrated c(), SPEC §5: 62.4%
+    holds the midpoint. Against the full expert pair (the calibrated c(), docs/spec.md §5: 62.4%
     failure at the reference's strength) the flyer is caught in most episodes, and against
     the strong c() (97.8% failure measured 2026-12-17) in nearly all."""
     from darl.agents.policy import scripted_evader

@@ -1,4 +1,4 @@
-"""``histogram_stack`` (beyond the paper, issue 25): the evader sees its last k histograms.
+"""``histogram_stack`` (beyond the paper): the evader sees its last k histograms.
 
 Checked on both stages: k = 1 is the paper's observation; with k > 1 the newest histogram is
 the k = 1 observation's, each step shifts the stack by one, a reset repeats the first

@@ -186,7 +186,7 @@ def _package_graph(package: str) -> dict[str, set[str]]:
 
 def test_reproduce_modules_import_no_cycle():
     """``runner`` dispatches to ``onejob``, ``batch`` and ``ray_executor``; they share
-    ``jobdirs`` and ``jobs`` and import no module back (issue 26)."""
+    ``jobdirs`` and ``jobs`` and import no module back."""
     graph = _package_graph("darl.reproduce")
     assert {"darl.reproduce.runner", "darl.reproduce.batch"} <= set(graph)
     cycle = _cycle(graph)

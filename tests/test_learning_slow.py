@@ -2,7 +2,8 @@
 
 Stage I with ONE obstacle for the whole run, with the ``quick`` preset's learner (128x128
 networks, 16 x 16 histogram, learning rates 1e-3, training intensity 8, updates grouped
-every 8 iterations, 16 envs; the SPEC reward, dynamics, batch 256 and target entropy 0.3):
+every 8 iterations, 16 envs; the reward and dynamics of docs/spec.md, batch 256 and target
+entropy 0.3):
 the evader's success rate must rise well above the untrained policy's within 600k env steps
 (about 4 min on the 2-core development CPU).
 

@@ -1,4 +1,4 @@
-"""Worker deaths under ``darl reproduce --executor ray`` (marked ``cluster``; issue 26 item 5).
+"""Worker deaths under ``darl reproduce --executor ray`` (marked ``cluster``).
 
 A real Ray worker is killed (``SIGKILL`` of its pid, which the task writes into
 ``logs/<job>.attempts.jsonl`` as it starts) in the middle of a smoke Stage I, once its first

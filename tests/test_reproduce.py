@@ -192,7 +192,7 @@ def test_every_report_file(passes):
     for f in REPORT_FILES:
         assert (rep / f).is_file() and (rep / f).stat().st_size > 0, f
     md = (rep / "report.md").read_text()
-    assert "## The experts' controller c()" in md and "| 0.5 |" in md  # the SPEC §5 table
+    assert "## The experts' controller c()" in md and "| 0.5 |" in md  # the docs/spec.md §5 table
     assert "with **sample** actions" in md
     for link in re.findall(r"\]\(([^)]+)\)", md):
         assert (rep / link).is_file(), link
@@ -441,7 +441,7 @@ def test_expert_speeds_option(capsys):
         "sensitivity/EVADE-vs-lqr-experts@0.2/seed0",
     ]
     with pytest.raises(SystemExit):
-        cli.main(["reproduce", "--out", "x", "--expert-speeds", "0.5,2"])
+        cli.main(["reproduce", "--preset", "smoke", "--out", "x", "--expert-speeds", "0.5,2"])
     assert "--expert-speeds takes cruise fractions in (0, 1]" in capsys.readouterr().err
 
 
@@ -502,7 +502,7 @@ def test_expert_trackers_option(capsys):
         "sensitivity/EVADE-vs-experts,c=strong/seed0",
     ]
     with pytest.raises(SystemExit):
-        cli.main(["reproduce", "--out", "x", "--expert-trackers", "10,0"])
+        cli.main(["reproduce", "--preset", "smoke", "--out", "x", "--expert-trackers", "10,0"])
     assert "--expert-trackers takes LQR thrust weights > 0" in capsys.readouterr().err
 
 
@@ -550,7 +550,7 @@ def test_evader_actions_and_controller_are_job_inputs(capsys, tmp_path):
         cli.main(argv + ["--evader-actions", "greedy"])
     assert "invalid choice: 'greedy'" in capsys.readouterr().err
     assert cli.main(argv + ["--controller", str(tmp_path / "none")]) == 2
-    assert "controller.json not found" in capsys.readouterr().err
+    assert f"--controller {tmp_path / 'none'}: no such directory" in capsys.readouterr().err
 
 
 def test_preset_file_gets_its_own_eval_sizes(tmp_path):

@@ -1,4 +1,5 @@
-"""Stage I: every reward and termination row of SPEC §3, resets, curriculum, determinism."""
+"""Stage I: every reward and termination row of docs/spec.md §3, resets, curriculum,
+determinism."""
 
 import functools
 

@@ -1,4 +1,5 @@
-"""Stage II: every reward / termination row of SPEC §4, resets, observations, experts, rollouts."""
+"""Stage II: every reward / termination row of docs/spec.md §4, resets, observations, experts,
+rollouts."""
 
 import jax
 import jax.numpy as jnp
@@ -265,7 +266,7 @@ def test_rollout_is_deterministic_and_records():
 
 
 def test_evader_time_penalty_is_a_cost_per_step_off_by_default():
-    """``evader_time_penalty`` (beyond the paper, issue 25): the evader's reward falls by the
+    """``evader_time_penalty`` (beyond the paper): the evader's reward falls by the
     penalty at every step, the adversaries' is unchanged; 0 (the default) is the paper's
     reward; negative values are an error naming the field. A config override sets it."""
     import dataclasses

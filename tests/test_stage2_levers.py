@@ -1,6 +1,7 @@
-"""Stage II's options beyond the paper (issue 17) at smoke size: the adaptive handover, the
-trust-region anchor to the Stage I evader, unopposed episodes, and the run's diagnostics (the
-handover balance, the evaluation against adversaries that never thrust)."""
+"""Stage II's options beyond the paper at smoke size (docs/spec.md, departures): the adaptive
+handover, the trust-region anchor to the Stage I evader, unopposed episodes, the adversary
+curriculum, the cloning term, and the run's diagnostics (the handover balance, the evaluation
+against adversaries that never thrust)."""
 
 import jax
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 from darl.train.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage2 import make_stage2_trainer, train_stage2
-from darl.train.stage2_eval import anchor_weight
+from darl.train.stage2_aids import adversary_actions, term_weight, thrust_scale
 
 BASE = [
     "stage2.method=darl",
@@ -62,12 +63,12 @@ def test_option_errors():
             load_config("smoke", [f"stage2.{key}={bad}"])
 
 
-def test_anchor_weight_schedule():
-    assert float(anchor_weight(np.int32(100), np.int32(100), 10.0, 0)) == 10.0
-    assert float(anchor_weight(np.int32(5000), np.int32(100), 10.0, 0)) == 10.0
-    assert float(anchor_weight(np.int32(100), np.int32(100), 10.0, 400)) == pytest.approx(10.0)
-    assert float(anchor_weight(np.int32(300), np.int32(100), 10.0, 400)) == pytest.approx(5.0)
-    assert float(anchor_weight(np.int32(900), np.int32(100), 10.0, 400)) == 0.0
+def test_term_weight_schedule():
+    assert float(term_weight(np.int32(100), np.int32(100), 10.0, 0)) == 10.0
+    assert float(term_weight(np.int32(5000), np.int32(100), 10.0, 0)) == 10.0
+    assert float(term_weight(np.int32(100), np.int32(100), 10.0, 400)) == pytest.approx(10.0)
+    assert float(term_weight(np.int32(300), np.int32(100), 10.0, 400)) == pytest.approx(5.0)
+    assert float(term_weight(np.int32(900), np.int32(100), 10.0, 400)) == 0.0
 
 
 def test_defaults_keep_the_paper_schedule(configs, evader):
@@ -145,65 +146,77 @@ def test_evaluations_include_unopposed_success(lever_run):
     )
 
 
+def test_thrust_ramp_schedule():
+    """The adversary curriculum's factor: ``start`` at the handover (and before it), linear to
+    1 over ``steps`` env steps, 1 after; always 1 when the ramp is off."""
+    f = lambda t: float(thrust_scale(np.int32(t), np.int32(100), 0.2, 400))  # noqa: E731
+    assert f(0) == pytest.approx(0.2) and f(100) == pytest.approx(0.2)
+    assert f(300) == pytest.approx(0.6) and f(500) == 1.0 and f(10_000) == 1.0
+    assert float(thrust_scale(np.int32(300), np.int32(100), 1.0, 0)) == 1.0
+    actions = np.ones((4, 2, 3), np.float32)
+    unopposed = np.array([True, False, False, False])
+    cfg = load_config(
+        "smoke", ["stage2.adversary_ramp_start=0.2", "stage2.adversary_ramp_steps=400"]
+    )
+    out = np.asarray(adversary_actions(actions, cfg.stage2, True, unopposed, np.int32(300), 100))
+    np.testing.assert_allclose(out, 0.6)  # unopposed_fraction is 0: no episode is unopposed
+    out = np.asarray(adversary_actions(actions, cfg.stage2, False, unopposed, np.int32(300), 100))
+    np.testing.assert_array_equal(out, actions)  # the adversary phase plays them as they are
+    for bad in (["stage2.adversary_ramp_start=0.0"], ["stage2.adversary_ramp_start=1.5"]):
+        with pytest.raises(ValueError, match="stage2.adversary_ramp_start"):
+            load_config("smoke", bad)
+    with pytest.raises(ValueError, match="stage2.adversary_ramp_steps"):
+        load_config("smoke", ["stage2.adversary_ramp_start=0.5"])
+
+
+def test_removed_options_load_only_when_off():
+    """The options whose study measured null were removed: a saved config holding them at
+    their off value still loads, any other value names the option and the record."""
+    cfg = load_config("smoke", ["stage2.teacher_fraction=0.0", "stage2.evader_buffer_reset=false"])
+    assert not hasattr(cfg.stage2, "teacher_fraction")
+    for ov in ("stage2.teacher_fraction=0.25", "stage2.evader_buffer_reset=true"):
+        with pytest.raises(ValueError, match=ov.split("=")[0] + ".*docs/notebook.md"):
+            load_config("smoke", [ov])
+
+
 @pytest.mark.slow  # two trainers compiled: the slow CI step (docs/test-suite.md)
-def test_evader_buffer_reset_at_the_handover(configs, evader):
-    """With ``stage2.evader_buffer_reset`` the evader's buffer holds only the evader phase's
-    transitions (here 1280 - 1024 env steps = 8 rows of 32 envs), without it every step since
-    the start (40 rows); the adversary phase is the same bit for bit, and the evader still
-    updates after the reset."""
-    reset_cfg = load_config("smoke", BASE + ["stage2.evader_buffer_reset=true"])
-    plain, reset = make_stage2_trainer(configs[0]), make_stage2_trainer(reset_cfg)
+def test_thrust_ramp_in_the_evader_phase(configs, evader):
+    """With the adversary curriculum the adversary phase is the plain run's bit for bit; after
+    the handover (1024 env steps) the adversaries' played actions, as their buffers store them,
+    are at most the ramp's factor (0.1 rising by 0.9 / 2048 per env step) in every axis."""
+    big = ["adversary_sac.buffer_capacity=16384"]  # 256 rows per column: no ring overwrite
+    cfg0 = load_config("smoke", BASE + big)
+    cfg = load_config(
+        "smoke",
+        BASE + big + ["stage2.adversary_ramp_start=0.1", "stage2.adversary_ramp_steps=2048"],
+    )
+    plain, ramped = make_stage2_trainer(cfg0), make_stage2_trainer(cfg)
     a = plain.init(jax.random.PRNGKey(0), evader)
-    b = reset.init(jax.random.PRNGKey(0), evader)
+    b = ramped.init(jax.random.PRNGKey(0), evader)
     for i in range(10):  # 10 chunks of 128 env steps; the handover at 1024 (8 chunks)
         a, _ = plain.chunk(a)
-        b, _ = reset.chunk(b)
+        b, _ = ramped.chunk(b)
         if i == 7:  # the last adversary-phase chunk: nothing differs yet
             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
                 np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    assert int(a.t_switch) == int(b.t_switch) == 1024
-    assert np.all(np.asarray(a.evader_buffer.count) == 40)
-    assert np.all(np.asarray(b.evader_buffer.count) == 8)
-    assert int(b.evader_updates) > 0 and int(a.evader_updates) > 0
-    with pytest.raises(ValueError, match="stage2.evader_buffer_reset"):
-        load_config("smoke", ["stage2.evader_buffer_reset=3"])
-
-
-@pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
-def test_teacher_flies_its_envs_in_the_evader_phase(configs, evader):
-    """With ``stage2.teacher_fraction=0.25`` the first 8 of 32 envs are flown by the
-    ``sensed-reactive`` rule after the handover (their buffer rows hold its actions, computed
-    from the stored observation) and by the evader before it (bit for bit the plain run)."""
-    from darl.agents import experts, replay
-
-    cfg = load_config("smoke", BASE + ["stage2.teacher_fraction=0.25"])
-    plain, taught = make_stage2_trainer(configs[0]), make_stage2_trainer(cfg)
-    a = plain.init(jax.random.PRNGKey(0), evader)
-    b = taught.init(jax.random.PRNGKey(0), evader)
-    for i in range(10):  # the handover at 1024 env steps (8 chunks of 128)
-        a, _ = plain.chunk(a)
-        b, metrics = taught.chunk(b)
-        if i == 7:
-            for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    assert int(metrics["taught_episodes"]) > 0
-    assert int(np.sum(metrics["taught_results"])) == int(metrics["taught_episodes"])
-    buf = b.evader_buffer
-    obs = np.concatenate(
-        [np.asarray(buf.obs_float), np.asarray(replay.decode_hist(buf.obs_hist))], axis=-1
-    )[32:40]  # the 8 rows (env steps 1024-1279) of the evader phase
-    rule = np.asarray(experts.sensed_reactive(jax.numpy.asarray(obs), cfg.stage2_env()))
-    match = np.all(np.abs(rule - np.asarray(buf.action)[32:40]) < 1e-3, axis=-1)  # [8, 32]
-    assert match[:, :8].mean() > 0.9 and match[:, 8:].mean() < 0.1, match.mean(axis=0)
-    with pytest.raises(ValueError, match="stage2.teacher_fraction"):
-        load_config("smoke", ["stage2.teacher_fraction=1.5"])
+            ptr_switch = np.asarray(b.adversary_buffers.ptr)  # [n_policies, columns]
+    ptr_end = np.asarray(b.adversary_buffers.ptr)
+    rows = np.arange(np.asarray(b.adversary_buffers.action).shape[1])[None, :, None]
+    after = (rows >= ptr_switch[:, None, :]) & (rows < ptr_end[:, None, :])
+    before = rows < ptr_switch[:, None, :]
+    act = np.abs(np.asarray(b.adversary_buffers.action)).max(axis=-1)  # [n, rows, columns]
+    assert after.sum() > 0 and before.sum() > 0
+    # env steps 1024-1279: factor <= 0.1 + 0.9 * 256 / 2048
+    assert act[after].max() <= 0.1 + 0.9 * 256 / 2048 + 1e-6
+    assert act[before].max() > 0.5  # the same policies at full thrust before the handover
+    assert int(b.evader_updates) > 0
 
 
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_teacher_bc_term_in_the_evader_phase(evader):
     """``stage2.teacher_bc`` adds the imitation term to the evader's updates (its metric
     ``teacher_mse`` in [0, 4], summed per chunk); here without the anchor (the study runs
-    it with the anchor, both terms through :func:`darl.train.stage2_eval.evader_update`)."""
+    it with the anchor, both terms through :func:`darl.train.stage2_aids.evader_update`)."""
     cfg = load_config("smoke", BASE + ["stage2.teacher_bc=5.0"])
     trainer = make_stage2_trainer(cfg)
     st = trainer.init(jax.random.PRNGKey(0), evader)

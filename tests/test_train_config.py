@@ -1,4 +1,4 @@
-"""Run configuration: presets, overrides, validation messages, methods (SPEC §7-§10)."""
+"""Run configuration: presets, overrides, validation messages, methods (docs/spec.md §7-§10)."""
 
 import pytest
 

@@ -234,18 +234,18 @@ def test_stage2_from_stage1_dir_errors(tmp_path, capsys):
     rc = cli.main(
         ["train", "stage2", "--method", "darl", "--preset", "smoke", "--out", str(tmp_path / "o")]
     )
-    assert rc == 2 and "--evader" in capsys.readouterr().err
+    assert rc == 2 and "--stage1" in capsys.readouterr().err
     rc = cli.main(
         [
             "train", "stage2", "--method", "foo", "--preset", "smoke",
-            "--evader", str(tmp_path), "--out", str(tmp_path / "o"),
+            "--stage1", str(tmp_path), "--out", str(tmp_path / "o"),
         ]
     )  # fmt: skip
     assert rc == 2 and "DARL" in capsys.readouterr().err
     rc = cli.main(
         [
             "train", "stage2", "--method", "sa", "--preset", "smoke",
-            "--evader", str(tmp_path / "none"), "--out", str(tmp_path / "o2"),
+            "--stage1", str(tmp_path / "none"), "--out", str(tmp_path / "o2"),
         ]
     )  # fmt: skip
     assert rc == 2 and "Stage I" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""The learned go-to-goal controller c() of the test experts (SPEC §5 [decision]).
+"""The learned go-to-goal controller c() of the test experts (docs/spec.md §5 [decision]).
 
 c() maps a 6-value command ``g = goal - state`` (m, m/s) to a normalised thrust in [-1, 1]³:
 the actor of a SAC run on the controller task (:mod:`darl.world.controller`,
@@ -35,7 +35,8 @@ from darl.agents.networks import ACTIVATIONS, Actor
 from darl.world.controller import controller_input
 
 KIND = "controller"
-#: The SPEC §5 table of the reference controller (mean action, Δv = 0): ‖Δp‖ -> (‖a‖, cos).
+#: The docs/spec.md §5 table of the reference controller (mean action, Δv = 0):
+#: ‖Δp‖ -> (‖a‖, cos).
 REFERENCE_RESPONSE = {1.0: (0.99, 0.93), 0.5: (0.77, 0.87), 0.2: (0.53, 0.48)}
 
 
@@ -154,7 +155,7 @@ def load_controller(directory: str | Path) -> Controller:
 
 
 #: The controllers that ship with darl, by name -> package data directory. ``calibrated`` is
-#: the default experts' c() (chosen by the SPEC §5 calibration, the paper's strength);
+#: the default experts' c() (chosen by the docs/spec.md §5 calibration, the paper's strength);
 #: ``strong`` is the controller of 2026-12-15 (ReLU, lr 1e-3, intensity 8: far stronger
 #: experts), kept as a named variant for sensitivity studies (``experts,c=strong``).
 NAMED_CONTROLLERS = {"calibrated": "controller", "strong": "controller_strong"}

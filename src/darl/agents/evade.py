@@ -1,4 +1,4 @@
-"""EVADE: the authors' look-ahead path planner, as a jit-able evader policy (SPEC §6).
+"""EVADE: the authors' look-ahead path planner, as a jit-able evader policy (docs/spec.md §6).
 
 A vector-field-histogram style planner with no learning. Every plan starts at the evader's
 current position p₀ (the *plan origin*) and sees only the body points closer than the sensor
@@ -34,7 +34,7 @@ arrays of waypoints with masks, a fixed 10-point path) so the policy runs inside
 ``vmap`` rollouts. Under ``vmap`` the replanning ``lax.cond`` becomes a select, i.e. a plan is
 computed every step; a plan costs about ``shells × m² × N`` distance evaluations (N body points).
 
-Decisions where SPEC §6 is silent:
+Decisions where docs/spec.md §6 is silent:
 
 * [decision] Bin centres sit at the middle radius of their shell; a shell-s bin is "within
   reach" of the goal when the goal's distance from p₀ is below the shell's outer radius
@@ -93,7 +93,7 @@ from darl.world.stage2 import Stage2State
 
 @dataclasses.dataclass(frozen=True)
 class EvadeConfig:
-    """EVADE planner settings (SPEC §6). Lengths in m, angles in rad."""
+    """EVADE planner settings (docs/spec.md §6). Lengths in m, angles in rad."""
 
     angle_bins: int = 30  # sections per angle (azimuth and elevation)
     shells: int = 5  # radial shells over the sensor range

@@ -1,4 +1,4 @@
-"""Expert heuristic adversaries and the scripted go-to-goal evader (SPEC §5, paper Alg. 2).
+"""Expert heuristic adversaries and the scripted go-to-goal evader (docs/spec.md §5, paper Alg. 2).
 
 The test protocol's experts (:func:`held_goal_actions`, the reference's semantics [ref]):
 every ``retarget_every`` (N = 15) steps adversary i computes a 6-value **relative goal**
@@ -181,8 +181,8 @@ def sensed_reactive(
     command's time constant (:func:`_reactive_thrust`); 1, the rule's own, saturates at a
     velocity error of one step's dv, while ``v_max / dv_step`` (13.3 steps in the paper's
     world) makes the command linear in the observed velocity error up to the speed limit (a
-    probe of a smooth teacher, issue 25: too slow to dodge, docs/results.md). A probe and a teacher (beyond the paper), not a method of
-    the paper."""
+    probe of a smooth teacher: too slow to dodge, docs/notebook.md). A probe and a teacher
+    (beyond the paper), not a method of the paper."""
     m = params.histogram_bins
     hist = obs[..., 6 : 6 + m * m]  # the newest histogram comes first in a stack
     r = params.sensor_range * (1.0 - hist) + params.body_radius

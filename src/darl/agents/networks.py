@@ -42,8 +42,8 @@ from jax import lax
 ACTOR_OUTPUTS = ("linear", "sine")
 
 #: Allowed hidden-layer activations (``activation`` of :class:`MLP`, :class:`Actor`,
-#: :class:`Critic`): ReLU (the default, SPEC §7) or tanh (the reference's go-to-goal
-#: controller, SPEC §5).
+#: :class:`Critic`): ReLU (the default, docs/spec.md §7) or tanh (the reference's go-to-goal
+#: controller, docs/spec.md §5).
 ACTIVATIONS = {"relu": nn.relu, "tanh": jnp.tanh}
 
 #: Bounds of the pre-squash log standard deviation for the ``linear`` output

@@ -100,7 +100,7 @@ def expert_adversaries(
     retarget_every: int = experts.RETARGET_EVERY,
     deterministic: bool = False,
 ) -> Policy:
-    """The test protocol's experts (SPEC §5): held relative goals fed to the learned
+    """The test protocol's experts (docs/spec.md §5): held relative goals fed to the learned
     controller c(); ``roles`` per slot (default: blocker, collider, blocker, ...).
 
     ``controller``: a :class:`darl.agents.controller.Controller` (default: the shipped one);
@@ -138,7 +138,7 @@ def lqr_expert_adversaries(
     ``tracker`` configures their controller c() (e.g. ``TrackerConfig(cruise_fraction=0.5)``
     for experts that cruise at half the speed limit, ``TrackerConfig(thrust_weight=1000.0)``
     for a slower-settling tracker) and ``retarget_every`` (steps, integer >= 1) how often they
-    recompute their target points; the defaults are the test protocol's (SPEC §5).
+    recompute their target points; the defaults are the test protocol's (docs/spec.md §5).
 
     The name is ``lqr-experts`` for the defaults, otherwise ``lqr-experts@F`` followed by
     ``,R=<thrust weight>`` / ``,N=<retarget interval>`` where those differ from the defaults

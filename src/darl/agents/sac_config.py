@@ -1,5 +1,5 @@
 """The configuration of a SAC learner (:mod:`darl.agents.sac`): :class:`SACConfig` (the
-hyperparameters of SPEC §7, validated on construction), :func:`updates_per_insert` (what
+hyperparameters of docs/spec.md §7, validated on construction), :func:`updates_per_insert` (what
 ``training_intensity`` means) and the defaults of the divergent loss
 (:func:`darl.agents.sac_losses.kl_schedule`).
 
@@ -14,7 +14,7 @@ from typing import Any
 
 from darl.agents.networks import ACTIVATIONS, ACTOR_OUTPUTS, MATMUL_DTYPES
 
-#: Defaults of the divergent loss (SPEC): c_KL, alpha_KL and the linear decay window
+#: Defaults of the divergent loss (docs/spec.md §8): c_KL, alpha_KL and the linear decay window
 #: [t_start, t_stop] in environment steps.
 DEFAULT_KL_C = 1.0
 DEFAULT_KL_ALPHA = 100.0
@@ -32,7 +32,7 @@ def _is_real(x: Any) -> bool:
 
 @dataclass(frozen=True)
 class SACConfig:
-    """SAC hyperparameters (defaults follow the project SPEC).
+    """SAC hyperparameters (defaults follow docs/spec.md §7).
 
     Attributes:
         gamma: discount factor, in [0, 1).
@@ -56,10 +56,11 @@ class SACConfig:
         matmul_dtype: precision of the hidden layers' matrix products, ``"float32"`` (default)
             or ``"bfloat16"`` (mixed precision: bfloat16 kernels, inputs kept to ~16 bits,
             float32 accumulation, parameters and everything else float32; see
-            :mod:`darl.agents.networks`). An addition to SPEC §7 for bfloat16 matrix hardware;
-            the presets keep float32.
-        activation: hidden-layer activation of actor and critic, ``"relu"`` (default, SPEC
-            §7) or ``"tanh"`` (the reference's go-to-goal controller recipe, SPEC §5).
+            :mod:`darl.agents.networks`). An addition to docs/spec.md §7 for bfloat16 matrix
+            hardware; the presets keep float32.
+        activation: hidden-layer activation of actor and critic, ``"relu"`` (default,
+            docs/spec.md §7) or ``"tanh"`` (the reference's go-to-goal controller recipe,
+            docs/spec.md §5).
     """
 
     gamma: float = 0.99

@@ -168,7 +168,7 @@ def anchor_kl_loss(
     ``KL`` is the mean over batch and action dimensions of :func:`gaussian_kl` of the
     pre-squash Gaussians (tanh is a bijection, so it equals the KL of the squashed policies).
     The anchor's outputs are stop-gradiented. Not in the paper: a Stage II option (darl's
-    ``stage2.anchor_kl``) that keeps the evader near its Stage I policy (issue 17).
+    ``stage2.anchor_kl``) that keeps the evader near its Stage I policy.
     """
     mean_0 = jax.lax.stop_gradient(mean_0)
     log_std_0 = jax.lax.stop_gradient(log_std_0)
@@ -182,7 +182,7 @@ def imitation_loss(
     """Behaviour-cloning term to a teacher's actions: ``w * mean_B,d (tanh(mu) - a_T)^2`` and
     the mean squared error, ``mu`` the actor's pre-squash mean (so the policy's deterministic
     action is pulled to the teacher's). ``target_action`` is stop-gradiented. Not in the
-    paper: a Stage II option (darl's ``stage2.teacher_bc``, issue 25)."""
+    paper: a Stage II option (darl's ``stage2.teacher_bc``)."""
     target_action = jax.lax.stop_gradient(target_action)
     mse = jnp.mean(jnp.square(jnp.tanh(mean) - target_action))
     return weight * mse, mse

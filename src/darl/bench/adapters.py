@@ -23,7 +23,7 @@ IDS = {
     "ObstacleAvoidance": "darl/ObstacleAvoidance-v0",
     "CatMouseVsExperts": "darl/CatMouseVsExperts-v0",
 }
-#: the target of issue 18 (checked at N = 256)
+#: the target (checked at N = 256)
 TARGET = "native vector env at N = 256 >= 50% of the raw batched env"
 TARGET_N, TARGET_RATIO = 256, 0.5
 #: one autoreset mode for raw, vector and SB3 (which needs it): they share compiled programs

@@ -56,7 +56,7 @@ from darl.agents.networks import F32_PRECISION
 from darl.bench.torch_sac import TorchSAC
 from darl.files import atomic_write_text
 
-#: Evader observation layout (SPEC): 6 float features + 900-bin point-cloud histogram.
+#: Evader observation layout (docs/spec.md §3): 6 float features + 900-bin point-cloud histogram.
 EVADER_N_FLOAT = 6
 EVADER_N_HIST = 900
 EVADER_ACT_DIM = 3

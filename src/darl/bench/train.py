@@ -326,7 +326,7 @@ def bench_train(
 
 
 TARGET_SEEDS_WALL_RATIO = 1.6
-"""Issue 16's target: 3 seeds batched in <= 1.6 x the wall time of one seed (quick widths)."""
+"""The target: 3 seeds batched in <= 1.6 x the wall time of one seed (quick widths)."""
 
 SEEDS_METHOD = (
     "the compiled Stage II chunk of K seeds at once (trainer.chunk_seeds: the one-seed chunk "

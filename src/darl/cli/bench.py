@@ -5,10 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from darl.agents.networks import MATMUL_DTYPES
-from darl.bench.learner import TORCH_DEVICES, bench_learner
-from darl.bench.train import DEFAULT_CAPACITY, bench_train
-from darl.cli.args import positive_int
+from darl.cli.args import PRESETS, STAGE2_METHODS, command, positive_int, stage2_method
+
+# kept in sync with darl.agents.networks, darl.bench.learner and darl.bench.train (tested); not
+# imported here so that building the ``darl`` parser stays cheap (no jax import)
+MATMUL_DTYPES = ("float32", "bfloat16")
+TORCH_DEVICES = ("auto", "cpu", "cuda")
+DEFAULT_CAPACITY = 200_000
 
 
 def _envs(args):
@@ -27,20 +30,42 @@ def _envs(args):
 
 
 def _add_envs(bsub) -> None:
-    be = bsub.add_parser("envs", help="vectorised env and adapter steps/s")
-    be.add_argument("--batch-sizes", type=str, default="1,4,16,64,256,1024,4096")
+    be = command(
+        bsub,
+        "envs",
+        help="vectorised env and adapter steps/s",
+        description="Time the jit-compiled vectorised environments at several batch sizes, "
+        "and the Gymnasium / PettingZoo adapters and vector envs; print the JSON.",
+        examples="  darl bench envs\n"
+        "  darl bench envs --batch-sizes 1,64,1024 --repeats 1 --out runs/bench_envs.json",
+    )
+    be.add_argument(
+        "--batch-sizes",
+        type=str,
+        default="1,4,16,64,256,1024,4096",
+        metavar="N,N,...",
+        help="comma-separated batch sizes of the vectorised env rows",
+    )
     be.add_argument(
         "--steps",
         type=positive_int("--steps"),
         default=64,
         help="env steps per timed call and batch element",
     )
-    be.add_argument("--repeats", type=positive_int("--repeats"), default=3)
-    be.add_argument("--adapter-steps", type=positive_int("--adapter-steps"), default=2000)
+    be.add_argument(
+        "--repeats", type=positive_int("--repeats"), default=3, help="timed calls (best of)"
+    )
+    be.add_argument(
+        "--adapter-steps",
+        type=positive_int("--adapter-steps"),
+        default=2000,
+        help="steps timed per adapter row",
+    )
     be.add_argument(
         "--vector-sizes",
         type=_ints("--vector-sizes"),
         default=(16, 256),
+        metavar="N,N,...",
         help="N of the native vector env and SB3 VecEnv rows (the target is checked at 256)",
     )
     be.add_argument(
@@ -48,14 +73,27 @@ def _add_envs(bsub) -> None:
         default="ObstacleAvoidance,CatMouseVsExperts",
         help="comma-separated envs of the adapter rows (ObstacleAvoidance, CatMouseVsExperts)",
     )
-    be.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    be.add_argument(
+        "--out", type=Path, default=None, metavar="FILE", help="also write the JSON here"
+    )
     be.set_defaults(func=_envs)
 
 
 def register(sub) -> None:
     """Add ``darl bench`` and its targets to the top-level sub-parsers."""
-    b = sub.add_parser("bench", help="benchmarks (JSON on stdout)")
-    bsub = b.add_subparsers(dest="target", required=True)
+    b = command(
+        sub,
+        "bench",
+        help="benchmarks: env steps/s, SAC updates/s, end-to-end training (JSON on stdout)",
+        description="Measure speed, not learning: the vectorised envs and adapters (envs), "
+        "the SAC learner against the matmul peak and a PyTorch reference (learner), and "
+        "end-to-end Stage II training (train). Each prints JSON; docs/benchmarks.md has "
+        "measured numbers.",
+        examples="  darl bench envs --out runs/bench_envs.json\n"
+        "  darl bench learner --no-torch\n"
+        "  darl bench train --preset smoke --method SA --num-envs 4 --iterations 8",
+    )
+    bsub = b.add_subparsers(dest="target", required=True, metavar="TARGET")
     _add_envs(bsub)
     _add_learner(bsub)
     _add_train(bsub)
@@ -82,6 +120,8 @@ _int_list = _ints("--hidden")
 
 
 def _learner(args: argparse.Namespace) -> int:
+    from darl.bench.learner import bench_learner
+
     bench_learner(
         hidden=args.hidden,
         obs_dim=args.obs_dim,
@@ -104,14 +144,32 @@ def _learner(args: argparse.Namespace) -> int:
 def _add_learner(subparsers) -> argparse.ArgumentParser:
     """``darl bench learner``."""
 
-    p = subparsers.add_parser(
+    p = command(
+        subparsers,
         "learner",
         help="SAC updates/s, FLOP/s vs matmul peak, PyTorch reference, replay bytes (JSON)",
+        description="Time jit-compiled SAC updates at the given sizes, compare their FLOP/s "
+        "with the measured matmul peak of this machine and with the same updates in "
+        "PyTorch, and report the replay buffer's bytes per transition; print the JSON.",
+        examples="  darl bench learner\n"
+        "  darl bench learner --hidden 256,256 --no-torch --repeats 3\n"
+        "  darl bench learner --matmul-dtype bfloat16 --out runs/bench_learner_bf16.json",
     )
-    p.add_argument("--hidden", type=_int_list, default=(512, 512), help="widths, e.g. 512,512")
-    p.add_argument("--obs-dim", type=positive_int("--obs-dim"), default=906)
-    p.add_argument("--act-dim", type=positive_int("--act-dim"), default=3)
-    p.add_argument("--batch", type=positive_int("--batch"), default=256)
+    p.add_argument(
+        "--hidden",
+        type=_int_list,
+        default=(512, 512),
+        metavar="W,W,...",
+        help="hidden layer widths of actor and critics",
+    )
+    p.add_argument(
+        "--obs-dim",
+        type=positive_int("--obs-dim"),
+        default=906,
+        help="observation size (906: the paper's evader, 6 + 30 x 30)",
+    )
+    p.add_argument("--act-dim", type=positive_int("--act-dim"), default=3, help="action size")
+    p.add_argument("--batch", type=positive_int("--batch"), default=256, help="SAC minibatch size")
     p.add_argument(
         "--updates-per-call",
         type=positive_int("--updates-per-call"),
@@ -138,8 +196,8 @@ def _add_learner(subparsers) -> argparse.ArgumentParser:
         "--torch-device",
         choices=TORCH_DEVICES,
         default="auto",
-        help="device of the PyTorch reference (auto: cuda when JAX runs on a GPU and torch "
-        "sees CUDA, else cpu)",
+        help="device of the PyTorch reference (default auto: cuda when JAX runs on a GPU and "
+        "torch sees CUDA, else cpu)",
     )
     p.add_argument(
         "--gap-s",
@@ -154,13 +212,17 @@ def _add_learner(subparsers) -> argparse.ArgumentParser:
         help="precision of the hidden layers' products (sac.matmul_dtype); bfloat16 also "
         "measures the bfloat16 peak and runs PyTorch under autocast",
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="FILE", help="also write the JSON here"
+    )
     p.set_defaults(func=_learner)
     return p
 
 
 def _train(args) -> int:
+    from darl.bench.train import bench_train
+
     kw = dict(
         preset=args.preset,
         num_envs=args.num_envs,
@@ -168,7 +230,7 @@ def _train(args) -> int:
         repeats=args.repeats,
         capacity=args.capacity,
         update_every=args.update_every,
-        method=args.method,
+        method=None if args.method is None else args.method.lower(),
         seed=args.seed,
         out=args.out,
         matmul_dtype=args.matmul_dtype,
@@ -185,11 +247,30 @@ def _train(args) -> int:
 def _add_train(subparsers) -> argparse.ArgumentParser:
     """``darl bench train``."""
 
-    p = subparsers.add_parser(
-        "train", help="end-to-end Stage II training env steps/s and updates/s, both phases (JSON)"
+    p = command(
+        subparsers,
+        "train",
+        help="end-to-end Stage II training env steps/s and updates/s, both phases (JSON)",
+        description="Time end-to-end Stage II training chunks (env steps and SAC updates "
+        "together) in three phases: no updates, the adversary phase and the evader phase; "
+        "print env steps/s and updates/s as JSON. With --seeds, time several seeds trained "
+        "together in one program instead.",
+        examples="  darl bench train                                   # paper sizes\n"
+        "  darl bench train --preset smoke --method SA --num-envs 4 --iterations 8\n"
+        "  darl bench train --preset quick --seeds 1,2,4 --out runs/bench_seeds.json",
     )
-    p.add_argument("--preset", choices=("paper", "quick", "smoke"), default="paper")
-    p.add_argument("--num-envs", type=positive_int("--num-envs"), default=16)
+    p.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default="paper",
+        help="the config whose sizes are timed",
+    )
+    p.add_argument(
+        "--num-envs",
+        type=positive_int("--num-envs"),
+        default=16,
+        help="parallel environments (run.num_envs)",
+    )
     p.add_argument(
         "--iterations",
         type=positive_int("--iterations"),
@@ -211,9 +292,10 @@ def _add_train(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--method",
-        choices=("sa", "ma", "darl", "nsa"),
+        type=stage2_method("--method"),
         default=None,
-        help="Stage II method (default: the preset's, darl)",
+        metavar="{" + ",".join(STAGE2_METHODS) + "}",
+        help="Stage II method, any case (default: the preset's, DARL)",
     )
     p.add_argument(
         "--matmul-dtype",
@@ -225,10 +307,14 @@ def _add_train(subparsers) -> argparse.ArgumentParser:
         "--seeds",
         type=_ints("--seeds"),
         default=None,
-        help="seed counts K, e.g. 1,2,3,4: time K seeds trained together in one program "
-        "(env steps/s summed over seeds, wall time vs one seed) instead of the phase bench",
+        metavar="K,K,...",
+        help="numbers of seeds to time, e.g. 1,2,3,4: for each K, K seeds trained together in "
+        "one program (env steps/s summed over seeds, wall time vs one seed) instead of the "
+        "phase bench",
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="FILE", help="also write the JSON here"
+    )
     p.set_defaults(func=_train)
     return p

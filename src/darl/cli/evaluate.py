@@ -1,4 +1,4 @@
-"""``darl evaluate``: the test protocol (SPEC §5) for evaders against adversary sets.
+"""``darl evaluate``: the test protocol (docs/spec.md §5) for evaders against adversary sets.
 
 Usage::
 
@@ -20,34 +20,43 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from darl.cli.args import positive_int
-from darl.cli.render import add_player_options
+from darl.cli.args import check_controller, command, positive_int
+from darl.cli.render import ADVERSARIES_HELP, EVADER_HELP, add_player_options
 
 
 def register(subparsers) -> argparse.ArgumentParser:
-    e = subparsers.add_parser(
-        "evaluate", help="test-protocol evaluation with 95%% Wilson intervals (JSON + Markdown)"
+    e = command(
+        subparsers,
+        "evaluate",
+        help="test-protocol evaluation with 95%% Wilson intervals (JSON + Markdown)",
+        description="Play every --evader against every --adversaries set on the same fixed "
+        "episode starts of the test protocol (docs/spec.md §5) and report success, partial "
+        "and failure rates with 95% Wilson intervals. The world is --preset's test world if "
+        "given, else that of the evader run directories given, else the paper's. Writes "
+        "evaluation.json and evaluation.md into --out and prints the table.",
+        examples="  darl evaluate                                      # scripted vs experts\n"
+        "  darl evaluate --evader scripted --evader evade --evader runs/darl \\\n"
+        "                --adversaries experts --adversaries experts,c=strong --out runs/eval\n"
+        "  darl evaluate --evader runs/darl --adversaries runs/darl#0 --adversaries "
+        "runs/darl#1\n"
+        "  darl evaluate --evader darl_evader.onnx --preset quick --episodes 200",
     )
     e.add_argument(
         "--evader",
         action="append",
         metavar="SPEC",
-        help="scripted | evade | reactive | sensed-reactive | CHECKPOINT_DIR | FILE.onnx (a `darl export`ed "
-        "evader, mean actions, the [export] extra) | module:callable (repeatable; "
-        "default: scripted)",
+        help=EVADER_HELP + "; repeatable (default: scripted)",
     )
     e.add_argument(
         "--adversaries",
         action="append",
         metavar="SPEC",
-        help="experts | blocker | collider | zero | random | experts[,det][,N=S] (mean "
-        "controller action, retarget interval S steps) | lqr-experts[@F][,R=W][,N=S] (the "
-        "LQR experts: cruise fraction F, tracker thrust weight W) | RUN_DIR#k (learned policy k of a Stage II run) | module:callable (repeatable; "
-        "default: experts)",
+        help=ADVERSARIES_HELP + "; repeatable (default: experts)",
     )
     e.add_argument(
         "--preset",
         default=None,
+        metavar="NAME|FILE",
         help="play in this config's test world (smoke, quick, paper or a TOML file); default: "
         "the world of the evader run directories given, else the paper's test protocol",
     )
@@ -59,18 +68,26 @@ def register(subparsers) -> argparse.ArgumentParser:
         metavar="SECTION.KEY=VALUE",
         help="override a --preset value (e.g. env.histogram_bins=16), repeatable",
     )
-    e.add_argument("--episodes", type=positive_int("--episodes"), default=1000)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--episodes",
+        type=positive_int("--episodes"),
+        default=1000,
+        help="episodes per evader and adversary set",
+    )
+    e.add_argument("--seed", type=int, default=0, help="seed of the episode starts")
     e.add_argument(
         "--batch", type=positive_int("--batch"), default=500, help="episodes per compiled call"
     )
-    e.add_argument("--out", type=Path, default=Path("runs/evaluate"))
+    e.add_argument(
+        "--out", type=Path, default=Path("runs/evaluate"), metavar="DIR", help="output directory"
+    )
     add_player_options(e)
     e.set_defaults(func=run)
     return e
 
 
 def run(args) -> int:
+    check_controller("--controller", args.controller)
     from rich.console import Console
 
     from darl.evaluate.players import (

@@ -20,12 +20,29 @@ from pathlib import Path
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``darl report`` to the top-level sub-parsers."""
-    r = subparsers.add_parser(
+    from darl.cli.args import command
+
+    r = command(
+        subparsers,
         "report",
         help="(re)write the report of a reproduction root from its finished jobs; runs nothing",
+        description="Rewrite the report (report.md, tables and figures) of a `darl "
+        "reproduce` root from its plan, status and whatever job outputs have finished. "
+        "Runs no job, so it works on a reproduction still in progress (the missing jobs are "
+        "named in the report). Exit status 0, or 2 when ROOT has no plan.",
+        examples="  darl report runs/quick                  # writes runs/quick/report/\n"
+        "  darl report runs/quick --out runs/quick_report",
     )
-    r.add_argument("root", type=Path, help="a `darl reproduce --out` directory")
-    r.add_argument("--out", type=Path, default=None, help="report directory (default: ROOT/report)")
+    r.add_argument(
+        "root", type=Path, metavar="ROOT", help="a `darl reproduce --out ROOT` directory"
+    )
+    r.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="report directory (default: ROOT/report)",
+    )
     r.set_defaults(func=run)
     return r
 

@@ -22,10 +22,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
-from darl.cli.args import int_at_least
+from darl.cli.args import PRESET_COSTS, DarlParser, check_controller, command, int_at_least
 from darl.cli.args import positive_int as _positive
 from darl.cli.render import add_player_options
 
@@ -59,21 +60,64 @@ def preset_defaults(key: str) -> str:
     return ", ".join(f"{'/'.join(names)} {v}" for v, names in groups.items())
 
 
+_LAZY = re.compile(r"@@eval:(\w+)@@")
+
+
 def _default(key: str) -> str:
-    return f"default: the preset's [eval] {key}: {preset_defaults(key)}"
+    """A stand-in for the preset defaults of ``[eval] key`` in a help text, filled in by
+    :func:`_fill_defaults` when the help is shown (reading the presets imports JAX)."""
+    return f"@@eval:{key}@@"
+
+
+def _fill_defaults(parser) -> None:
+    """Replace the stand-ins of :func:`_default` in ``parser``'s help texts."""
+    for action in parser._actions:
+        if action.help and "@@eval:" in action.help:
+            action.help = _LAZY.sub(
+                lambda m: f"default: the preset's [eval] {m[1]}: {preset_defaults(m[1])}",
+                action.help,
+            )
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``darl reproduce`` to the top-level sub-parsers."""
-    r = subparsers.add_parser(
+    r = command(
+        subparsers,
         "reproduce",
         help="the paper's comparison: Stage I, Stage II (SA, MA, DARL, NSA), evaluation, "
         "cross-play and report, as resumable jobs",
+        description="Run the whole comparison of the paper as a plan of resumable jobs: per "
+        "seed, Stage I (method BE), Stage II for SA, MA, DARL and NSA, the test-protocol "
+        "evaluation of all six methods (with EVADE), cross-play and sensitivity jobs, then "
+        "the report (ROOT/report/report.md). Rerunning the same command skips finished jobs "
+        "and resumes killed training runs. Exit status: 0 when every job is done, 1 when a "
+        "job failed or was skipped because a dependency failed, 2 for a usage error.\n\n"
+        "--preset (required) sets the scale and cost:\n" + PRESET_COSTS,
+        examples="  darl reproduce --preset smoke --seeds 1 --out runs/smoke      # minutes\n"
+        "  darl reproduce --preset quick --seeds 1 --out runs/quick\n"
+        "  darl reproduce --preset quick --seeds 3 --out runs/quick --methods BE,DARL\n"
+        "  darl reproduce --preset paper --seeds 3 --out runs/paper --list    # the jobs\n"
+        "  darl reproduce --preset paper --seeds 3 --out runs/paper --job stage1/seed0\n"
+        "  darl reproduce --preset paper --seeds 3 --out /shared/paper --executor ray "
+        "--ray-address auto",
+    )
+    r.missing_hints = {
+        "--preset": "--preset chooses the scale and cost of the run:\n" + PRESET_COSTS
+    }
+    r.add_argument(
+        "--preset",
+        required=True,
+        metavar="NAME|FILE",
+        help="required: smoke (minutes, a check), quick (about an hour per seed on a 2-core "
+        "CPU), paper (full scale, a GPU job) or a preset TOML file",
     )
     r.add_argument(
-        "--preset", default="quick", help="smoke, quick, paper or a TOML file (default quick)"
+        "--seeds",
+        type=_positive("--seeds"),
+        default=1,
+        metavar="K",
+        help="number of seeds (0, 1, ..., K-1); every method trains and is evaluated once per seed",
     )
-    r.add_argument("--seeds", type=_positive("--seeds"), default=1, help="training seeds")
     r.add_argument(
         "--batch-seeds",
         choices=("auto", "on", "off"),
@@ -82,7 +126,13 @@ def register(subparsers) -> argparse.ArgumentParser:
         "jobs stay one per seed); off: one after the other; auto (default): on when JAX runs "
         "on a GPU/TPU, off on a CPU (no faster there, docs/benchmarks.md)",
     )
-    r.add_argument("--out", type=Path, required=True, help="reproduction root directory")
+    r.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="ROOT",
+        help="reproduction root directory (the plan, every job's output, the report)",
+    )
     r.add_argument(
         "--set",
         action="append",
@@ -93,7 +143,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument(
         "--methods",
         default=None,
-        help="comma-separated subset of EVADE,BE,SA,MA,DARL,NSA (default: all six)",
+        metavar="M,M,...",
+        help="comma-separated subset of EVADE,BE,SA,MA,DARL,NSA, any case (default: all six)",
     )
     r.add_argument(
         "--episodes",
@@ -202,6 +253,10 @@ def register(subparsers) -> argparse.ArgumentParser:
         "gives each job's attempts",
     )
     r.set_defaults(func=run)
+    if isinstance(r, DarlParser):
+        r.before_help = _fill_defaults
+    else:
+        _fill_defaults(r)
     return r
 
 
@@ -291,6 +346,7 @@ def run(args) -> int:
     from darl.reproduce import runner as rp
     from darl.reproduce.ray_executor import RayNotInstalled, require_ray
 
+    check_controller("--controller", args.controller)
     overrides = list(args.set or [])
     executor = _executor_options(args)
     if executor and not args.list:

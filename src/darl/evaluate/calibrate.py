@@ -1,11 +1,11 @@
-"""Calibration of the experts' controller c() (SPEC §5, revised 2026-12-17).
+"""Calibration of the experts' controller c() (docs/spec.md §5).
 
-The test experts must have the paper's strength. SPEC §5 states it as a table: darl's own rule
-evaders ``scripted`` (blind go-to-goal) and ``reactive`` (speed limit, sidestep within 9 m) must
-get, against ``experts`` driven by c() (500 episodes, evaluation seed 11, the paper's test
-world), the failure / partial / success rates they get against the reference's own controller
-(:data:`SPEC_TARGETS`), within :data:`TOLERANCE_PP`; and c() must stay a go-to-goal controller:
-in closed loop (fed goal - state every step) it brings at least :data:`GO_TO_GOAL_MIN` of the
+The test experts must have the paper's strength. docs/spec.md §5 states it as a table: darl's
+own rule evaders ``scripted`` (blind go-to-goal) and ``reactive`` (speed limit, sidestep within
+9 m) must get, against ``experts`` driven by c() (500 episodes, evaluation seed 11, the paper's
+test world), the failure / partial / success rates they get against the reference's own
+controller (:data:`SPEC_TARGETS`), within :data:`TOLERANCE_PP`; and c() must stay a go-to-goal
+controller: in closed loop (fed goal - state every step) it brings at least :data:`GO_TO_GOAL_MIN` of the
 controller task's 40 m goals to within :data:`GO_TO_GOAL_RADIUS_M` at the episode's end.
 
 :func:`calibrate` measures one controller; :func:`calibrate_many` ranks several (a controller
@@ -16,7 +16,8 @@ compiles. ``darl controller calibrate`` prints and writes the result.
 Score of a controller: the largest ``|measured - target| / tolerance`` over the toleranced
 figures (``<= 1``: every figure in its band); it passes when the score is ``<= 1`` and the
 go-to-goal check holds for both mean and sampled actions. Ranking: passing first, then by
-score. Selection by these rule evaders is the SPEC's rule; no learned evader takes part.
+score. Selection by these rule evaders is the rule of docs/spec.md §5; no learned evader takes
+part.
 """
 
 from __future__ import annotations
@@ -35,12 +36,13 @@ from darl.world import controller as task
 from darl.world import stage2
 from darl.world.common import GOAL
 
-#: SPEC §5: rates (%) of darl's rule evaders against experts with the reference's controller.
+#: docs/spec.md §5: rates (%) of darl's rule evaders against experts with the reference's
+#: controller.
 SPEC_TARGETS = {
     "scripted": {"failure": 62.4, "partial": 26.8, "success": 10.8},
     "reactive": {"failure": 10.8, "partial": 6.6, "success": 82.6},
 }
-#: SPEC §5 tolerances (percentage points) of the figures that are toleranced.
+#: docs/spec.md §5 tolerances (percentage points) of the figures that are toleranced.
 TOLERANCE_PP = {
     ("scripted", "failure"): 8.0,
     ("scripted", "success"): 6.0,
@@ -226,7 +228,8 @@ def markdown(records: list[dict]) -> str:
         f"Best: {best['controller']} (sha256 {best['sha256'][:16]}…), {best['episodes']} "
         f"episodes, evaluation seed {best['seed']}:",
         "",
-        "| evader | figure | measured % [95% CI] | SPEC target % | tolerance pp | pass |",
+        "| evader | figure | measured % [95% CI] | target % (docs/spec.md §5) | tolerance pp "
+        "| pass |",
         "|---|---|---|---|---|---|",
     ]
     for ev, figs in SPEC_TARGETS.items():

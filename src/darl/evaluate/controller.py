@@ -1,6 +1,6 @@
 """The controller's report section: c()'s response to held commands beside the reference's
-(SPEC §5), its closed-loop success and how it was trained. ``darl controller`` prints it; the
-reproduction report includes it."""
+(docs/spec.md §5), its closed-loop success and how it was trained. ``darl controller`` prints
+it; the reproduction report includes it."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The one evaluation loop (SPEC §5 test protocol): episodes in batches, then statistics.
+"""The one evaluation loop (docs/spec.md §5 test protocol): episodes in batches, then statistics.
 
 :func:`play_batches` is the batch loop every evaluation runs through: it splits the seed's key
 into one key per batch (so episode i of seed s always gets the same start, whatever the

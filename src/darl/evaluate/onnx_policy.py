@@ -1,21 +1,58 @@
-"""An evader exported with ``darl export`` (an ONNX model) played through onnxruntime.
+"""An ONNX evader played through onnxruntime: a model written by ``darl export``, or any
+ONNX model of an evader trained elsewhere, given its observation layout.
 
 ``darl evaluate --evader FILE.onnx`` (and every other user of
 :func:`darl.evaluate.players.resolve_evader`) resolves a spec ending in ``.onnx`` to
 :func:`load_onnx_evader`: the model runs in onnxruntime, not JAX, so an evaluation checks the
 file a user takes away, not the checkpoint it came from.
 
-* **Mean actions only.** The model's first output is the mean action ``tanh(mu(s))``; an ONNX
-  evader samples nothing, so it plays like a run directory with ``--evader-actions mean``
-  (whatever ``--evader-actions`` says).
+* **Mean actions only.** A darl model's first output is the mean action ``tanh(mu(s))``; an
+  ONNX evader samples nothing, so it plays like a run directory with ``--evader-actions mean``
+  (whatever ``--evader-actions`` says). A generic model plays its (deterministic) output.
 * **Inside the compiled rollout.** The rollout calls its policies inside ``jit``, ``vmap``
   (over episodes) and ``lax.scan`` (over steps); the model is called through
   ``jax.pure_callback`` with ``vmap_method="expand_dims"``, so under ``vmap`` the callback
   receives the whole batch, (E, D) for E episodes, and onnxruntime runs once per step for all
   episodes (:attr:`OnnxActor.calls` / :attr:`OnnxActor.rows` count it), not once per episode.
+  A generic model exported with a fixed batch of 1 is run once per episode instead.
 * **Its world.** The model fixes the observation size (6 + m² values for an m × m histogram);
-  ``params`` must imply the same size, else a ``ValueError`` names both and the run's
-  histogram size (pass ``--preset`` of the run the model was exported from).
+  ``params`` must imply the same size, else a ``ValueError`` names both and the fix (the
+  ``--preset`` whose world fits, or retraining).
+
+Generic models (trained elsewhere)
+----------------------------------
+A model without darl's metadata (no ``darl.format`` entry, e.g. a Stable-Baselines3 actor
+written by ``torch.onnx.export``) is read as a *generic evader*:
+
+* **Input**: one float tensor of shape ``(batch, D)``, the evader observation of
+  docs/spec.md §3: ``(goal - position) / goal_distance`` (3), ``velocity / velocity_scale``
+  (3) and the m × m proximity histogram (m², value at ``6 + a·m + e`` for azimuth bin a,
+  elevation bin e), i.e. what ``gymnasium.make("darl/ObstacleAvoidance-v0")`` and
+  ``darl/CatMouseVsExperts-v0`` return. The batch axis may be dynamic or fixed at 1.
+* **Output**: the first output (or the one named), shape ``(batch, 3)``: normalised thrust per
+  axis. By default it is taken as already in [-1, 1] (``"squash": "none"``: SB3's
+  ``actor(obs, deterministic=True)`` already applies its tanh; values outside are clipped by
+  the world); a model that outputs the pre-squash mean states ``"squash": "tanh"``.
+* **What is inferred**: the histogram size m from the input width (D = 6 + m²: 262 → 16,
+  906 → 30), the input when the model has only one, its first output, no squash.
+* **What can be stated**, in a JSON *sidecar* next to the model, ``FILE.onnx.json`` (read only
+  for a model without darl metadata; every key optional, unknown keys are an error)::
+
+      {"histogram_bins": 16, "histogram_stack": 1, "squash": "none",
+       "input": "obs", "output": "action"}
+
+  ``histogram_bins`` (m) and ``histogram_stack`` (k, default 1: the input is 6 + k·m² wide) are
+  needed only when the width does not tell them (a dynamic width, or k > 1), ``obs_dim`` (D) may
+  be given as a check; ``squash`` is ``"none"`` (default) or ``"tanh"``; ``input`` /
+  ``output`` name the tensors of a model with several.
+
+The layout is checked when the model is loaded (one probe run on a zero observation, so a
+wrong output width fails at once) and against the evaluation's world: a mismatch names both
+sizes and the fix, e.g. "expects 906 inputs = 6 + 30² (...), but the world of this evaluation
+gives 262 = 6 + 16² (...); pass --preset paper (its world has one 30 × 30 histogram), or
+retrain the model in a 16 × 16 world". A
+generic model carries no world, so ``darl evaluate`` without ``--preset`` plays it in the
+paper's test world; pass the ``--preset`` it was trained for.
 
 This module needs onnxruntime only (the ``[export]`` extra; a missing one raises
 :class:`MissingExtraError` naming it). The metadata keys darl writes are defined here, with
@@ -24,7 +61,10 @@ the reader, and the exporter (:mod:`darl.export`) imports them.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
+import math
 import os
 from pathlib import Path
 
@@ -53,6 +93,16 @@ OUTPUTS = ("action", "log_std", "mean")
 (normalised thrust), the pre-squash log standard deviation and the pre-squash mean ``mu``."""
 ACT_DIM = 3
 
+SIDECAR_SUFFIX = ".json"
+"""A generic model's layout sidecar is the model's file name plus this: ``FILE.onnx.json``."""
+SIDECAR_KEYS = ("histogram_bins", "histogram_stack", "obs_dim", "squash", "input", "output")
+"""The keys a sidecar may state (module docstring)."""
+SQUASHES = ("none", "tanh")
+"""``squash`` values: the output is the action (clipped to [-1, 1] by the world), or its tanh
+is."""
+
+_DTYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64, "tensor(float16)": np.float16}
+
 
 class MissingExtraError(ImportError, ValueError):
     """onnx / onnxruntime is not installed. A ValueError too, so ``darl`` prints it as one
@@ -73,12 +123,63 @@ def import_extra(name: str):
         ) from None
 
 
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """The layout sidecar of the model ``path``: ``FILE.onnx`` → ``FILE.onnx.json``."""
+    p = Path(path)
+    return p.with_name(p.name + SIDECAR_SUFFIX)
+
+
+@dataclasses.dataclass(frozen=True)
+class GenericLayout:
+    """How a model without darl metadata is read (module docstring, "Generic models").
+
+    Attributes:
+        obs_dim: its input width D = 6 + ``histogram_stack`` · ``histogram_bins``².
+        histogram_bins, histogram_stack: m and k of the histogram(s) it takes.
+        squash: ``"none"`` (its output is the action) or ``"tanh"``.
+        input, output: the tensors read.
+        batch: the fixed batch size of the input, None when dynamic.
+        stated: the sidecar's keys (the rest was inferred); ``sidecar``: its path or None.
+    """
+
+    obs_dim: int
+    histogram_bins: int
+    histogram_stack: int
+    squash: str
+    input: str
+    output: str
+    batch: int | None
+    stated: tuple[str, ...] = ()
+    sidecar: Path | None = None
+
+
+def _obs_text(bins: int, stack: int) -> str:
+    """``"6 + 30²"`` (``"6 + 2·16²"`` for a stack of two): the evader observation's width."""
+    k = "" if stack == 1 else f"{stack}·"
+    return f"6 + {k}{bins}²"
+
+
+def _histograms_text(bins: int, stack: int) -> str:
+    grid = f"{bins} × {bins}"
+    return f"one {grid} histogram" if stack == 1 else f"{stack} stacked {grid} histograms"
+
+
+def _square_root(n: int) -> int | None:
+    if n < 1:
+        return None
+    r = math.isqrt(n)
+    return r if r * r == n else None
+
+
 class OnnxActor:
-    """A darl ONNX policy model in an onnxruntime session (one CPU thread).
+    """An ONNX evader model in an onnxruntime session (one CPU thread): a darl policy model,
+    or a generic one (module docstring).
 
     Attributes:
         path: the model file.
-        metadata: its ``metadata_props`` (``darl.*`` keys, strings).
+        metadata: its ``metadata_props`` (``darl.*`` keys for a darl model, strings).
+        generic: True for a model without darl metadata, read through :attr:`layout`.
+        layout: the :class:`GenericLayout` of a generic model (None for a darl model).
         obs_dim: observation size D the model takes.
         calls / rows: how many times :meth:`__call__` ran and how many observations it
             processed in all (a batched rollout of E episodes and T steps: T calls, E · T rows).
@@ -102,11 +203,22 @@ class OnnxActor:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ValueError(f"{self.path} is not a readable ONNX model: {first}") from None
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
-        self._check()
-        self.obs_dim = int(self.metadata[KEY_OBS_DIM])
-        self.role = self.metadata[KEY_ROLE]
+        self.generic = KEY_FORMAT not in self.metadata
         self.calls = 0
         self.rows = 0
+        if self.generic:
+            self.layout: GenericLayout | None = self._generic_layout()
+            self.obs_dim = self.layout.obs_dim
+            self.role = "evader"
+            self._dtype = _DTYPES[self._input().type]
+            self._probe()
+        else:
+            self.layout = None
+            self._check()
+            self.obs_dim = int(self.metadata[KEY_OBS_DIM])
+            self.role = self.metadata[KEY_ROLE]
+
+    # ------------------------------------------------------------------ darl models
 
     def _check(self) -> None:
         meta = self.metadata
@@ -143,23 +255,216 @@ class OnnxActor:
                 f"got inputs {[(i.name, i.shape) for i in inputs]}, outputs {outputs})"
             )
 
+    # ------------------------------------------------------------------ generic models
+
+    def _fail(self, problem: str, fix: str | None = None) -> ValueError:
+        side = sidecar_path(self.path)
+        fix = fix or (
+            f"state the layout in {side.name} next to it (keys {list(SIDECAR_KEYS)}; see "
+            "darl.evaluate.onnx_policy)"
+        )
+        return ValueError(
+            f"{self.path} is not a darl policy model (no {KEY_FORMAT!r} metadata), so it is "
+            f"read as a generic evader, but {problem}; {fix}"
+        )
+
+    def _read_sidecar(self) -> tuple[dict, Path | None]:
+        side = sidecar_path(self.path)
+        if not side.is_file():
+            return {}, None
+        try:
+            data = json.loads(side.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"{side}: not a readable JSON layout sidecar ({e})") from None
+        if not isinstance(data, dict):
+            raise ValueError(
+                f"{side}: a layout sidecar must be a JSON object (keys {list(SIDECAR_KEYS)}), "
+                f"got {type(data).__name__}"
+            )
+        unknown = sorted(set(data) - set(SIDECAR_KEYS))
+        if unknown:
+            raise ValueError(
+                f"{side}: unknown key(s) {unknown}; a layout sidecar may state {list(SIDECAR_KEYS)}"
+            )
+        for key in ("histogram_bins", "histogram_stack", "obs_dim"):
+            v = data.get(key)
+            if key in data and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+                raise ValueError(f"{side}: {key!r} must be an integer >= 1, got {v!r}")
+        if "squash" in data and data["squash"] not in SQUASHES:
+            raise ValueError(
+                f"{side}: 'squash' must be one of {list(SQUASHES)} ('none': the output is the "
+                f"action in [-1, 1]; 'tanh': it is the pre-squash mean), got {data['squash']!r}"
+            )
+        for key in ("input", "output"):
+            if key in data and not isinstance(data[key], str):
+                raise ValueError(f"{side}: {key!r} must be a tensor name (a string)")
+        return data, side
+
+    def _input(self):
+        return next(i for i in self.session.get_inputs() if i.name == self._input_name)
+
+    def _generic_layout(self) -> GenericLayout:
+        data, side = self._read_sidecar()
+        where = side.name if side else sidecar_path(self.path).name
+        inputs = self.session.get_inputs()
+        outputs = self.session.get_outputs()
+        names = [i.name for i in inputs]
+        if "input" in data:
+            if data["input"] not in names:
+                raise self._fail(
+                    f"{where} names input {data['input']!r} and the model's inputs are {names}",
+                    f"name one of {names}",
+                )
+            self._input_name = data["input"]
+        elif len(inputs) == 1:
+            self._input_name = inputs[0].name
+        else:
+            raise self._fail(
+                f"it has {len(inputs)} inputs {names} (an evader takes one, its observation)",
+                f'name it in {where}: {{"input": "NAME"}}',
+            )
+        inp = self._input()
+        if inp.type not in _DTYPES:
+            raise self._fail(
+                f"its input {inp.name!r} is a {inp.type}; an evader takes float observations",
+                "export it with a float32 input",
+            )
+        shape = list(inp.shape)
+        if len(shape) != 2:
+            raise self._fail(
+                f"its input {inp.name!r} has shape {tuple(shape)}; an evader model takes "
+                "(batch, D) observations",
+                "export it with a batch axis",
+            )
+        batch = shape[0] if isinstance(shape[0], int) and shape[0] > 0 else None
+        width = shape[1] if isinstance(shape[1], int) and shape[1] > 0 else None
+        stack = data.get("histogram_stack", 1)
+        bins = data.get("histogram_bins")
+        dim = data.get("obs_dim")
+        if width is not None and dim is not None and dim != width:
+            raise self._fail(
+                f"{where} states obs_dim={dim} and its input {inp.name!r} is {width} wide",
+                f"correct {where}",
+            )
+        width = width or dim
+        if bins is None:
+            if width is None:
+                raise self._fail(
+                    f"its input {inp.name!r} has a dynamic width {shape[1]!r}, so the "
+                    "histogram size cannot be inferred",
+                    f'state it in {where}: {{"histogram_bins": M}} (the input is then 6 + M² wide)',
+                )
+            rest = width - 6
+            bins = _square_root(rest // stack) if rest > 0 and rest % stack == 0 else None
+            if bins is None:
+                k = "" if stack == 1 else f"{stack}·"
+                raise self._fail(
+                    f"its input width {width} is not 6 + {k}m² for an integer m (the evader "
+                    "observation: goal offset 3, velocity 3, the m × m proximity histogram)",
+                    f"if it is an evader of another layout, state it in {where}: "
+                    '{"histogram_bins": M, "histogram_stack": K}',
+                )
+        implied = 6 + stack * bins * bins
+        if width is not None and width != implied:
+            raise self._fail(
+                f"{where} states {_histograms_text(bins, stack)} ({implied} = "
+                f"{_obs_text(bins, stack)} inputs) and its input {inp.name!r} is {width} wide",
+                f"correct {where}",
+            )
+        out_names = [o.name for o in outputs]
+        output = data.get("output", out_names[0] if out_names else None)
+        if output not in out_names:
+            raise self._fail(
+                f"{where} names output {output!r} and the model's outputs are {out_names}",
+                f"name one of {out_names}",
+            )
+        out = next(o for o in outputs if o.name == output)
+        last = out.shape[-1] if out.shape else None
+        if isinstance(last, int) and last != ACT_DIM:
+            raise self._fail(
+                f"its output {output!r} has shape {tuple(out.shape)}; an evader outputs "
+                f"(batch, {ACT_DIM}) actions (normalised thrust per axis)",
+                f'name the action output in {where}: {{"output": "NAME"}}'
+                if len(out_names) > 1
+                else "export the actor's action output",
+            )
+        return GenericLayout(
+            obs_dim=implied,
+            histogram_bins=bins,
+            histogram_stack=stack,
+            squash=data.get("squash", "none"),
+            input=inp.name,
+            output=output,
+            batch=batch,
+            stated=tuple(sorted(data)),
+            sidecar=side,
+        )
+
+    def _probe(self) -> None:
+        try:
+            out = self._run_generic(np.zeros((1, self.obs_dim), np.float32))
+        except ValueError:
+            raise
+        except Exception as e:  # onnxruntime's own errors
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise self._fail(
+                f"running it on one zero observation of shape (1, {self.obs_dim}) failed: {first}",
+                "check the model's input shape",
+            ) from None
+        if not np.all(np.isfinite(out)):
+            raise self._fail(
+                "its action for a zero observation is not finite", "check the exported model"
+            )
+
+    def _run_generic(self, flat: np.ndarray) -> np.ndarray:
+        lay = self.layout
+        rows = flat.shape[0]
+        x = flat.astype(self._dtype, copy=False)
+        if lay.batch is None or lay.batch == rows:
+            parts = [self.session.run([lay.output], {lay.input: x})[0]]
+        elif lay.batch == 1:  # a model exported with a fixed batch of one: row by row
+            parts = [
+                self.session.run([lay.output], {lay.input: x[i : i + 1]})[0] for i in range(rows)
+            ]
+        else:
+            raise self._fail(
+                f"its input {lay.input!r} has a fixed batch of {lay.batch} and the rollout "
+                f"passes {rows} observation(s) at once",
+                "export it with a dynamic batch axis (or a batch of 1)",
+            )
+        out = np.concatenate([np.asarray(p, np.float32).reshape(-1) for p in parts])
+        if out.size != rows * ACT_DIM:
+            raise self._fail(
+                f"its output {lay.output!r} has {out.size // max(rows, 1)} values per "
+                f"observation; an evader outputs {ACT_DIM} (normalised thrust per axis)",
+                "export the actor's action output (or name it in the sidecar)",
+            )
+        out = out.reshape(rows, ACT_DIM)
+        return np.tanh(out) if lay.squash == "tanh" else out
+
+    # ------------------------------------------------------------------ running
+
     def run(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        """All outputs for float32 observations ``(..., D)``, each ``(..., 3)``."""
+        """All outputs for float32 observations ``(..., D)``, each ``(..., 3)``: a darl model's
+        :data:`OUTPUTS`, a generic model's ``"action"`` (its output, squashed as stated)."""
         x = np.asarray(obs, np.float32)
         if x.shape[-1:] != (self.obs_dim,):
             raise ValueError(
                 f"{self.path} takes observations of shape (..., {self.obs_dim}), got {x.shape}"
             )
         flat = np.ascontiguousarray(x.reshape(-1, self.obs_dim))
-        out = self.session.run(list(OUTPUTS), {INPUT: flat})
         lead = x.shape[:-1]
+        if self.generic:
+            return {"action": self._run_generic(flat).reshape(*lead, ACT_DIM)}
+        out = self.session.run(list(OUTPUTS), {INPUT: flat})
         return {
             n: np.asarray(v, np.float32).reshape(*lead, ACT_DIM)
             for n, v in zip(OUTPUTS, out, strict=True)
         }
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """The mean action ``tanh(mu(s))``, float32 ``(..., 3)`` in [-1, 1], of ``(..., D)``."""
+        """The action, float32 ``(..., 3)``, of ``(..., D)`` observations: a darl model's mean
+        action ``tanh(mu(s))``, a generic model's output (squashed as its layout states)."""
         x = np.asarray(obs, np.float32)
         self.calls += 1
         self.rows += int(np.prod(x.shape[:-1], dtype=np.int64))
@@ -183,12 +488,57 @@ def _hint(actor: OnnxActor, params: CatMouseParams) -> str:
     )
 
 
+def _presets_with(bins: int, stack: int) -> list[str]:
+    """The packaged presets whose test world has ``stack`` histograms of ``bins`` × ``bins``."""
+    from darl.train.config import load_config
+    from darl.train.sections import PRESETS
+
+    out = []
+    for name in PRESETS:
+        try:
+            world = load_config(name).stage2_test_env()
+        except Exception:  # a preset that does not load names nothing
+            continue
+        if (world.histogram_bins, world.histogram_stack) == (bins, stack):
+            out.append(name)
+    return out
+
+
+def _generic_mismatch(actor: OnnxActor, params: CatMouseParams) -> str | None:
+    """The error text when the generic model's layout does not fit ``params``, else None."""
+    lay = actor.layout
+    m, k = params.histogram_bins, params.histogram_stack
+    if (lay.obs_dim, lay.histogram_bins, lay.histogram_stack) == (params.evader_obs_dim, m, k):
+        return None
+    names = _presets_with(lay.histogram_bins, lay.histogram_stack)
+    wanted = _histograms_text(lay.histogram_bins, lay.histogram_stack)
+    if names:
+        has = "its world has" if len(names) == 1 else "their worlds have"
+        fix = "pass " + " or ".join(f"--preset {n}" for n in names) + f" ({has} {wanted})"
+    else:
+        fix = f"pass --preset P --set env.histogram_bins={lay.histogram_bins}"
+        if lay.histogram_stack != 1:
+            fix += f" --set env.histogram_stack={lay.histogram_stack}"
+    stated = {"histogram_bins", "histogram_stack"} & set(lay.stated)
+    how = "stated in its sidecar" if stated else "inferred from its input width"
+    return (
+        f"the ONNX evader {actor.path} expects {lay.obs_dim} inputs = "
+        f"{_obs_text(lay.histogram_bins, lay.histogram_stack)} ({wanted}, {how}), but the "
+        f"world of this evaluation gives {params.evader_obs_dim} = {_obs_text(m, k)} "
+        f"(histogram_bins={m}, histogram_stack={k}); {fix}, or retrain the model in a "
+        f"{m} × {m} world"
+    )
+
+
 def model_config(path: str | os.PathLike):
     """The :class:`~darl.train.config.TrainConfig` embedded in a darl ONNX model
-    (``darl.config_json``), so ``darl evaluate`` plays it in its training run's world."""
+    (``darl.config_json``), so ``darl evaluate`` plays it in its training run's world; None for
+    a generic model (no darl metadata: it carries no world, the caller picks one)."""
     from darl.train.config import config_from_json
 
     actor = OnnxActor(path)
+    if actor.generic:
+        return None
     raw = actor.metadata.get("darl.config_json")
     if not raw:
         raise ValueError(f"{actor.path}: no darl.config_json in its metadata; pass --preset")
@@ -198,23 +548,28 @@ def model_config(path: str | os.PathLike):
         raise ValueError(f"{actor.path}: corrupt darl.config_json ({e}); pass --preset") from None
 
 
-def load_onnx_evader(path: str | os.PathLike, params: CatMouseParams) -> Policy:
-    """The evader Policy of a darl ONNX evader model, bound to ``params``: the mean action
-    ``tanh(mu(s))`` (normalised thrust (3,) in [-1, 1]) of the (6 + m²,) observation, computed
-    by onnxruntime; ``env_state`` is ignored.
+def _stamp(p: Path):
+    st = p.stat() if p.is_file() else None
+    return st and (st.st_size, st.st_mtime_ns)
 
-    Cached per (file, its size and modification time, ``params``), so repeated calls return the
-    same Policy and ``jax.jit`` reuses its compiled rollout. Raises ``FileNotFoundError`` for a
-    missing file, ``ValueError`` for a file that is not a darl evader model or takes another
-    observation size than ``params`` implies, :class:`MissingExtraError` without onnxruntime.
+
+def load_onnx_evader(path: str | os.PathLike, params: CatMouseParams) -> Policy:
+    """The evader Policy of an ONNX evader model, bound to ``params``: a darl model's mean
+    action ``tanh(mu(s))`` or a generic model's output (module docstring), normalised thrust
+    (3,), of the (6 + m²,) observation, computed by onnxruntime; ``env_state`` is ignored.
+
+    Cached per (file and its sidecar, their sizes and modification times, ``params``), so
+    repeated calls return the same Policy and ``jax.jit`` reuses its compiled rollout. Raises
+    ``FileNotFoundError`` for a missing file, ``ValueError`` for a file that is not an evader
+    model, has an unusable layout or takes another observation size than ``params`` implies,
+    :class:`MissingExtraError` without onnxruntime.
     """
     p = Path(path).expanduser().resolve()
-    st = p.stat() if p.is_file() else None
-    return _cached_evader(str(p), st and (st.st_size, st.st_mtime_ns), params)
+    return _cached_evader(str(p), _stamp(p), _stamp(sidecar_path(p)), params)
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_evader(path: str, stamp, params: CatMouseParams) -> Policy:
+def _cached_evader(path: str, stamp, sidecar_stamp, params: CatMouseParams) -> Policy:
     actor = OnnxActor(path)
     if actor.role != "evader":
         raise ValueError(
@@ -222,7 +577,11 @@ def _cached_evader(path: str, stamp, params: CatMouseParams) -> Policy:
             f"{actor.role!r}); --evader needs an evader model (darl export RUN_DIR --policy "
             "evader)"
         )
-    if actor.obs_dim != params.evader_obs_dim:
+    if actor.generic:
+        mismatch = _generic_mismatch(actor, params)
+        if mismatch:
+            raise ValueError(mismatch)
+    elif actor.obs_dim != params.evader_obs_dim:
         raise ValueError(
             f"the ONNX evader {path} takes observations of shape ({actor.obs_dim},), but the "
             f"world implies ({params.evader_obs_dim},)" + _hint(actor, params)
@@ -235,7 +594,8 @@ def _cached_evader(path: str, stamp, params: CatMouseParams) -> Policy:
         return actor.jax_act(obs), carry
 
     act.onnx_actor = actor
-    return Policy(init, act, f"onnx evader {Path(path).name}")
+    kind = "generic onnx evader" if actor.generic else "onnx evader"
+    return Policy(init, act, f"{kind} {Path(path).name}")
 
 
 def onnx_actor(policy: Policy) -> OnnxActor:

@@ -1,7 +1,7 @@
 """Who plays: turn the command line's ``--evader`` / ``--adversaries`` specs into policies.
 
 Shared by ``darl render``, ``darl evaluate`` and the reproduction's evaluation jobs (the test
-protocol of SPEC §5, the methods of SPEC §9). Every resolved player is a
+protocol of docs/spec.md §5, the methods of docs/spec.md §9). Every resolved player is a
 :class:`darl.agents.policy.Policy` bound to one :class:`~darl.world.stage2.CatMouseParams`.
 The ``module:callable`` plugins and the check every player passes live in
 :mod:`darl.evaluate.plugins` (their names are importable from here too).
@@ -9,20 +9,22 @@ The ``module:callable`` plugins and the check every player passes live in
 Evader specs (:func:`resolve_evader`):
 
 * ``scripted``: the go-to-goal evader, blind to the adversaries;
-* ``evade``: the EVADE planner baseline (SPEC §6, :mod:`darl.agents.evade`);
+* ``evade``: the EVADE planner baseline (docs/spec.md §6, :mod:`darl.agents.evade`);
 * ``reactive``: a rule-based evader that flies at the speed limit and sidesteps adversaries
   within 9 m (:func:`darl.agents.experts.reactive`; a probe of how beatable adversaries are);
 * ``sensed-reactive``: the same rule reading only the evader's observation (goal offset,
   velocity, histogram; :func:`darl.agents.experts.sensed_reactive`);
 * a checkpoint directory written by training (:func:`load_evader_checkpoint`);
 * ``FILE.onnx``: an evader exported by ``darl export``, played by onnxruntime with its mean
-  action (:mod:`darl.evaluate.onnx_policy`; ``actions`` does not apply);
+  action (:mod:`darl.evaluate.onnx_policy`; ``actions`` does not apply), or any ONNX evader
+  model trained elsewhere (no darl metadata: its layout is inferred from its input width or
+  stated in a ``FILE.onnx.json`` sidecar, see :mod:`darl.evaluate.onnx_policy`);
 * ``module:callable``: a user plugin (:mod:`darl.evaluate.plugins`).
 
 Adversary specs (:func:`resolve_adversaries`):
 
-* ``experts``: the test protocol's expert heuristics (SPEC §5: held relative goals fed to the
-  learned controller c(), sampled actions), slots alternating blocker, collider;
+* ``experts``: the test protocol's expert heuristics (docs/spec.md §5: held relative goals fed
+  to the learned controller c(), sampled actions), slots alternating blocker, collider;
 * ``blocker`` / ``collider``: every slot plays that expert role;
 * options after commas: ``,det`` (c()'s mean action instead of a sample), ``,N=S`` (retarget
   interval S, an integer >= 1; 15 steps by default) and ``,c=NAME`` (a shipped controller of
@@ -145,6 +147,8 @@ def world_params(
             from darl.evaluate.onnx_policy import model_config
 
             config = model_config(spec)  # the world of the run the model was exported from
+            if config is None:  # a generic model (no darl metadata) carries no world
+                continue
         elif not isinstance(spec, str) or spec in EVADER_SPECS or not Path(spec).is_dir():
             continue
         else:

@@ -4,7 +4,7 @@
 ``--adversaries module:callable`` (see :mod:`darl.evaluate.players` for every other spec);
 :func:`load_plugin` imports and builds the player, :func:`validate_policy` checks it (and any
 other policy the commands resolve) against the world's observation and action shapes
-(the observations of SPEC §4, the normalised thrust of SPEC §1).
+(the observations of docs/spec.md §4, the normalised thrust of docs/spec.md §1).
 
 Plugin protocol
 ---------------

@@ -1,4 +1,4 @@
-"""The evaluation protocol of SPEC §5 for any evader against any adversary set.
+"""The evaluation protocol of docs/spec.md §5 for any evader against any adversary set.
 
 ``evaluate(evader, adversary, params, episodes, seed)`` plays ``episodes`` test-protocol
 episodes (vectorised, fixed seeds: episode i of seed s always gets the same start) and returns
@@ -19,7 +19,7 @@ from darl.world import stage2
 from darl.world.rollout import jit_rollout_catmouse
 
 PAPER_TABLE1 = {
-    # method: (failure %, success %), paper Table 1 (SPEC §5)
+    # method: (failure %, success %), paper Table 1 (docs/spec.md §5)
     "EVADE": (100.0, 0.0),
     "BE": (58.7, 7.32),
     "SA": (40.0, 26.0),
@@ -88,5 +88,6 @@ def write_report(results: list[dict], out_dir: Path, stem: str = "evaluation") -
     out_dir = Path(out_dir)
     j, m = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
     atomic_write_text(j, json.dumps(results, indent=2))
-    atomic_write_text(m, "# Evaluation (test protocol, SPEC §5)\n\n" + markdown_table(results))
+    title = "# Evaluation (test protocol, docs/spec.md §5)\n\n"
+    atomic_write_text(m, title + markdown_table(results))
     return j, m

@@ -7,7 +7,7 @@ version, the run, the sha256 of its ``config.json``). :func:`metadata` builds th
 :func:`observation_layout` the layout, as text and as JSON (a list of segments
 ``{name, start, size, scale, unit, meaning}``).
 
-Observations (SPEC §3, :mod:`darl.world.common`, :mod:`darl.world.sensing`,
+Observations (docs/spec.md §3, :mod:`darl.world.common`, :mod:`darl.world.sensing`,
 :mod:`darl.world.stage2`), Hill frame (x radial, y along-track, z cross-track), float32:
 
 * evader, 6 + m² values: ``(goal - p) / goal_distance`` (3, m / m), ``v / velocity_scale``

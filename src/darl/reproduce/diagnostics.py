@@ -1,4 +1,4 @@
-"""Why a Stage II evader wins or stalls: per method and training seed (issue 17).
+"""Why a Stage II evader wins or stalls: per method and training seed.
 
 For each Stage II run, from its ``metrics.jsonl`` and the reproduction's evaluations:
 

@@ -36,7 +36,7 @@ values replacing them. Learned evaders act with ``EvalSizes.evader_actions`` (``
 paper's test, or ``mean``); the experts' controller is the shipped one unless
 ``EvalSizes.controller`` names a directory (its sha256 is part of every evaluation's inputs).
 
-Every evaluation uses the test protocol (SPEC §5) on the run's world
+Every evaluation uses the test protocol (docs/spec.md §5) on the run's world
 (:meth:`~darl.train.config.TrainConfig.stage2_test_env`) and the fixed evaluation
 seed ``EVAL_SEED_BASE + s``: every method of seed ``s`` meets the same episode starts (the key
 scheme of :func:`darl.evaluate.engine.play_batches`, so numbers agree with ``darl evaluate``).
@@ -60,7 +60,7 @@ from typing import Any
 from darl.train.sections import EvalConfig
 
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
-"""The six methods of SPEC §9 / paper Table 1, in table order."""
+"""The six methods of docs/spec.md §9 / paper Table 1, in table order."""
 STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
 TRAINED_EVADERS = ("BE", "SA", "MA", "DARL", "NSA")
 KINDS = ("stage1", "stage2", "eval", "crossplay", "sensitivity")
@@ -196,15 +196,16 @@ HASH_NEUTRAL_DEFAULTS = {
     ("adversary_sac", "matmul_dtype"): "float32",
     ("sac", "activation"): "relu",
     ("adversary_sac", "activation"): "relu",
-    # Stage II options off (issue 17): the paper's fixed hand-over, no anchor, no unopposed play
+    # Stage II options off: the paper's fixed hand-over, no anchor, no unopposed play, no
+    # cloning term, full-thrust adversaries
     ("stage2", "handover_win_rate"): 0.0,
     ("stage2", "anchor_kl"): 0.0,
     ("stage2", "anchor_kl_decay"): 0,
     ("stage2", "unopposed_fraction"): 0.0,
-    ("stage2", "evader_buffer_reset"): False,  # issue 25
-    ("stage2", "teacher_fraction"): 0.0,  # issue 25
-    ("stage2", "teacher_bc"): 0.0,  # issue 25
-    ("stage2", "teacher_bc_decay"): 0,  # issue 25
+    ("stage2", "teacher_bc"): 0.0,
+    ("stage2", "teacher_bc_decay"): 0,
+    ("stage2", "adversary_ramp_start"): 1.0,
+    ("stage2", "adversary_ramp_steps"): 0,
 }
 """Config fields added after reproductions were first run, left out of ``config_sha`` while
 they hold the value that runs exactly the older code (so finished jobs stay valid)."""

@@ -5,8 +5,8 @@
 can run the same descriptions unchanged (one process per job, dependencies as scheduler
 dependencies): the local runner (:func:`darl.reproduce.runner.run_jobs`) and the Ray tasks
 (:mod:`darl.reproduce.ray_executor`) both call it. Evaluations go through
-:func:`darl.evaluate.engine.evaluate_players` (the test protocol of SPEC §5). A killed training
-job resumes from its checkpoint through the trainers' ``resume``.
+:func:`darl.evaluate.engine.evaluate_players` (the test protocol of docs/spec.md §5). A killed
+training job resumes from its checkpoint through the trainers' ``resume``.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 :func:`write_report` reads the job outputs (:mod:`darl.reproduce.runner`), pools them and writes
 the tables (:mod:`darl.reproduce.tables`), draws the figures (:mod:`darl.viz.figures`) and ties
 everything together in ``report.md``; the comparison is Table 1 of the paper (the test protocol,
-SPEC §5) for the methods of SPEC §9. It writes
+docs/spec.md §5) for the methods of docs/spec.md §9. It writes
 
 * ``table1.md``: per method, failure / partial / success % with the 95% Wilson interval of the
   episodes pooled across seeds, how the episodes ended (collision / timeout %) and the mean
@@ -66,7 +66,7 @@ def write_report(
         out / "table1.md",
         "# Table 1 (test protocol vs the experts)\n\n"
         f"Learned evaders act with **{actions}** actions; the experts sample their controller "
-        "c() (SPEC §5).\n\n" + table,
+        "c() (docs/spec.md §5).\n\n" + table,
     )
     sens = sensitivity_markdown(collected)
     if sens:
@@ -135,8 +135,8 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         f"Preset `{plan.get('preset')}`, {plan.get('seeds')} training seed(s), overrides "
         f"`{' '.join(plan.get('overrides') or []) or 'none'}`.",
         "",
-        "Evaluation: test protocol (SPEC §5: 1 m collision, 3 m goal, no 60 m cut-off) against "
-        "the expert blocker + collider (held relative goals, the learned controller c(), "
+        "Evaluation: test protocol (docs/spec.md §5: 1 m collision, 3 m goal, no 60 m cut-off) "
+        "against the expert blocker + collider (held relative goals, the learned controller c(), "
         "sampled actions), learned evaders acting with "
         f"**{sizes.get('evader_actions', 'mean')}** actions, "
         f"{sizes.get('episodes')} episodes per method and seed"
@@ -208,7 +208,7 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
             "target point with an LQR and full state feedback (cruising at F × v_max, default "
             "0.9; LQR thrust weight W, default 1, larger settles more slowly). The test "
             "protocol's experts instead hold a relative goal and feed it to a learned "
-            "controller (SPEC §5).",
+            "controller (docs/spec.md §5).",
             "",
             sens,
         ]

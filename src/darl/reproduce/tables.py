@@ -4,7 +4,7 @@
 root (:mod:`darl.reproduce.runner`) and pools them per method across training seeds
 (:func:`pool`: 95% Wilson intervals on the pooled episodes, Student-t intervals across seeds);
 :func:`seed_comparison` pairs each method with BE seed by seed. The ``*_markdown`` functions
-turn the collected dict into the report's tables: Table 1 beside the paper's (SPEC §5), the
+turn the collected dict into the report's tables: Table 1 beside the paper's (docs/spec.md §5), the
 sensitivity to the experts' strength, the across-seed table and the cross-play table.
 """
 

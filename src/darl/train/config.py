@@ -9,18 +9,18 @@ section             contents
 ==================  =========================================================================
 ``run``             sizes shared by both stages: seed, vectorised envs, chunking, evaluation,
                     checkpointing (:class:`RunConfig`)
-``sac``             the evader's SAC learner (:class:`darl.agents.sac.SACConfig`, SPEC §7)
+``sac``             the evader's SAC learner (:class:`darl.agents.sac.SACConfig`, docs/spec.md §7)
 ``adversary_sac``   each adversary policy's SAC learner (``output`` is set by the method)
-``stage1``          Stage I length and curriculum (:class:`Stage1Config`, SPEC §3)
+``stage1``          Stage I length and curriculum (:class:`Stage1Config`, docs/spec.md §3)
 ``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config`, §8, §9)
 ``env``             world fields applied to BOTH stages (:class:`darl.world.common.WorldParams`)
 ``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`)
 ``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`)
 ``controller``      the go-to-goal controller task's length and envs (:class:`ControllerConfig`,
-                    SPEC §5; its physics come from ``env``)
+                    docs/spec.md §5; its physics come from ``env``)
 ``controller_sac``  the controller's SAC learner (the reference's settings by default)
 ``eval``            episode counts of a reproduction's evaluations (:class:`EvalConfig`,
-                    SPEC §5; read by ``darl reproduce``, never by training)
+                    docs/spec.md §5; read by ``darl reproduce``, never by training)
 ==================  =========================================================================
 
 Presets are TOML files in ``darl/train/presets`` (``paper``, ``quick``, ``smoke``); see
@@ -30,7 +30,7 @@ Overrides are ``section.key=value`` strings whose value is a TOML literal
 a TOML literal is taken as a string (``stage2.method=darl``).
 
 All step counts are environment steps: one step of one environment (so ``num_envs`` parallel
-environments advance ``num_envs`` steps per iteration), the counting of SPEC §8.
+environments advance ``num_envs`` steps per iteration), the counting of docs/spec.md §8.
 """
 
 from __future__ import annotations
@@ -49,7 +49,6 @@ from darl.train.sections import (
     EvalConfig,
     RunConfig,
     build_section,
-    check_bool,
     freeze,
     read_toml,
     resolve_preset,
@@ -60,7 +59,7 @@ from darl.world.stage1 import ObstacleAvoidanceParams
 from darl.world.stage2 import CatMouseParams
 
 # --------------------------------------------------------------------------------------
-# Methods (SPEC §9)
+# Methods (docs/spec.md §9)
 # --------------------------------------------------------------------------------------
 
 
@@ -104,7 +103,7 @@ def method_spec(name: str) -> MethodSpec:
 
 @dataclass(frozen=True)
 class Stage1Config:
-    """Stage I (SPEC §3): length and obstacle curriculum.
+    """Stage I (docs/spec.md §3): length and obstacle curriculum.
 
     Attributes:
         total_steps: env steps of Stage I training (paper 30M).
@@ -132,7 +131,7 @@ class Stage1Config:
 
 @dataclass(frozen=True)
 class Stage2Config:
-    """Stage II (SPEC §8, §9).
+    """Stage II (docs/spec.md §8, §9).
 
     Attributes:
         method: ``SA``, ``MA``, ``DARL`` or ``NSA`` (case-insensitive, stored lower case).
@@ -143,7 +142,7 @@ class Stage2Config:
         kl_alpha: alpha of the divergent-loss weight w(t) = alpha * schedule(t) (paper 100).
         kl_c: c_KL, target KL in nats per action dimension (1.0).
         kl_t_start, kl_t_stop: linear decay window of schedule(t), env steps (0, 10M).
-        handover_win_rate: not in the paper (issue 17; 0 = off, the paper's fixed
+        handover_win_rate: not in the paper (0 = off, the paper's fixed
             ``t_update``). In (0, 1): the adversary phase ends at the first chunk end where
             the evader's training success rate over the chunk is at or below this value, or
             at ``t_update`` at the latest; the evader phase then runs to ``total_steps``.
@@ -156,17 +155,12 @@ class Stage2Config:
             episode is, with this probability, played against adversaries that do not thrust
             (as the ``zero`` adversaries of the test), so that the evader keeps flying to its
             goal around bodies that stand still.
-        evader_buffer_reset: not in the paper (off; the paper's evader buffer holds every
-            transition from the start of Stage II). At the handover the evader's replay
-            buffer is emptied, so that it learns only from games against the frozen
-            adversaries; its updates wait until the buffer holds one batch.
-        teacher_fraction: not in the paper (0 = off). In the evader phase the first
-            ``round(f * run.num_envs)`` training envs are flown by the ``sensed-reactive``
-            rule (:func:`darl.agents.experts.sensed_reactive`, which reads only the evader's
-            observation) instead of the evader; their transitions enter the evader's replay
-            buffer like its own (off-policy demonstrations), so its critic sees games in
-            which a body is passed. Its episodes count in the training rates (logged as
-            ``train/taught_episodes``).
+        adversary_ramp_start: not in the paper (1 = off, the paper's full-thrust
+            adversaries). In (0, 1): a curriculum for the evader phase; the frozen
+            adversaries' thrust is scaled by a factor rising linearly from this value at the
+            handover to 1 after ``adversary_ramp_steps`` env steps
+            (:func:`darl.train.stage2_aids.thrust_scale`).
+        adversary_ramp_steps: env steps of that ramp (> 0 when the ramp is on).
         teacher_bc: not in the paper (0 = off). Weight w of a behaviour-cloning term
             ``w * mean (tanh(mu(s)) - a_rule(s))^2`` in the evader's actor loss on every
             sampled batch, ``a_rule`` the ``sensed-reactive`` rule's action for the batch's
@@ -188,8 +182,8 @@ class Stage2Config:
     anchor_kl: float = 0.0
     anchor_kl_decay: int = 0
     unopposed_fraction: float = 0.0
-    evader_buffer_reset: bool = False
-    teacher_fraction: float = 0.0
+    adversary_ramp_start: float = 1.0
+    adversary_ramp_steps: int = 0
     teacher_bc: float = 0.0
     teacher_bc_decay: int = 0
 
@@ -212,8 +206,19 @@ class Stage2Config:
         check_float(
             "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
         )
-        check_bool("stage2.evader_buffer_reset", self.evader_buffer_reset)
-        check_float("stage2.teacher_fraction", self.teacher_fraction, low=0.0, high=1.0)
+        check_float(
+            "stage2.adversary_ramp_start",
+            self.adversary_ramp_start,
+            low=0.0,
+            high=1.0,
+            low_open=True,
+        )
+        check_int("stage2.adversary_ramp_steps", self.adversary_ramp_steps, low=0)
+        if self.adversary_ramp_start < 1.0 and self.adversary_ramp_steps < 1:
+            raise ValueError(
+                "stage2.adversary_ramp_steps must be >= 1 when stage2.adversary_ramp_start < 1 "
+                f"(got {self.adversary_ramp_steps})"
+            )
         check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
         check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
         spec = method_spec(self.method)
@@ -235,7 +240,7 @@ class Stage2Config:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """The go-to-goal controller task (SPEC §5 [decision]; :mod:`darl.world.controller`).
+    """The go-to-goal controller task (docs/spec.md §5 [decision]; :mod:`darl.world.controller`).
 
     Attributes:
         total_steps: env steps of controller training (the reference trained 20M).
@@ -263,7 +268,7 @@ class ControllerConfig:
 
 
 def controller_sac_default() -> SACConfig:
-    """SAC of the reference's controller (SPEC §5): 2 x 256 tanh, target entropy 0.1,
+    """SAC of the reference's controller (docs/spec.md §5): 2 x 256 tanh, target entropy 0.1,
     intensity 3, learning rates 3e-4, batch 256."""
     return SACConfig(
         hidden=(256, 256), target_entropy=0.1, training_intensity=3.0, activation="tanh"
@@ -331,8 +336,8 @@ class TrainConfig:
         return _build_env(CatMouseParams, dict(self.env) | dict(self.env2), "env2")
 
     def stage2_test_env(self) -> CatMouseParams:
-        """The test protocol (SPEC §5) on this run's world: 1 m collision, 3 m goal, no 60 m
-        cut-off, no leash; sensing (histogram size) and episode length from :meth:`stage2_env`
+        """The test protocol (docs/spec.md §5) on this run's world: 1 m collision, 3 m goal, no
+        60 m cut-off, no leash; sensing (histogram size) and episode length from :meth:`stage2_env`
         so that the trained evader's observation size matches."""
         return self.stage2_env().replace(
             collision_radius=1.0, goal_radius=3.0, out_of_bounds=None, leash_distance=None
@@ -347,7 +352,7 @@ class TrainConfig:
         return _build_env(ControllerTaskParams, kw, "env")
 
     def adversary_sac_resolved(self) -> SACConfig:
-        """``adversary_sac`` with the actor output of the Stage II method (SPEC §9)."""
+        """``adversary_sac`` with the actor output of the Stage II method (docs/spec.md §9)."""
         return dataclasses.replace(self.adversary_sac, output=self.stage2.spec.output)
 
     def for_seed(self, seed: int) -> TrainConfig:

@@ -1,4 +1,4 @@
-"""Controller trainer: SAC on the go-to-goal controller task (SPEC §5 [decision]).
+"""Controller trainer: SAC on the go-to-goal controller task (docs/spec.md §5 [decision]).
 
 The experts' controller c() (:mod:`darl.agents.controller`) is this run's final actor. The
 run uses the single-agent machinery of Stage I (one compiled chunk of
@@ -12,7 +12,7 @@ The network sees :func:`darl.world.controller.controller_input` of the task's ob
 episodes on a fixed key, mean and sampled actions (``eval/`` and ``eval_stochastic/``).
 
 SAC on this task is not monotone: a run can reach every goal and lose it again a few hundred
-thousand steps later (``docs/results.md``). So the run keeps the actor of its best evaluation
+thousand steps later (``docs/notebook.md``, "The shipped controller"). So the run keeps the actor of its best evaluation
 (the sum of the mean-action and sampled-action goal rates; ties go to the later one) in
 ``best.*`` and, **[decision]**, that actor is the run's controller. At the end the run writes
 ``controller.msgpack`` + ``controller.json``: the selected actor's parameters and a sidecar

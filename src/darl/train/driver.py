@@ -1,4 +1,4 @@
-"""The one outer training loop, shared by every trainer (SPEC §7-8).
+"""The one outer training loop, shared by every trainer (docs/spec.md §7-8).
 
 :func:`drive` runs (or resumes) a compiled trainer into a run directory: resume from the
 checkpoint, whole chunks, logs (TensorBoard + JSONL), the evaluation and checkpoint

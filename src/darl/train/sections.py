@@ -1,5 +1,5 @@
 """Preset files and the typed-value helpers of :mod:`darl.train.config`, plus its ``[eval]``
-section (the evaluation sizes of a reproduction, test protocol of SPEC §5).
+section (the evaluation sizes of a reproduction, test protocol of docs/spec.md §5).
 
 Nothing here imports JAX, so the ``darl`` parser can read every preset's ``[eval]`` section
 (:func:`preset_eval`) for its help text without loading the learners.
@@ -147,11 +147,34 @@ def coerce(section: str, cls, key: str, value: Any) -> Any:
     return value
 
 
+RETIRED_KEYS = {
+    ("stage2", "evader_buffer_reset"): False,
+    ("stage2", "teacher_fraction"): 0.0,
+}
+"""Options that were studied, measured null and removed, with the value that ran the code as it
+is now. A saved run config (``config.json``) that holds them at that value still loads; any
+other value is an error pointing at the study's record (docs/notebook.md)."""
+
+
+def _drop_retired(section: str, values: dict) -> dict:
+    out = dict(values)
+    for (sec, key), off in RETIRED_KEYS.items():
+        if sec == section and key in out:
+            if out[key] != off:
+                raise ValueError(
+                    f"{section}.{key} was removed (its study measured no gain; the record is in "
+                    f"docs/notebook.md); only the off value {off!r} is accepted, got {out[key]!r}"
+                )
+            del out[key]
+    return out
+
+
 def build_section(section: str, cls, values: Any):
     """``cls(**values)`` from a TOML table: unknown keys and bad values name ``section.key``."""
     if not isinstance(values, dict):
         raise ValueError(f"[{section}] must be a table, got {values!r}")
     names = {f.name for f in dataclasses.fields(cls)}
+    values = _drop_retired(section, values)
     bad = sorted(set(values) - names)
     if bad:
         raise ValueError(

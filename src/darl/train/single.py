@@ -1,4 +1,4 @@
-"""The single-agent SAC run: its state and one compiled chunk (SPEC §7).
+"""The single-agent SAC run: its state and one compiled chunk (docs/spec.md §7).
 
 Stage I (:mod:`darl.train.stage1`) and the controller task (:mod:`darl.train.controller`)
 differ only in their environment, their evaluation and what they save at the end. Both build

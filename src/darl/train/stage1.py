@@ -9,7 +9,7 @@ config; :meth:`Stage1Trainer.chunk` runs ``run.chunk_iterations`` iterations ins
 2. step the ``num_envs`` vectorised envs (``vmap`` of :func:`darl.world.rollout.auto_reset`);
 3. insert the ``num_envs`` transitions into the replay buffer (one column per env; the next
    observation is the next row of the column, see :mod:`darl.agents.replay`);
-4. gradient updates at the training intensity (RLlib meaning, SPEC §7): with the exact
+4. gradient updates at the training intensity (RLlib meaning, docs/spec.md §7): with the exact
    rational ``p / q = training_intensity / batch_size`` updates per inserted transition, an
    integer credit accumulates ``p`` per inserted transition and ``floor(credit / q)`` updates
    run (``credit <- credit mod q``). So over any run, updates = floor(inserted * p / q)

@@ -1,4 +1,4 @@
-"""Stage II run: divergent adversaries, then the evader, into a run directory (SPEC §8).
+"""Stage II run: divergent adversaries, then the evader, into a run directory (docs/spec.md §8).
 
 :func:`train_stage2` plugs the compiled trainer of :mod:`darl.train.stage2_trainer` into the
 one outer loop (:func:`darl.train.driver.drive`): the evader comes from a finished Stage I
@@ -63,14 +63,6 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
     out["train/episodes"] = eps
     if int(acc["unopposed_episodes"]):
         out["train/unopposed_episodes"] = int(acc["unopposed_episodes"])
-    taught = int(acc["taught_episodes"])
-    if taught:  # stage2.teacher_fraction: the rule's own episodes, and the evader's alone
-        out["train/taught_episodes"] = taught
-        ok = stage2.SUCCESS
-        out["train/taught_success_rate"] = float(acc["taught_results"][ok]) / taught
-        if eps > taught:
-            own = float(acc["results"][ok] - acc["taught_results"][ok])
-            out["train/evader_success_rate"] = own / (eps - taught)
     if eps:
         out["train/evader_return_mean"] = float(acc["evader_return_sum"]) / eps
         for i, name in enumerate(stage2.RESULT_NAMES):
@@ -181,7 +173,7 @@ def train_stage2(
         learner = evader_learner
         if learner is None:
             if evader_dir is None and not resume:
-                raise ValueError("Stage II needs the Stage I run directory (--evader DIR)")
+                raise ValueError("Stage II needs the Stage I run directory (--stage1 RUN)")
             if evader_dir is not None:
                 learner, _ = load_stage1_evader(evader_dir, trainer.evader_sac)
             else:  # resuming: the checkpoint holds the evader; any same-shape learner will do

@@ -1,15 +1,14 @@
-"""What a Stage II run measures besides training (SPEC §8; diagnostics of issue 17).
+"""What a Stage II run measures besides training (docs/spec.md §8).
 
 - :func:`make_evaluate`: the validation curve, the evader against the expert blocker +
   collider under the test protocol, and the same episodes against adversaries that never
   thrust (``zero/...``: does the evader still fly to its goal at all?);
 - :func:`make_handover`: the handover balance, the evader (BE at the switch) against the
   trained adversary policies in the training world, as in training (sampled actions, one
-  policy per episode), at the moment the evader starts learning;
-- :func:`anchor_weight`: the schedule of the optional trust-region term to the Stage I
-  evader (``stage2.anchor_kl``, ``stage2.anchor_kl_decay``), and of the optional cloning
-  term (``stage2.teacher_bc``, ``stage2.teacher_bc_decay``);
-- :func:`evader_update`: the evader's update with the optional anchor and imitation terms.
+  policy per episode), at the moment the evader starts learning.
+
+The evader-phase aids beyond the paper (anchor, cloning, unopposed episodes, the adversary
+curriculum) are :mod:`darl.train.stage2_aids`.
 """
 
 from __future__ import annotations
@@ -20,7 +19,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from darl.agents import experts
 from darl.agents.policy import expert_adversaries, zero_policy
 from darl.agents.sac import SAC
 from darl.train.toolkit import EvalPolicy
@@ -31,21 +29,6 @@ from darl.world.rollout import rollout_catmouse
 END_CAUSES = ("collision", "out_of_bounds", "timeout")
 """How a failed or partial episode ended; logged as ``train/<cause>_rate`` (training episodes
 that ended in the chunk) and ``eval/<cause>_rate`` (a success ends by ``goal``)."""
-
-ANCHOR_METRICS = ("anchor_kl", "anchor_weight")
-"""The evader's extra update metrics when ``stage2.anchor_kl > 0``."""
-
-TEACHER_METRICS = ("teacher_mse", "teacher_weight")
-"""The evader's extra update metrics when ``stage2.teacher_bc > 0``."""
-
-
-def anchor_weight(t, t_switch, weight: float, decay: int):
-    """``weight`` at the handover ``t_switch``, falling linearly to 0 over ``decay`` env steps
-    (``decay == 0``: constant); ``t`` in env steps."""
-    if decay <= 0:
-        return jnp.float32(weight)
-    frac = jnp.clip((t - t_switch).astype(jnp.float32) / decay, 0.0, 1.0)
-    return jnp.float32(weight) * (1.0 - frac)
 
 
 def _evader(sac: SAC, actor_params, deterministic: bool) -> EvalPolicy:
@@ -124,24 +107,3 @@ def make_handover(
         }
 
     return handover
-
-
-def evader_update(sac: SAC, s2, env, anchor, t_switch, t):
-    """The evader's SAC update of a Stage II chunk: ``sac.update`` with the trust-region term
-    to ``anchor`` (the Stage I actor) when ``stage2.anchor_kl > 0`` and the imitation term to
-    the ``sensed-reactive`` rule on the batch's observations (world ``env``) when
-    ``stage2.teacher_bc > 0`` (its weight falling to 0 over ``stage2.teacher_bc_decay`` env
-    steps after the handover, when that is set); plain ``sac.update`` otherwise (the paper's)."""
-    if s2.anchor_kl <= 0 and s2.teacher_bc <= 0:
-        return sac.update
-    if s2.anchor_kl > 0:
-        w = anchor_weight(t, t_switch, s2.anchor_kl, s2.anchor_kl_decay)
-    else:
-        anchor, w = None, 0.0
-    w_bc = anchor_weight(t, t_switch, s2.teacher_bc, s2.teacher_bc_decay)
-
-    def update(state, batch, key):
-        rule = experts.sensed_reactive(batch["obs"], env) if s2.teacher_bc > 0 else None
-        return sac.update(state, batch, key, 0.0, None, anchor, w, rule, w_bc)
-
-    return update

@@ -1,4 +1,4 @@
-"""The adversary policies of Stage II as a tuple inside a chunk (SPEC §8): stacking and
+"""The adversary policies of Stage II as a tuple inside a chunk (docs/spec.md §8): stacking and
 unstacking the policies' learners and their due SAC updates, one policy after the other
 (:func:`policy_updates`; why: ``docs/benchmarks.md``, "Adversary updates one policy at a
 time"). Used by :mod:`darl.train.stage2_trainer`.

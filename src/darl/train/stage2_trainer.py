@@ -1,4 +1,4 @@
-"""Stage II compiled trainer: divergent adversaries, then the evader (SPEC §8, Alg. 1).
+"""Stage II compiled trainer: divergent adversaries, then the evader (docs/spec.md §8, Alg. 1).
 
 State: one evader SAC learner (initialised from a finished Stage I run), ``n`` adversary SAC
 learners stacked on a leading axis (``vmap`` over policies), one evader replay buffer
@@ -11,10 +11,9 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
    adversary observations and env ``e`` takes the actions of its drawn policy ``k_e`` for
    both adversaries (uniform random actions during ``adversary_sac.warmup_steps``);
 2. the envs step (auto-reset); an env whose episode ended draws a new ``k_e`` uniformly in
-   ``[0, n)`` (per-episode policy draw, SPEC §8);
+   ``[0, n)`` (per-episode policy draw, docs/spec.md §8);
 3. routing: the evader transition goes to the evader buffer (always, from the start of
-   Stage II; with ``stage2.evader_buffer_reset`` the buffer is emptied at the handover and
-   the evader's updates wait until it holds a batch); adversary slot ``(e, j)`` goes to
+   Stage II); adversary slot ``(e, j)`` goes to
    column ``e * K + j`` of buffer ``k`` iff ``k_e == k`` and adversary ``j`` was still in
    the game (masked insertion). Each column of buffer ``k`` thus receives whole episodes;
    every episode's last row is terminal (capture, goal, leash: an adversary leaving
@@ -23,7 +22,7 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
 4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
    updates run every ``run.update_every`` iterations from one sampling pass):
    before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
-   updates per transition inserted into ITS buffer (SPEC §7), each policy running all of
+   updates per transition inserted into ITS buffer (docs/spec.md §7), each policy running all of
    its due updates at the group end where they fall due (so the count is exact at every
    group end) and the last iteration before ``t_update`` running every due update (flush);
    in update round ``u`` every policy with a ``u``-th due update updates, as if
@@ -52,28 +51,29 @@ import flax
 import jax
 import jax.numpy as jnp
 
-from darl.agents import experts, replay
+from darl.agents import replay
 from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
 from darl.train.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
-from darl.train.stage2_eval import (
+from darl.train.stage2_aids import (
     ANCHOR_METRICS,
     TEACHER_METRICS,
+    adversary_actions,
+    draw_unopposed,
     evader_update,
-    make_evaluate,
-    make_handover,
 )
+from darl.train.stage2_eval import make_evaluate, make_handover
 from darl.train.stage2_policies import (  # noqa: F401  (re-exported)
     policy_updates,
     restack,
     unstack,
 )
+from darl.train.stage2_tally import tally, tally_zeros
 from darl.train.toolkit import (
     SEED_AXIS,
     acting_cache,
     acting_from,
     any_seed,
-    count_finished,
     eval_key,
     max_updates_per_iteration,
     metric_template,
@@ -83,7 +83,6 @@ from darl.train.toolkit import (
     update_ratio,
 )
 from darl.world import stage2
-from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import auto_reset
 
 
@@ -184,7 +183,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
     cols = n_envs * k_adv
     iters = config.run.chunk_iterations
-    taught = jnp.arange(n_envs) < round(s2.teacher_fraction * n_envs)  # stage2.teacher_fraction
 
     def kl_weight(t):
         if not spec.divergent:
@@ -253,9 +251,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_e = sac_e.act(
                 acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
             )
-            if s2.teacher_fraction > 0:  # beyond the paper: the rule flies some envs
-                a_rule = experts.sensed_reactive(st.obs["evader"], env)
-                a_e = jnp.where((taught & ~adv_phase)[:, None], a_rule, a_e)
             k_pol = jax.random.split(k_aa, n_pol)
             a_all = jnp.stack(
                 [
@@ -271,21 +266,17 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_a = a_all[st.draw, jnp.arange(n_envs)]
             a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
             a_a = jnp.where(adv_warm, a_rand, a_a)
-            if s2.unopposed_fraction > 0:  # the episode's adversaries hold still
-                a_a = jnp.where((st.unopposed & ~adv_phase)[:, None, None], 0.0, a_a)
+            # beyond the paper (stage2_aids; unchanged when the options are off)
+            a_a = adversary_actions(a_a, s2, ~adv_phase, st.unopposed, t, st.t_switch)
             env_state, obs, rew, term, trunc, info = vstep(
                 jax.random.split(k_env, n_envs),
                 st.env_state,
                 {"evader": a_e, "adversary": a_a},
             )
             done = info["done"]
-            # evader buffer: every env, from the start of Stage II (or of the evader phase)
-            eb = st.evader_buffer
-            if s2.evader_buffer_reset:  # static: the paper's buffer keeps the adversary phase
-                first_ev = ~adv_phase & (t - n_envs < st.t_switch)
-                eb = eb.replace(count=jnp.where(first_ev, 0, eb.count))
+            # evader buffer: every env, from the start of Stage II
             eb = replay.insert(
-                eb,
+                st.evader_buffer,
                 st.obs["evader"],
                 a_e,
                 rew["evader"],
@@ -322,8 +313,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t, axis)
             # evader updates (from t_update)
             e_gain = jnp.where(adv_phase, 0, n_envs * pe)
-            if s2.evader_buffer_reset:  # no updates until the emptied buffer holds a batch
-                e_gain = jnp.where((eb.count[0] - 1) * n_envs < ecfg.batch_size, 0, e_gain)
             e_credit = st.evader_credit + e_gain
             n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
             e_credit = jnp.where(group_end, e_credit % qe, e_credit)
@@ -348,35 +337,20 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             ret_a = st.ep_return_a + rew["adversary"]
             new_draw = jax.random.randint(k_draw, (n_envs,), 0, n_pol, dtype=jnp.int32)
             draw = jnp.where(done, new_draw, st.draw)
-            unopposed = st.unopposed
-            if s2.unopposed_fraction > 0:
-                k_u = jax.random.fold_in(k_draw, 1)
-                new_u = jax.random.bernoulli(k_u, s2.unopposed_fraction, (n_envs,))
-                unopposed = jnp.where(done, new_u, st.unopposed)
-            opposed_done = done & ~(st.unopposed & ~adv_phase)
-            one_pol = jax.nn.one_hot(st.draw, n_pol, dtype=jnp.float32) * done[:, None]
-            acc = dict(
-                episodes=acc["episodes"] + jnp.sum(done, dtype=jnp.int32),
-                results=acc["results"] + count_finished(info["result"], 3, done),
-                causes=acc["causes"] + count_finished(info["cause"], len(CAUSE_NAMES), done),
-                draws=acc["draws"] + count_finished(new_draw, n_pol, done),
-                ended_per_policy=acc["ended_per_policy"] + jnp.sum(one_pol, axis=0),
-                evader_return_sum=acc["evader_return_sum"] + jnp.sum(jnp.where(done, ret_e, 0.0)),
-                adversary_return_sum=acc["adversary_return_sum"]
-                + jnp.sum(one_pol * jnp.sum(ret_a, axis=1)[:, None], axis=0),
-                evader_updates=acc["evader_updates"] + e_done,
-                evader_metric_sums={k: acc["evader_metric_sums"][k] + e_sums[k] for k in e_sums},
-                adversary_updates=acc["adversary_updates"] + a_done,
-                adversary_metric_sums={
-                    k: acc["adversary_metric_sums"][k] + a_sums[k] for k in a_sums
-                },
+            k_u = jax.random.fold_in(k_draw, 1)
+            unopposed = draw_unopposed(k_u, done, st.unopposed, s2.unopposed_fraction)
+            acc = tally(
+                acc,
+                done=done,
+                info=info,
+                draw=st.draw,
+                new_draw=new_draw,
+                ret_e=ret_e,
+                ret_a=ret_a,
+                unopposed_done=done & st.unopposed & ~adv_phase,
+                evader=(e_done, e_sums),
+                adversary=(a_done, a_sums),
                 kl_weight=kl_weight(t),
-                unopposed_episodes=acc["unopposed_episodes"]
-                + jnp.sum(done & ~opposed_done, dtype=jnp.int32),
-                taught_episodes=acc["taught_episodes"]
-                + jnp.sum(done & taught & ~adv_phase, dtype=jnp.int32),
-                taught_results=acc["taught_results"]
-                + count_finished(info["result"], 3, done & taught & ~adv_phase),
             )
             new = st.replace(
                 evader=evader,
@@ -397,23 +371,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             )
             return (new, advs, acc, acting_e, acting_a), None
 
-        acc0 = dict(
-            episodes=jnp.zeros((), jnp.int32),
-            results=jnp.zeros((3,), jnp.int32),
-            causes=jnp.zeros((len(CAUSE_NAMES),), jnp.int32),
-            draws=jnp.zeros((n_pol,), jnp.int32),
-            ended_per_policy=jnp.zeros((n_pol,), jnp.float32),
-            evader_return_sum=jnp.zeros((), jnp.float32),
-            adversary_return_sum=jnp.zeros((n_pol,), jnp.float32),
-            evader_updates=jnp.zeros((), jnp.int32),
-            evader_metric_sums=zeros_e,
-            adversary_updates=jnp.zeros((n_pol,), jnp.int32),
-            adversary_metric_sums={k: jnp.zeros((n_pol,), jnp.float32) for k in zeros_a},
-            kl_weight=jnp.zeros((), jnp.float32),
-            unopposed_episodes=jnp.zeros((), jnp.int32),
-            taught_episodes=jnp.zeros((), jnp.int32),
-            taught_results=jnp.zeros((3,), jnp.int32),
-        )
+        acc0 = tally_zeros(n_pol, zeros_e, zeros_a)
         # inside the chunk the policies' learners are a tuple (one state per policy, see
         # policy_updates); the state keeps them stacked
         advs = unstack(state.adversaries, n_pol)

@@ -1,4 +1,4 @@
-"""The trainers' toolkit: the helpers every SAC trainer shares (SPEC §7).
+"""The trainers' toolkit: the helpers every SAC trainer shares (docs/spec.md §7).
 
 Update scheduling at the exact training intensity (:func:`update_ratio`,
 :func:`max_updates_per_iteration`, :func:`run_updates`), the metric template of an update,

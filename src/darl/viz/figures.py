@@ -1,4 +1,5 @@
-"""The figures of the reproduction report (SPEC §5 test protocol, SPEC §9 methods).
+"""The figures of the reproduction report (test protocol of docs/spec.md §5, methods of
+docs/spec.md §9).
 
 Every figure reads what it needs from a reproduction root and its plan (the ``plan.json`` dict of
 :mod:`darl.reproduce`: ``{"methods": [...], "jobs": [{"id", "kind", "out", "deps", "inputs"},

@@ -15,8 +15,8 @@ Writes into the output directory
 
 The page and its JavaScript app are package data, ``darl/viz/assets/replay.html`` and
 ``replay.js`` (:func:`asset`); this module fills in the title, the plotly figure and the episode.
-The episode is a Stage II game (SPEC §4) under the test or training protocol (SPEC §5); it is
-the one :func:`darl.world.rollout.jit_rollout_catmouse` plays with
+The episode is a Stage II game (docs/spec.md §4) under the test or training protocol
+(docs/spec.md §5); it is the one :func:`darl.world.rollout.jit_rollout_catmouse` plays with
 ``jax.random.key(seed)`` and a batch of one (so ``seed`` 0 with the scripted evader and the
 experts is the episode of ``darl demo``'s ``trajectory.png``).
 """

@@ -21,7 +21,7 @@ CAUSE_NAMES = ("running", "goal", "collision", "out_of_bounds", "timeout")
 
 @dataclasses.dataclass(frozen=True)
 class WorldParams:
-    """Physics, sensing and task constants common to both stages (SPEC §1-§3).
+    """Physics, sensing and task constants common to both stages (docs/spec.md §1-§3).
 
     Units: m, s, kg, N. ``max_speed=None`` turns the speed governor off; ``out_of_bounds=None``
     removes the 60 m cut-off.
@@ -47,7 +47,7 @@ class WorldParams:
     sensor_range: float = 10.0  # m
     histogram_bins: int = 30  # m × m bins [ref]
     #: the evader sees its last ``histogram_stack`` histograms, newest first (1: the paper's
-    #: one histogram). Beyond the paper (issue 25, "motion in the observation"): one histogram
+    #: one histogram). Beyond the paper ("motion in the observation"): one histogram
     #: cannot tell an approaching body from a still one. 1 in every preset.
     histogram_stack: int = 1
 
@@ -118,7 +118,7 @@ def uniform_in_ball(key: jax.Array, radius: float, shape=()) -> jnp.ndarray:
 def evader_observation(
     params: WorldParams, pos: jnp.ndarray, vel: jnp.ndarray, goal: jnp.ndarray, hist: jnp.ndarray
 ) -> jnp.ndarray:
-    """``[(goal - p) / goal_distance, v / velocity_scale, H_f]`` (SPEC §3), float32.
+    """``[(goal - p) / goal_distance, v / velocity_scale, H_f]`` (docs/spec.md §3), float32.
 
     ``hist``: the m² histogram, or with ``histogram_stack`` k > 1 the (k, m²) stack of the last
     k histograms, newest first (flattened in that order); with k > 1 a single histogram stands

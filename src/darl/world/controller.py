@@ -1,4 +1,5 @@
-"""The go-to-goal controller task (SPEC §5 [decision], the reference's controller env [ref]).
+"""The go-to-goal controller task (docs/spec.md §5 [decision]; the reference's controller env
+[ref]).
 
 The experts' controller c() is learned on this single-body task: one spacecraft under the same
 CW dynamics, thrust limit and speed governor as the game must reach a 6-D goal (a point 40 m
@@ -11,8 +12,8 @@ Pure functional API (like :mod:`darl.world.stage1`)::
 
 * start: at the origin, velocity of magnitude uniform in [0, ``start_speed_max``] m/s in a
   uniform direction; goal ``goal_distance`` (40 m) away in a uniform direction, velocity 0;
-* observation: ``goal - state``, 6 values, in m and m/s (SPEC §5); a network sees it through
-  :func:`controller_input` (positions / ``input_position_scale``, velocities /
+* observation: ``goal - state``, 6 values, in m and m/s (docs/spec.md §5); a network sees it
+  through :func:`controller_input` (positions / ``input_position_scale``, velocities /
   ``velocity_scale``: the **[decision]** of input scaling, the same at training and at test);
 * reward per step: ``-d / reward_distance_scale`` (d the position distance, m); ``+goal_bonus``
   when the 6-D distance ``|goal - state|`` (m and m/s mixed, as in the reference) falls below

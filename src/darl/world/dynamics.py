@@ -1,7 +1,7 @@
 """Clohessy-Wiltshire relative dynamics with an exact zero-order-hold discretisation.
 
 Frame: Hill / LVLH frame of a reference point on a circular orbit; x radial, y along-track,
-z cross-track. Units: metres, seconds, kilograms, newtons. (SPEC §1.)
+z cross-track. Units: metres, seconds, kilograms, newtons. (docs/spec.md §1.)
 
 Continuous model (paper eqs. 5-7), acceleration input ``a = T / m`` (m/s²)::
 
@@ -24,7 +24,7 @@ applied in JAX.
 
 One environment step is ``substeps`` (default 5) substeps of ``substep_dt`` (default 3 s), the
 thrust held over the whole step; after every substep each velocity component is clipped to
-``±max_speed`` (the speed governor, SPEC §1 [ref]); ``max_speed=None`` is pure CW.
+``±max_speed`` (the speed governor, docs/spec.md §1 [ref]); ``max_speed=None`` is pure CW.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Point-cloud bodies, collision tests and the evader's polar proximity histogram (SPEC §2).
+"""Point-cloud bodies, collision tests and the evader's polar proximity histogram
+(docs/spec.md §2).
 
 Bodies (obstacles, adversaries) are balls of radius ``body_radius`` (m) represented by
 ``points_per_body`` points spread evenly over the whole sphere surface (a Fibonacci lattice).

@@ -1,4 +1,4 @@
-"""Stage I: single-agent obstacle avoidance (SPEC §3).
+"""Stage I: single-agent obstacle avoidance (docs/spec.md §3).
 
 Pure functional API::
 
@@ -9,14 +9,14 @@ Both are ``jit``- and ``vmap``-able; ``params`` is a frozen dataclass (a static 
 Obstacles live in arrays of static size ``params.max_obstacles`` with an ``active`` mask, so the
 curriculum can change the obstacle count without recompiling.
 
-Rewards (SPEC §3 [ref]); d = distance to the goal after the step, t = 0-based step index:
+Rewards (docs/spec.md §3 [ref]); d = distance to the goal after the step, t = 0-based step index:
   * every step, the last included: ``-d / 60``;
   * goal reached (d < goal_radius): ``+1000``, terminated;
   * collision, or d > out_of_bounds: ``-(1000 - min(t, 1000))``, terminated;
   * step ``max_steps``: truncated.
 If several events happen in one step, the priority is collision > goal > out of bounds.
 
-Beyond the paper (issue 25; 0, the paper's static obstacles, in every preset):
+Beyond the paper (0, the paper's static obstacles, in every preset):
 ``obstacle_speed`` > 0 makes every obstacle drift in a straight line at a constant velocity
 drawn at reset (uniform direction, speed uniform in [0, obstacle_speed] m/s), so that the Stage
 I evader meets moving bodies before Stage II. The drift is a straight line, not a
@@ -86,7 +86,7 @@ def curriculum_obstacles(
     start: float = 0.10,
     end: float = 0.85,
 ) -> int:
-    """Obstacle count for a training fraction in [0, 1] (SPEC §3, paper, [ref]).
+    """Obstacle count for a training fraction in [0, 1] (docs/spec.md §3, paper, [ref]).
 
     ``o_min`` for fraction < ``start``, rising linearly to ``o_max`` at ``end`` (floored to an
     integer), ``o_max`` from then on.

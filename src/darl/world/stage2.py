@@ -1,4 +1,4 @@
-"""Stage II: the cat-and-mouse game, one evader and K adversaries (SPEC §4).
+"""Stage II: the cat-and-mouse game, one evader and K adversaries (docs/spec.md §4).
 
 Pure functional API::
 
@@ -28,8 +28,9 @@ Priority inside one step: collision > goal > out of bounds > timeout.
 
 Adversary i observation (paper eq. 2, full state), positions / 60 m, velocities /
 velocity_scale: ``[p_e - p_i, v_e - v_i, g - p_i, v_i, (p_j - p_i, v_j - v_i) for j ≠ i]``,
-12 + 6 (K - 1) values (18 with K = 2). Own velocity v_i is included **[decision]**: the SPEC's
-count of 18 values with two adversaries needs it, and a tracking controller needs it.
+12 + 6 (K - 1) values (18 with K = 2). Own velocity v_i is included **[decision]**: the count
+of 18 values with two adversaries in docs/spec.md §4 needs it, and a tracking controller needs
+it.
 
 Outcome (``info["result"]``): 2 success (both goals), 1 partial (first goal only), 0 failure.
 """
@@ -74,7 +75,7 @@ class CatMouseParams(WorldParams):
     adversary_capture_reward: float = 500.0
     adversary_leash_penalty: float = 1000.0
     #: evader reward per step spent, beyond the dense -d / scale (a cost for waiting; 0 in
-    #: the paper and every preset: an option beyond the paper, issue 25)
+    #: the paper and every preset: an option beyond the paper)
     evader_time_penalty: float = 0.0
 
     def validate(self) -> None:
@@ -114,7 +115,7 @@ TEST_PROTOCOL = CatMouseParams(
     out_of_bounds=None,
     leash_distance=None,
 )
-"""The test protocol of SPEC §5 (paper section IV): 1 m collision, 3 m goal, 1024 steps, no
+"""The test protocol of docs/spec.md §5 (paper section IV): 1 m collision, 3 m goal, 1024 steps, no
 60 m cut-off. The leash is off too **[decision]**: expert adversaries never leave the game."""
 
 
@@ -196,10 +197,10 @@ def _draw_adversaries(key, goal, params: CatMouseParams):
 
 
 def reset(key: jax.Array, params: CatMouseParams):
-    """Start an episode (SPEC §4): evader at rest at the origin, goal ``goal_distance`` away in a
-    uniform direction, adversaries at rest on the start-goal line at one shared distance in
-    [min, max] m, each offset by an independent random vector of length in [0, offset_max] m.
-    Starts in collision are redrawn. Returns ``(state, obs)``."""
+    """Start an episode (docs/spec.md §4): evader at rest at the origin, goal ``goal_distance``
+    away in a uniform direction, adversaries at rest on the start-goal line at one shared
+    distance in [min, max] m, each offset by an independent random vector of length in
+    [0, offset_max] m. Starts in collision are redrawn. Returns ``(state, obs)``."""
     k_goal, k_adv = jax.random.split(key)
     goal = (uniform_direction(k_goal) * params.goal_distance).astype(jnp.float32)
     zero = jnp.zeros(3, jnp.float32)

@@ -1,0 +1,146 @@
+"""The documentation keeps working: the README's Python examples run, and every internal link
+in README.md and docs/*.md points at something in the repository (docs/test-suite.md)."""
+
+import re
+import unicodedata
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
+
+FENCE = re.compile(r"^[ \t]*(```|~~~)[^\n]*\n.*?^[ \t]*\1[ \t]*$", re.MULTILINE | re.DOTALL)
+PYTHON_BLOCK = re.compile(r"^```python[ \t]*\n(.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
+INLINE_CODE = re.compile(r"`+[^`\n]*`+")
+HTML_COMMENT = re.compile(r"<!--.*?-->", re.DOTALL)
+# [text](target) and ![alt](target), with an optional "title"; the text holds no ']'
+LINK = re.compile(r"!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
+HEADING = re.compile(r"^#{1,6}[ \t]+(.+?)[ \t]*#*[ \t]*$", re.MULTILINE)
+HTML_ID = re.compile(r"<a\s+(?:name|id)=\"([^\"]+)\"", re.IGNORECASE)
+
+
+def python_blocks(path: Path) -> list[str]:
+    return PYTHON_BLOCK.findall(path.read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("index", range(len(python_blocks(README))))
+def test_readme_python_block_runs(index):
+    """Each ```python block of the README runs as it is, in a fresh namespace."""
+    code = python_blocks(README)[index]
+    namespace = {"__name__": f"readme_block_{index}"}
+    exec(compile(code, f"README.md, python block {index}", "exec"), namespace)
+
+
+def test_readme_has_python_example():
+    assert python_blocks(README), "the README should carry at least one runnable example"
+
+
+def _prose(text: str) -> str:
+    """The page without fenced code, inline code and HTML comments (links there are not links)."""
+    return INLINE_CODE.sub("", FENCE.sub("", HTML_COMMENT.sub("", text)))
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor for a heading: markup dropped, lower case, punctuation removed (letters,
+    digits, '-' and '_' kept), spaces as '-'."""
+    text = re.sub(r"!?\[([^\]]*)\]\([^)]*\)", r"\1", heading)  # a link's text only
+    text = re.sub(r"<[^>]+>", "", text).replace("`", "").lower()
+    out = []
+    for ch in text:
+        cat = unicodedata.category(ch)
+        if ch in "-_" or cat[0] in "LN" or cat == "Mn":
+            out.append(ch)
+        elif ch == " ":
+            out.append("-")
+    return "".join(out)
+
+
+def anchors(path: Path) -> set[str]:
+    """Every anchor a Markdown page offers: its headings' slugs (repeats numbered as GitHub
+    does) and explicit <a name/id> tags."""
+    text = FENCE.sub("", path.read_text(encoding="utf-8"))
+    seen: dict[str, int] = {}
+    found = set()
+    for heading in HEADING.findall(text):
+        base = slug(heading)
+        n = seen.get(base, 0)
+        found.add(base if n == 0 else f"{base}-{n}")
+        seen[base] = n + 1
+    found.update(HTML_ID.findall(text))
+    return found
+
+
+def internal_links(path: Path) -> list[str]:
+    targets = LINK.findall(_prose(path.read_text(encoding="utf-8")))
+    external = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*:")  # http:, https:, mailto:
+    return [t for t in targets if not external.match(t)]
+
+
+def broken_links(path: Path, root: Path = ROOT) -> list[str]:
+    path, root = path.resolve(), root.resolve()
+    bad = []
+    for target in internal_links(path):
+        file_part, _, anchor = target.partition("#")
+        dest = (path.parent / file_part).resolve() if file_part else path
+        if not dest.is_relative_to(root):
+            bad.append(f"{target} (outside the repository)")
+            continue
+        if not dest.exists():
+            bad.append(f"{target} (no such file)")
+            continue
+        if anchor and dest.suffix == ".md" and anchor.lower() not in anchors(dest):
+            bad.append(f"{target} (no heading with anchor #{anchor} in {dest.name})")
+    return bad
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_internal_links_resolve(page):
+    """Every relative link (and its #anchor) points at a file of the repository; http(s)
+    links are not followed."""
+    bad = broken_links(page)
+    assert not bad, f"{page.relative_to(ROOT)}: broken links:\n  " + "\n  ".join(bad)
+
+
+def test_slug_matches_github():
+    assert slug("`paper` on a GPU") == "paper-on-a-gpu"
+    assert slug("5.4 Calibration: the experts must have the paper's strength [decision]") == (
+        "54-calibration-the-experts-must-have-the-papers-strength-decision"
+    )
+    assert slug("Seeds as a batch axis (`darl bench train --seeds`, 2026-12-17)") == (
+        "seeds-as-a-batch-axis-darl-bench-train---seeds-2026-12-17"
+    )
+
+
+def test_link_finder_skips_code_and_external_links(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text(
+        "# Top\n\n[here](#top) [web](https://example.org) `[code](nowhere.md)`\n\n"
+        "```bash\n[fenced](nowhere.md)\n```\n\n[missing](nowhere.md) [bad anchor](#nope)\n",
+        encoding="utf-8",
+    )
+    assert internal_links(page) == ["#top", "nowhere.md", "#nope"]
+    assert broken_links(page, root=tmp_path) == [
+        "nowhere.md (no such file)",
+        "#nope (no heading with anchor #nope in page.md)",
+    ]
+
+
+def test_readme_front_page():
+    """The README stays a front page: short, with its Table 1 markers and a small image."""
+    text = README.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 260
+    assert "<!-- TABLE1 -->" in text and "<!-- /TABLE1 -->" in text
+    images = re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", text)
+    assert images, "the README shows one image made by darl"
+    for image in images:
+        assert (ROOT / image).stat().st_size < 300_000, image
+
+
+def test_citation_version_matches_package():
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    version = re.search(r'^version\s*=\s*"([^"]+)"', pyproject, re.MULTILINE).group(1)
+    cff = (ROOT / "CITATION.cff").read_text(encoding="utf-8")
+    assert re.search(rf"^version:\s*{re.escape(version)}\s*$", cff, re.MULTILINE)
+    assert "2409.17443" in cff
