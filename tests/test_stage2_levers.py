@@ -1,6 +1,6 @@
 """Stage II's options beyond the paper at smoke size (docs/spec.md, departures): the adaptive
-handover, the trust-region anchor to the Stage I evader, unopposed episodes, the adversary
-curriculum, the cloning term, and the run's diagnostics (the handover balance, the evaluation
+handover, the trust-region anchor to the Stage I evader, unopposed episodes, the cloning term,
+and the run's diagnostics (the handover balance, the evaluation
 against adversaries that never thrust)."""
 
 import jax
@@ -10,7 +10,7 @@ import pytest
 from darl.train.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage2 import make_stage2_trainer, train_stage2
-from darl.train.stage2_aids import adversary_actions, term_weight, thrust_scale
+from darl.train.stage2_aids import adversary_actions, term_weight
 
 BASE = [
     "stage2.method=darl",
@@ -146,70 +146,39 @@ def test_evaluations_include_unopposed_success(lever_run):
     )
 
 
-def test_thrust_ramp_schedule():
-    """The adversary curriculum's factor: ``start`` at the handover (and before it), linear to
-    1 over ``steps`` env steps, 1 after; always 1 when the ramp is off."""
-    f = lambda t: float(thrust_scale(np.int32(t), np.int32(100), 0.2, 400))  # noqa: E731
-    assert f(0) == pytest.approx(0.2) and f(100) == pytest.approx(0.2)
-    assert f(300) == pytest.approx(0.6) and f(500) == 1.0 and f(10_000) == 1.0
-    assert float(thrust_scale(np.int32(300), np.int32(100), 1.0, 0)) == 1.0
+def test_unopposed_actions_only_in_the_evader_phase():
+    """``adversary_actions`` zeroes the thrust of the episodes drawn unopposed, in the evader
+    phase only, and leaves every action as it is when the option is off."""
     actions = np.ones((4, 2, 3), np.float32)
-    unopposed = np.array([True, False, False, False])
-    cfg = load_config(
-        "smoke", ["stage2.adversary_ramp_start=0.2", "stage2.adversary_ramp_steps=400"]
-    )
-    out = np.asarray(adversary_actions(actions, cfg.stage2, True, unopposed, np.int32(300), 100))
-    np.testing.assert_allclose(out, 0.6)  # unopposed_fraction is 0: no episode is unopposed
-    out = np.asarray(adversary_actions(actions, cfg.stage2, False, unopposed, np.int32(300), 100))
-    np.testing.assert_array_equal(out, actions)  # the adversary phase plays them as they are
-    for bad in (["stage2.adversary_ramp_start=0.0"], ["stage2.adversary_ramp_start=1.5"]):
-        with pytest.raises(ValueError, match="stage2.adversary_ramp_start"):
-            load_config("smoke", bad)
-    with pytest.raises(ValueError, match="stage2.adversary_ramp_steps"):
-        load_config("smoke", ["stage2.adversary_ramp_start=0.5"])
+    unopposed = np.array([True, False, True, False])
+    on = load_config("smoke", ["stage2.unopposed_fraction=0.5"]).stage2
+    off = load_config("smoke").stage2
+    out = np.asarray(adversary_actions(actions, on, True, unopposed))
+    np.testing.assert_array_equal(out[[0, 2]], 0.0)
+    np.testing.assert_array_equal(out[[1, 3]], 1.0)
+    np.testing.assert_array_equal(np.asarray(adversary_actions(actions, on, False, unopposed)), 1.0)
+    np.testing.assert_array_equal(np.asarray(adversary_actions(actions, off, True, unopposed)), 1.0)
 
 
 def test_removed_options_load_only_when_off():
     """The options whose study measured null were removed: a saved config holding them at
     their off value still loads, any other value names the option and the record."""
-    cfg = load_config("smoke", ["stage2.teacher_fraction=0.0", "stage2.evader_buffer_reset=false"])
+    off = [
+        "stage2.teacher_fraction=0.0",
+        "stage2.evader_buffer_reset=false",
+        "stage2.adversary_ramp_start=1.0",
+        "stage2.adversary_ramp_steps=0",
+    ]
+    cfg = load_config("smoke", off)
     assert not hasattr(cfg.stage2, "teacher_fraction")
-    for ov in ("stage2.teacher_fraction=0.25", "stage2.evader_buffer_reset=true"):
+    assert not hasattr(cfg.stage2, "adversary_ramp_start")
+    for ov in (
+        "stage2.teacher_fraction=0.25",
+        "stage2.evader_buffer_reset=true",
+        "stage2.adversary_ramp_start=0.1",
+    ):
         with pytest.raises(ValueError, match=ov.split("=")[0] + ".*docs/notebook.md"):
             load_config("smoke", [ov])
-
-
-@pytest.mark.slow  # two trainers compiled: the slow CI step (docs/test-suite.md)
-def test_thrust_ramp_in_the_evader_phase(configs, evader):
-    """With the adversary curriculum the adversary phase is the plain run's bit for bit; after
-    the handover (1024 env steps) the adversaries' played actions, as their buffers store them,
-    are at most the ramp's factor (0.1 rising by 0.9 / 2048 per env step) in every axis."""
-    big = ["adversary_sac.buffer_capacity=16384"]  # 256 rows per column: no ring overwrite
-    cfg0 = load_config("smoke", BASE + big)
-    cfg = load_config(
-        "smoke",
-        BASE + big + ["stage2.adversary_ramp_start=0.1", "stage2.adversary_ramp_steps=2048"],
-    )
-    plain, ramped = make_stage2_trainer(cfg0), make_stage2_trainer(cfg)
-    a = plain.init(jax.random.PRNGKey(0), evader)
-    b = ramped.init(jax.random.PRNGKey(0), evader)
-    for i in range(10):  # 10 chunks of 128 env steps; the handover at 1024 (8 chunks)
-        a, _ = plain.chunk(a)
-        b, _ = ramped.chunk(b)
-        if i == 7:  # the last adversary-phase chunk: nothing differs yet
-            for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-            ptr_switch = np.asarray(b.adversary_buffers.ptr)  # [n_policies, columns]
-    ptr_end = np.asarray(b.adversary_buffers.ptr)
-    rows = np.arange(np.asarray(b.adversary_buffers.action).shape[1])[None, :, None]
-    after = (rows >= ptr_switch[:, None, :]) & (rows < ptr_end[:, None, :])
-    before = rows < ptr_switch[:, None, :]
-    act = np.abs(np.asarray(b.adversary_buffers.action)).max(axis=-1)  # [n, rows, columns]
-    assert after.sum() > 0 and before.sum() > 0
-    # env steps 1024-1279: factor <= 0.1 + 0.9 * 256 / 2048
-    assert act[after].max() <= 0.1 + 0.9 * 256 / 2048 + 1e-6
-    assert act[before].max() > 0.5  # the same policies at full thrust before the handover
-    assert int(b.evader_updates) > 0
 
 
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)

@@ -197,15 +197,13 @@ HASH_NEUTRAL_DEFAULTS = {
     ("sac", "activation"): "relu",
     ("adversary_sac", "activation"): "relu",
     # Stage II options off: the paper's fixed hand-over, no anchor, no unopposed play, no
-    # cloning term, full-thrust adversaries
+    # cloning term
     ("stage2", "handover_win_rate"): 0.0,
     ("stage2", "anchor_kl"): 0.0,
     ("stage2", "anchor_kl_decay"): 0,
     ("stage2", "unopposed_fraction"): 0.0,
     ("stage2", "teacher_bc"): 0.0,
     ("stage2", "teacher_bc_decay"): 0,
-    ("stage2", "adversary_ramp_start"): 1.0,
-    ("stage2", "adversary_ramp_steps"): 0,
 }
 """Config fields added after reproductions were first run, left out of ``config_sha`` while
 they hold the value that runs exactly the older code (so finished jobs stay valid)."""

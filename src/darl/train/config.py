@@ -155,12 +155,6 @@ class Stage2Config:
             episode is, with this probability, played against adversaries that do not thrust
             (as the ``zero`` adversaries of the test), so that the evader keeps flying to its
             goal around bodies that stand still.
-        adversary_ramp_start: not in the paper (1 = off, the paper's full-thrust
-            adversaries). In (0, 1): a curriculum for the evader phase; the frozen
-            adversaries' thrust is scaled by a factor rising linearly from this value at the
-            handover to 1 after ``adversary_ramp_steps`` env steps
-            (:func:`darl.train.stage2_aids.thrust_scale`).
-        adversary_ramp_steps: env steps of that ramp (> 0 when the ramp is on).
         teacher_bc: not in the paper (0 = off). Weight w of a behaviour-cloning term
             ``w * mean (tanh(mu(s)) - a_rule(s))^2`` in the evader's actor loss on every
             sampled batch, ``a_rule`` the ``sensed-reactive`` rule's action for the batch's
@@ -182,8 +176,6 @@ class Stage2Config:
     anchor_kl: float = 0.0
     anchor_kl_decay: int = 0
     unopposed_fraction: float = 0.0
-    adversary_ramp_start: float = 1.0
-    adversary_ramp_steps: int = 0
     teacher_bc: float = 0.0
     teacher_bc_decay: int = 0
 
@@ -206,19 +198,6 @@ class Stage2Config:
         check_float(
             "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
         )
-        check_float(
-            "stage2.adversary_ramp_start",
-            self.adversary_ramp_start,
-            low=0.0,
-            high=1.0,
-            low_open=True,
-        )
-        check_int("stage2.adversary_ramp_steps", self.adversary_ramp_steps, low=0)
-        if self.adversary_ramp_start < 1.0 and self.adversary_ramp_steps < 1:
-            raise ValueError(
-                "stage2.adversary_ramp_steps must be >= 1 when stage2.adversary_ramp_start < 1 "
-                f"(got {self.adversary_ramp_steps})"
-            )
         check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
         check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
         spec = method_spec(self.method)

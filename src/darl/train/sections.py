@@ -150,6 +150,8 @@ def coerce(section: str, cls, key: str, value: Any) -> Any:
 RETIRED_KEYS = {
     ("stage2", "evader_buffer_reset"): False,
     ("stage2", "teacher_fraction"): 0.0,
+    ("stage2", "adversary_ramp_start"): 1.0,
+    ("stage2", "adversary_ramp_steps"): 0,
 }
 """Options that were studied, measured null and removed, with the value that ran the code as it
 is now. A saved run config (``config.json``) that holds them at that value still loads; any

@@ -5,12 +5,8 @@ is off by default, and with all of them off each function below returns its inpu
 (or the plain SAC update), so the trainer runs the paper's algorithm exactly. Each option's
 study, positive or negative, is in docs/notebook.md.
 
-- :func:`thrust_scale`: the adversary curriculum (``stage2.adversary_ramp_start``,
-  ``stage2.adversary_ramp_steps``): in the evader phase the frozen adversaries' thrust is
-  scaled by a factor that rises linearly from ``start`` at the handover to 1;
-- :func:`adversary_actions`: the adversaries' actions as the evader phase plays them (the
-  curriculum's scale, and zero thrust in the episodes drawn unopposed,
-  ``stage2.unopposed_fraction``);
+- :func:`adversary_actions`: the adversaries' actions as the evader phase plays them (zero
+  thrust in the episodes drawn unopposed, ``stage2.unopposed_fraction``);
 - :func:`draw_unopposed`: the per-episode unopposed draw;
 - :func:`term_weight`: the schedule of the anchor and cloning terms' weights;
 - :func:`evader_update`: the evader's SAC update with the optional trust-region term to the
@@ -33,28 +29,10 @@ TEACHER_METRICS = ("teacher_mse", "teacher_weight")
 """The evader's extra update metrics when ``stage2.teacher_bc > 0``."""
 
 
-def thrust_scale(t, t_switch, start: float, steps: int):
-    """The adversaries' thrust factor at env step ``t`` (evader phase from ``t_switch``):
-    ``start`` at the handover, rising linearly to 1 over ``steps`` env steps, 1 after (and 1
-    always when ``start >= 1``, the paper's full-thrust adversaries). Dimensionless; the
-    thrust itself is ``factor * action * T_max`` (T_max 0.15 N per axis)."""
-    if start >= 1.0:
-        return jnp.float32(1.0)
-    frac = jnp.clip((t - t_switch).astype(jnp.float32) / steps, 0.0, 1.0)
-    return jnp.float32(start) + (1.0 - jnp.float32(start)) * frac
-
-
-def adversary_actions(actions, s2, evader_phase, unopposed, t, t_switch):
-    """The adversaries' actions ``[N, K, 3]`` as played: in the evader phase scaled by
-    :func:`thrust_scale` and zero in the episodes drawn unopposed (``unopposed`` ``[N]``);
-    unchanged in the adversary phase and when both options are off."""
-    if s2.adversary_ramp_start < 1.0:
-        scale = jnp.where(
-            evader_phase,
-            thrust_scale(t, t_switch, s2.adversary_ramp_start, s2.adversary_ramp_steps),
-            1.0,
-        )
-        actions = actions * scale
+def adversary_actions(actions, s2, evader_phase, unopposed):
+    """The adversaries' actions ``[N, K, 3]`` as played: zero in the evader phase's episodes
+    drawn unopposed (``unopposed`` ``[N]``, ``stage2.unopposed_fraction``); unchanged in the
+    adversary phase and when the option is off."""
     if s2.unopposed_fraction > 0:
         actions = jnp.where((unopposed & evader_phase)[:, None, None], 0.0, actions)
     return actions

@@ -267,7 +267,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
             a_a = jnp.where(adv_warm, a_rand, a_a)
             # beyond the paper (stage2_aids; unchanged when the options are off)
-            a_a = adversary_actions(a_a, s2, ~adv_phase, st.unopposed, t, st.t_switch)
+            a_a = adversary_actions(a_a, s2, ~adv_phase, st.unopposed)
             env_state, obs, rew, term, trunc, info = vstep(
                 jax.random.split(k_env, n_envs),
                 st.env_state,
