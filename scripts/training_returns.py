@@ -19,58 +19,13 @@ import argparse
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from darl.evaluate.players import resolve_adversaries, resolve_evader, world_params
 from darl.train.config import load_config
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
-
-
-def discounted_returns(key, params, evader, adversary, episodes: int, gamma: float):
-    """Per episode: the evader's discounted return, result and end cause."""
-
-    def one(k):
-        k_reset, k_ev, k_adv, k_run = jax.random.split(k, 4)
-        state, obs = stage2.reset(k_reset, params)
-        c0 = dict(
-            state=state,
-            obs=obs,
-            ce=evader.init(k_ev, state),
-            ca=adversary.init(k_adv, state),
-            done=jnp.zeros((), bool),
-            ret=jnp.zeros(()),
-            disc=jnp.ones(()),
-            result=jnp.zeros((), jnp.int32),
-            cause=jnp.zeros((), jnp.int32),
-        )
-
-        def body(c, k_t):
-            k1, k2 = jax.random.split(k_t)
-            a_e, ce = evader.act(k1, c["obs"]["evader"], c["state"], c["ce"])
-            a_a, ca = adversary.act(k2, c["obs"]["adversary"], c["state"], c["ca"])
-            st, ob, rew, term, trunc, info = stage2.step(
-                k_t, c["state"], {"evader": a_e, "adversary": a_a}, params
-            )
-            alive = ~c["done"]
-            keep = lambda a, b: jnp.where(alive, a, b)  # noqa: E731
-            return dict(
-                state=jax.tree.map(keep, st, c["state"]),
-                obs=jax.tree.map(keep, ob, c["obs"]),
-                ce=jax.tree.map(keep, ce, c["ce"]),
-                ca=jax.tree.map(keep, ca, c["ca"]),
-                done=c["done"] | term["evader"] | trunc,
-                ret=c["ret"] + jnp.where(alive, c["disc"] * rew["evader"], 0.0),
-                disc=c["disc"] * gamma,
-                result=keep(info["result"], c["result"]),
-                cause=jnp.where(alive & (term["evader"] | trunc), info["cause"], c["cause"]),
-            ), None
-
-        final, _ = jax.lax.scan(body, c0, jax.random.split(k_run, params.max_steps))
-        return final["ret"], final["result"], final["cause"]
-
-    return jax.jit(jax.vmap(one))(jax.random.split(key, episodes))
+from darl.world.rollout import jit_rollout_catmouse
 
 
 def _ci(x: np.ndarray) -> str:
@@ -97,12 +52,9 @@ def main(argv=None) -> None:
         f"adversaries {a.adversaries}"
     )
     for spec in a.evader:
-        ret, res, cause = (
-            np.asarray(x)
-            for x in discounted_returns(
-                key, params, resolve_evader(spec, params), adv, a.episodes, cfg.sac.gamma
-            )
-        )
+        ev = resolve_evader(spec, params)
+        out = jit_rollout_catmouse(key, params, ev, adv, a.episodes, False, cfg.sac.gamma)
+        ret, res, cause = (np.asarray(x) for x in (out.evader_return, out.result, out.cause))
         ok = 100 * np.mean(res == stage2.SUCCESS)
         col = 100 * np.mean(cause == CAUSE_NAMES.index("collision"))
         tout = 100 * np.mean(cause == CAUSE_NAMES.index("timeout"))

@@ -285,3 +285,24 @@ def test_evader_time_penalty_is_a_cost_per_step_off_by_default():
     assert cfg.stage2_env().evader_time_penalty == 0.25
     assert cfg.stage2_test_env().evader_time_penalty in (0.0, 0.25)  # rewards unused at test
     assert load_config("paper").stage2_env().evader_time_penalty == 0.0
+
+
+def test_rollout_discounted_evader_return():
+    """``gamma`` discounts the evader's return: an evader at rest at its start (the CW
+    equilibrium) 40 m from its goal earns -40/60 every step, so over 50 steps its return is
+    -50 * 2/3 undiscounted and -(2/3) (1 - 0.9^50) / 0.1 at gamma 0.9; gamma 1 is the default."""
+    params = stage2.CatMouseParams(max_steps=50)
+    ev, adv = zero_policy((3,)), zero_policy((params.num_adversaries, 3))
+    key = jax.random.key(5)
+    plain = jit_rollout_catmouse(key, params, ev, adv, 4, False)
+    one = jit_rollout_catmouse(key, params, ev, adv, 4, False, 1.0)
+    disc = jit_rollout_catmouse(key, params, ev, adv, 4, False, 0.9)
+    np.testing.assert_array_equal(np.asarray(plain.evader_return), np.asarray(one.evader_return))
+    assert np.all(np.asarray(plain.length) == 50)
+    np.testing.assert_allclose(np.asarray(plain.evader_return), -50 * 40 / 60, rtol=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(disc.evader_return), -(40 / 60) * (1 - 0.9**50) / 0.1, rtol=1e-3
+    )
+    np.testing.assert_array_equal(
+        np.asarray(disc.adversary_return), np.asarray(plain.adversary_return)
+    )

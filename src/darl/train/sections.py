@@ -153,7 +153,7 @@ RETIRED_KEYS = {
     ("stage2", "adversary_ramp_start"): 1.0,
     ("stage2", "adversary_ramp_steps"): 0,
 }
-"""Options that were studied, measured null and removed, with the value that ran the code as it
+"""Options that were studied, measured no gain or a loss and removed, with the value that ran the code as it
 is now. A saved run config (``config.json``) that holds them at that value still loads; any
 other value is an error pointing at the study's record (docs/notebook.md)."""
 

@@ -40,8 +40,8 @@ def adversary_actions(actions, s2, evader_phase, unopposed):
 
 def draw_unopposed(key, done, unopposed, fraction: float):
     """Each env whose episode just ended (``done`` ``[N]``) plays its next episode unopposed
-    with probability ``fraction``; the others keep their draw. Off (``fraction == 0``): all
-    False."""
+    with probability ``fraction``; the others keep their draw. Off (``fraction == 0``): the
+    draws are returned as they are (all False, as the trainer starts them)."""
     if fraction <= 0:
         return unopposed
     new = jax.random.bernoulli(key, fraction, done.shape)

@@ -71,13 +71,16 @@ def rollout_catmouse(
     adversary,
     num_episodes: int,
     record: bool = False,
+    gamma: float = 1.0,
 ) -> EpisodeSummary:
     """Play ``num_episodes`` Stage II episodes to the end in one compiled call.
 
     ``evader`` and ``adversary`` are policies (``init``/``act``); the adversary policy returns
     (K, 3) actions. Each episode runs ``params.max_steps`` scan steps and is frozen once it ends.
-    Call under ``jax.jit`` with ``params``, the policies, ``num_episodes`` and ``record`` static
-    (:func:`jit_rollout_catmouse` does that).
+    ``gamma``: ``evader_return`` is the discounted sum ``sum_t gamma^t r_t`` (1, the default:
+    the plain episode return; the adversaries' returns are always undiscounted). Call under
+    ``jax.jit`` with ``params``, the policies, ``num_episodes``, ``record`` and ``gamma``
+    static (:func:`jit_rollout_catmouse` does that).
     """
     dt = params.dt
     accel_unit = params.max_thrust / params.mass
@@ -98,6 +101,7 @@ def rollout_catmouse(
             cause=jnp.zeros((), jnp.int32),
             length=jnp.zeros((), jnp.int32),
             ret_e=jnp.zeros(()),
+            disc=jnp.ones(()),
             ret_a=zero_k,
             closest=jnp.full((), jnp.inf),
             dv_e=jnp.zeros(()),
@@ -124,7 +128,8 @@ def rollout_catmouse(
                 result=jnp.where(alive, info["result"], c["result"]),
                 cause=jnp.where(alive & ended, info["cause"], c["cause"]),
                 length=c["length"] + alive.astype(jnp.int32),
-                ret_e=c["ret_e"] + jnp.where(alive, rew["evader"], 0.0),
+                ret_e=c["ret_e"] + jnp.where(alive, c["disc"] * rew["evader"], 0.0),
+                disc=c["disc"] * gamma,
                 ret_a=c["ret_a"] + jnp.where(alive, rew["adversary"], 0.0),
                 closest=jnp.where(
                     alive, jnp.minimum(c["closest"], info["min_adversary_distance"]), c["closest"]
@@ -171,8 +176,9 @@ def rollout_catmouse(
     return jax.vmap(one)(jax.random.split(key, num_episodes))
 
 
-jit_rollout_catmouse = jax.jit(rollout_catmouse, static_argnums=(1, 2, 3, 4, 5))
-"""Compiled :func:`rollout_catmouse` (params, policies, num_episodes and record static)."""
+jit_rollout_catmouse = jax.jit(rollout_catmouse, static_argnums=(1, 2, 3, 4, 5, 6))
+"""Compiled :func:`rollout_catmouse` (params, policies, num_episodes, record and gamma
+static)."""
 
 
 def rollout_stage1(
