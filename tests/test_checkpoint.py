@@ -92,3 +92,36 @@ def test_logger_writes_tensorboard_jsonl_and_config(tmp_path):
     raw = b"".join(e.read_bytes() for e in events)
     assert b"finite_tag" in raw and b"overflow_tag" not in raw  # non-finite: JSONL only
     assert rows[0]["overflow_tag"] is None
+
+
+def test_checkpoint_from_before_a_removed_option_loads(tmp_path):
+    """A run state saved with the fields of removed options (Stage I obstacle velocities, the
+    histogram stack: ``checkpoint.RETIRED_LEAVES``) loads into today's state, without them."""
+    import dataclasses
+
+    from flax import struct
+
+    from darl.world import stage1
+
+    @struct.dataclass
+    class Before:
+        pos: jnp.ndarray
+        obstacle_vel: jnp.ndarray
+        hists: jnp.ndarray | None = None
+
+    @struct.dataclass
+    class Now:
+        pos: jnp.ndarray
+
+    old = {"env_state": Before(jnp.ones((2, 3)), jnp.zeros((2, 5, 3))), "step": jnp.int32(3)}
+    ckpt.save_checkpoint(tmp_path, old, kind="stage1", step=3)
+    out, _ = ckpt.load_checkpoint(
+        tmp_path, {"env_state": Now(jnp.zeros((2, 3))), "step": jnp.int32(0)}
+    )
+    np.testing.assert_array_equal(np.asarray(out["env_state"].pos), 1.0)
+    assert int(out["step"]) == 3
+    fields = {f.name for f in dataclasses.fields(stage1.Stage1State)}
+    assert not {"obstacle_vel", "hists"} & fields  # the fields are gone from the world
+    # any other unexpected leaf is still an error
+    with pytest.raises(ValueError, match=r"unexpected \['step'\]"):
+        ckpt.load_checkpoint(tmp_path, {"env_state": Now(jnp.zeros((2, 3)))})

@@ -36,7 +36,6 @@ def make_state(goal=(40.0, 0.0, 0.0), obstacles=(), pos=(0.0, 0.0, 0.0)):
         vel=jnp.zeros(3, jnp.float32),
         goal=jnp.asarray(goal, jnp.float32),
         obstacles=jnp.asarray(obs),
-        obstacle_vel=jnp.zeros_like(jnp.asarray(obs)),
         active=jnp.asarray(active),
         t=jnp.zeros((), jnp.int32),
     )

@@ -94,7 +94,7 @@ def test_generic_model_plays_like_the_same_jax_policy(smoke, tmp_path):
     actor = onnx_actor(policy)
     assert actor.generic and actor.role == "evader" and actor.metadata == {}
     lay = actor.layout
-    assert (lay.obs_dim, lay.histogram_bins, lay.histogram_stack) == (42, 6, 1)
+    assert (lay.obs_dim, lay.histogram_bins) == (42, 6)
     assert (lay.squash, lay.input, lay.output, lay.batch, lay.stated) == (
         "none",
         "obs",
@@ -171,7 +171,7 @@ def test_unusable_layouts_name_the_problem_and_the_fix(tmp_path):
         ),
         ({"obs_dim": 40}, ["obs_dim=40", "42 wide"]),
         ({"squash": "sigmoid"}, ["'squash' must be one of ['none', 'tanh']"]),
-        ({"histogram_stack": 0}, ["'histogram_stack' must be an integer >= 1"]),
+        ({"histogram_stack": 2}, ["histogram_stack=2", "stacked histograms", "git checkout"]),
         ({"output": "mu"}, ["names output 'mu'", "['action']"]),
         ([6], ["must be a JSON object"]),
     ]:
@@ -179,14 +179,30 @@ def test_unusable_layouts_name_the_problem_and_the_fix(tmp_path):
         _err(m, parts)
     side.write_text("{not json")
     _err(m, ["not a readable JSON layout sidecar"])
-    # a stack of four 8 x 8 histograms is as wide as one 16 x 16: stated, it is checked too
+    # a stated 8 x 8 histogram of a 262-wide model (6 + 16²) is checked against the width
     m = _model(tmp_path / "stack.onnx", np.zeros((262, 3), np.float32))
-    sidecar_path(m).write_text(json.dumps({"histogram_bins": 8, "histogram_stack": 4}))
-    quick = load_config("quick").stage2_test_env()
-    with pytest.raises(
-        ValueError, match=re.escape("262 inputs = 6 + 4·8² (4 stacked 8 × 8 histograms, stated in")
-    ):
-        load_onnx_evader(m, quick)
+    sidecar_path(m).write_text(json.dumps({"histogram_bins": 8}))
+    _err(m, ["one 8 × 8 histogram (70 = 6 + 8² inputs)", "262 wide"])
+
+
+def test_removed_histogram_stack_is_ignored_at_1_and_refused_otherwise(tmp_path):
+    """Stacked histograms were removed: a sidecar or model metadata stating one histogram
+    (``histogram_stack`` 1, what every darl export wrote) loads, any other count is refused."""
+    import onnx
+
+    from darl.train.sections import RETIRED_KEYS
+
+    commit = RETIRED_KEYS[("env", "histogram_stack")][1]
+    path = _model(tmp_path / "one.onnx", _goal_seeking(42))
+    sidecar_path(path).write_text(json.dumps({"histogram_stack": 1}))
+    assert OnnxActor(path).layout.stated == ()
+    sidecar_path(path).unlink()
+    for k in ("1", "3"):
+        model = onnx.load(str(path))
+        onnx.helper.set_model_props(model, {"darl.histogram_stack": k})
+        onnx.save(model, str(tmp_path / f"meta{k}.onnx"))
+    assert OnnxActor(tmp_path / "meta1.onnx").obs_dim == 42
+    _err(tmp_path / "meta3.onnx", ["histogram_stack=3", "have since been removed", commit])
 
 
 def test_world_mismatch_names_both_sizes_and_the_preset(tmp_path):

@@ -27,7 +27,6 @@ def make_state(pos, goal=(40.0, 0, 0), obstacles=(), t=0, vel=(0, 0, 0)):
         vel=jnp.asarray(vel, jnp.float32),
         goal=jnp.asarray(goal, jnp.float32),
         obstacles=jnp.asarray(obs),
-        obstacle_vel=jnp.zeros((P.max_obstacles, 3), jnp.float32),
         active=jnp.asarray(active),
         t=jnp.asarray(t, jnp.int32),
     )
@@ -165,49 +164,3 @@ def test_same_key_same_trajectory():
     np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
     np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
     assert not np.array_equal(np.asarray(a[0]), np.asarray(c[0]))
-
-
-# --- moving obstacles (env1.obstacle_speed, beyond the paper) ---
-PM = P.replace(obstacle_speed=0.01)
-
-
-def test_obstacle_speed_validated():
-    with pytest.raises(ValueError, match="obstacle_speed"):
-        P.replace(obstacle_speed=-0.001)
-
-
-def test_static_obstacles_by_default_and_same_draws_as_moving():
-    s0 = many_resets(5)
-    assert np.all(np.asarray(s0.obstacle_vel) == 0)
-    keys = jax.random.split(jax.random.key(11), 256)
-    sm = jax.jit(jax.vmap(lambda key: stage1.reset(key, PM, 5)[0]))(keys)
-    # the velocity draw leaves the goal and obstacle draws unchanged
-    np.testing.assert_array_equal(np.asarray(sm.obstacles), np.asarray(s0.obstacles))
-    np.testing.assert_array_equal(np.asarray(sm.goal), np.asarray(s0.goal))
-    speed = np.linalg.norm(np.asarray(sm.obstacle_vel), axis=-1)
-    assert speed.max() <= 0.01 + 1e-7
-    assert 0.004 < speed.mean() < 0.006  # uniform in [0, 0.01]
-    d = np.asarray(sm.obstacle_vel).reshape(-1, 3) / speed.reshape(-1, 1)
-    assert np.abs(d.mean(0)).max() < 0.1  # directions spread over the sphere
-    # a static step leaves the obstacles where they were
-    s1, *_ = step(KEY, jax.tree.map(lambda x: x[0], s0), ZERO, P)
-    np.testing.assert_array_equal(np.asarray(s1.obstacles), np.asarray(s0.obstacles[0]))
-
-
-def test_moving_obstacle_drifts_and_hits_a_waiting_evader():
-    s = make_state([0, 0, 0], obstacles=[(6.0, 0, 0)])
-    v = np.zeros((P.max_obstacles, 3), np.float32)
-    v[0] = (-0.01, 0, 0)  # towards the evader at 0.15 m per 15 s step
-    s = s.replace(obstacle_vel=jnp.asarray(v))
-    step_m = jax.jit(stage1.step, static_argnums=3)
-    t_hit = None
-    for t in range(40):
-        s, obs, r, term, trunc, info = step_m(KEY, s, ZERO, PM)
-        np.testing.assert_allclose(info["obstacle_pos"][0, 0], 6.0 - 0.15 * (t + 1), atol=1e-4)
-        np.testing.assert_allclose(info["obstacle_vel"][0], v[0])
-        if term:
-            t_hit = t + 1
-            break
-    # surface 1 m inside the centre: the 1 m body reaches 3 m (training radius) at centre 4 m
-    assert int(info["cause"]) == COLLISION
-    assert t_hit == pytest.approx((6.0 - 4.0) / 0.15, abs=1.0)

@@ -265,28 +265,6 @@ def test_rollout_is_deterministic_and_records():
         expert_adversaries(T, roles=(0, 2))
 
 
-def test_evader_time_penalty_is_a_cost_per_step_off_by_default():
-    """``evader_time_penalty`` (beyond the paper): the evader's reward falls by the
-    penalty at every step, the adversaries' is unchanged; 0 (the default) is the paper's
-    reward; negative values are an error naming the field. A config override sets it."""
-    import dataclasses
-
-    from darl.train.config import load_config
-
-    s = make_state((5.0, 0, 0))
-    pen = dataclasses.replace(P, evader_time_penalty=0.25)
-    _, _, r0, *_ = stage2.step(jax.random.key(0), s, act(), P)
-    _, _, r1, *_ = stage2.step(jax.random.key(0), s, act(), pen)
-    assert float(r1["evader"]) == pytest.approx(float(r0["evader"]) - 0.25)
-    np.testing.assert_array_equal(np.asarray(r1["adversary"]), np.asarray(r0["adversary"]))
-    with pytest.raises(ValueError, match="evader_time_penalty"):
-        dataclasses.replace(P, evader_time_penalty=-1.0)
-    cfg = load_config("smoke", ["env2.evader_time_penalty=0.25"])
-    assert cfg.stage2_env().evader_time_penalty == 0.25
-    assert cfg.stage2_test_env().evader_time_penalty in (0.0, 0.25)  # rewards unused at test
-    assert load_config("paper").stage2_env().evader_time_penalty == 0.0
-
-
 def test_rollout_discounted_evader_return():
     """``gamma`` discounts the evader's return: an evader at rest at its start (the CW
     equilibrium) 40 m from its goal earns -40/60 every step, so over 50 steps its return is

@@ -160,27 +160,6 @@ def test_unopposed_actions_only_in_the_evader_phase():
     np.testing.assert_array_equal(np.asarray(adversary_actions(actions, off, True, unopposed)), 1.0)
 
 
-def test_removed_options_load_only_when_off():
-    """The options whose study measured null were removed: a saved config holding them at
-    their off value still loads, any other value names the option and the record."""
-    off = [
-        "stage2.teacher_fraction=0.0",
-        "stage2.evader_buffer_reset=false",
-        "stage2.adversary_ramp_start=1.0",
-        "stage2.adversary_ramp_steps=0",
-    ]
-    cfg = load_config("smoke", off)
-    assert not hasattr(cfg.stage2, "teacher_fraction")
-    assert not hasattr(cfg.stage2, "adversary_ramp_start")
-    for ov in (
-        "stage2.teacher_fraction=0.25",
-        "stage2.evader_buffer_reset=true",
-        "stage2.adversary_ramp_start=0.1",
-    ):
-        with pytest.raises(ValueError, match=ov.split("=")[0] + ".*docs/notebook.md"):
-            load_config("smoke", [ov])
-
-
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_teacher_bc_term_in_the_evader_phase(evader):
     """``stage2.teacher_bc`` adds the imitation term to the evader's updates (its metric

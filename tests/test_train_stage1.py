@@ -139,6 +139,17 @@ def test_cli_stage1_end_to_end(full_run, tmp_path, capsys):
     assert cli.main(args) == 2  # refuses to overwrite without --resume
 
 
+def test_stage2_from_a_stage1_run_of_another_world_names_the_setting(tmp_path):
+    from darl.train.stage1 import _world_hint
+
+    cfg = load_config("smoke", ["env.histogram_bins=8"])
+    (tmp_path / "config.json").write_text(cfg.to_json())
+    hint = _world_hint(tmp_path, load_config("smoke").stage1_env().evader_obs_dim)
+    assert f"saw {6 + 8 * 8} observation values: histogram_bins=8" in hint
+    assert "--set env.histogram_bins=8" in hint
+    assert _world_hint(tmp_path, cfg.stage1_env().evader_obs_dim) == ""
+
+
 def test_sample_many_draws_only_sampleable_rows():
     from darl.agents import replay
 

@@ -184,7 +184,7 @@ def sensed_reactive(
     probe of a smooth teacher: too slow to dodge, docs/notebook.md). A probe and a teacher
     (beyond the paper), not a method of the paper."""
     m = params.histogram_bins
-    hist = obs[..., 6 : 6 + m * m]  # the newest histogram comes first in a stack
+    hist = obs[..., 6 : 6 + m * m]  # the m² histogram after goal and velocity
     r = params.sensor_range * (1.0 - hist) + params.body_radius
     w = jnp.where(hist > 0, jnp.clip((radius - r) / radius, 0.0, None), 0.0)
     n = jnp.maximum(jnp.sum(w > 0, axis=-1, keepdims=True), 1)

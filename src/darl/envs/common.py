@@ -82,7 +82,7 @@ def stage1_info(state: stage1.Stage1State, params: ObstacleAvoidanceParams) -> d
         "evader_pos": state.pos,
         "evader_vel": state.vel,
         "obstacle_pos": state.obstacles,
-        "obstacle_vel": state.obstacle_vel,
+        "obstacle_vel": jnp.zeros_like(state.obstacles),
         "obstacle_active": state.active,
         "goal": state.goal,
         "distance": jnp.linalg.norm(state.goal - state.pos),

@@ -124,15 +124,20 @@ def read_run_config(run_dir: str | Path):
     """The :class:`~darl.train.config.TrainConfig` of a run directory, from its
     ``config.json`` (falling back to the config stored in the evader or checkpoint sidecar).
 
-    Raises ``FileNotFoundError`` / ``ValueError`` for a directory that is not a training run.
+    Raises ``FileNotFoundError`` / ``ValueError`` for a directory that is not a training run,
+    and a ``ValueError`` naming the option and its last commit for a run trained with a removed
+    option (:data:`darl.train.sections.RETIRED_KEYS`).
     """
     from darl.train.config import config_from_dict, config_from_json
+    from darl.train.sections import RetiredOptionError
 
     d = _run_dir(run_dir)
     path = d / "config.json"
     if path.is_file():
         try:
             return config_from_json(path.read_text())
+        except RetiredOptionError as e:
+            raise ValueError(e.for_run(str(path))) from None
         except (ValueError, TypeError) as e:
             raise ValueError(f"corrupt run config {path}: {e}") from None
     for name in ("evader", "checkpoint"):
@@ -140,7 +145,10 @@ def read_run_config(run_dir: str | Path):
             meta = ckpt.read_metadata(d, name)
             if isinstance(meta.get("config"), dict):
                 data = meta["config"]
-                return config_from_dict(data, preset=data.get("preset", "custom"))
+                try:
+                    return config_from_dict(data, preset=data.get("preset", "custom"))
+                except RetiredOptionError as e:
+                    raise ValueError(e.for_run(str(d / f"{name}.json"))) from None
     raise ValueError(
         f"{d} is not a darl training run directory (no config.json, evader.* or checkpoint.*; "
         "make one with `darl train stage1` / `darl train stage2`)"
@@ -197,9 +205,8 @@ def _check_obs(what: str, d: Path, trained: int, params_dim: int, params: CatMou
         hint = ""
         if what == "evader":
             hint = (
-                f" (6 + k m² values: {_bins(trained)}; params have "
-                f"histogram_bins={params.histogram_bins}, "
-                f"histogram_stack={params.histogram_stack})"
+                f" (6 + m² values: {_bins(trained)}; params have "
+                f"histogram_bins={params.histogram_bins})"
             )
         else:
             hint = f" (12 + 6 (K - 1) values; params have num_adversaries={params.num_adversaries})"
@@ -210,8 +217,8 @@ def _check_obs(what: str, d: Path, trained: int, params_dim: int, params: CatMou
 
 
 def _bins(evader_obs_dim: int) -> str:
-    """What the trained size says: "the run used a 16 × 16 histogram" (k = 1 when it is a
-    square), else the histogram values it saw."""
+    """What the trained size says: "the run used a 16 × 16 histogram" when it is a square,
+    else the histogram values it saw."""
     n = max(evader_obs_dim - 6, 0)
     m = int(round(n**0.5))
     if m * m == n:

@@ -38,13 +38,12 @@ written by ``torch.onnx.export``) is read as a *generic evader*:
 * **What can be stated**, in a JSON *sidecar* next to the model, ``FILE.onnx.json`` (read only
   for a model without darl metadata; every key optional, unknown keys are an error)::
 
-      {"histogram_bins": 16, "histogram_stack": 1, "squash": "none",
-       "input": "obs", "output": "action"}
+      {"histogram_bins": 16, "squash": "none", "input": "obs", "output": "action"}
 
-  ``histogram_bins`` (m) and ``histogram_stack`` (k, default 1: the input is 6 + k·m² wide) are
-  needed only when the width does not tell them (a dynamic width, or k > 1), ``obs_dim`` (D) may
-  be given as a check; ``squash`` is ``"none"`` (default) or ``"tanh"``; ``input`` /
-  ``output`` name the tensors of a model with several.
+  ``histogram_bins`` (m) is needed only when the width does not tell it (a dynamic width),
+  ``obs_dim`` (D) may be given as a check; ``squash`` is ``"none"`` (default) or ``"tanh"``;
+  ``input`` / ``output`` name the tensors of a model with several (``histogram_stack``, a
+  removed option, is ignored at 1 and refused otherwise).
 
 The layout is checked when the model is loaded (one probe run on a zero observation, so a
 wrong output width fails at once) and against the evaluation's world: a mismatch names both
@@ -83,7 +82,7 @@ KEY_FORMAT = "darl.format"
 KEY_ROLE = "darl.role"  # "evader" | "adversary"
 KEY_OBS_DIM = "darl.obs_dim"
 KEY_HISTOGRAM_BINS = "darl.histogram_bins"
-KEY_HISTOGRAM_STACK = "darl.histogram_stack"
+KEY_HISTOGRAM_STACK = "darl.histogram_stack"  # removed option: read only to refuse k > 1
 ROLES = ("evader", "adversary")
 
 INPUT = "obs"
@@ -95,7 +94,7 @@ ACT_DIM = 3
 
 SIDECAR_SUFFIX = ".json"
 """A generic model's layout sidecar is the model's file name plus this: ``FILE.onnx.json``."""
-SIDECAR_KEYS = ("histogram_bins", "histogram_stack", "obs_dim", "squash", "input", "output")
+SIDECAR_KEYS = ("histogram_bins", "obs_dim", "squash", "input", "output")
 """The keys a sidecar may state (module docstring)."""
 SQUASHES = ("none", "tanh")
 """``squash`` values: the output is the action (clipped to [-1, 1] by the world), or its tanh
@@ -134,8 +133,8 @@ class GenericLayout:
     """How a model without darl metadata is read (module docstring, "Generic models").
 
     Attributes:
-        obs_dim: its input width D = 6 + ``histogram_stack`` · ``histogram_bins``².
-        histogram_bins, histogram_stack: m and k of the histogram(s) it takes.
+        obs_dim: its input width D = 6 + ``histogram_bins``².
+        histogram_bins: m, the histogram it takes is m × m.
         squash: ``"none"`` (its output is the action) or ``"tanh"``.
         input, output: the tensors read.
         batch: the fixed batch size of the input, None when dynamic.
@@ -144,7 +143,6 @@ class GenericLayout:
 
     obs_dim: int
     histogram_bins: int
-    histogram_stack: int
     squash: str
     input: str
     output: str
@@ -153,15 +151,17 @@ class GenericLayout:
     sidecar: Path | None = None
 
 
-def _obs_text(bins: int, stack: int) -> str:
-    """``"6 + 30²"`` (``"6 + 2·16²"`` for a stack of two): the evader observation's width."""
-    k = "" if stack == 1 else f"{stack}·"
-    return f"6 + {k}{bins}²"
+def _no_stack(value: str, what: str) -> None:
+    """``histogram_stack`` k > 1 (stacked histograms) was removed; k = 1 reads as unsaid."""
+    if value != "1":
+        from darl.train.sections import RETIRED_KEYS
 
-
-def _histograms_text(bins: int, stack: int) -> str:
-    grid = f"{bins} × {bins}"
-    return f"one {grid} histogram" if stack == 1 else f"{stack} stacked {grid} histograms"
+        c = RETIRED_KEYS[("env", "histogram_stack")][1]
+        raise ValueError(
+            f"{what} states histogram_stack={value}: stacked histograms have since been removed "
+            f"(the evader sees one histogram, 6 + m² values); the last commit that has them is "
+            f"{c}: evaluate the model there (git checkout {c})"
+        )
 
 
 def _square_root(n: int) -> int | None:
@@ -206,6 +206,7 @@ class OnnxActor:
         self.generic = KEY_FORMAT not in self.metadata
         self.calls = 0
         self.rows = 0
+        _no_stack(self.metadata.get(KEY_HISTOGRAM_STACK, "1"), f"{self.path} (metadata)")
         if self.generic:
             self.layout: GenericLayout | None = self._generic_layout()
             self.obs_dim = self.layout.obs_dim
@@ -281,12 +282,13 @@ class OnnxActor:
                 f"{side}: a layout sidecar must be a JSON object (keys {list(SIDECAR_KEYS)}), "
                 f"got {type(data).__name__}"
             )
+        _no_stack(json.dumps(data.pop("histogram_stack", 1)), str(side))
         unknown = sorted(set(data) - set(SIDECAR_KEYS))
         if unknown:
             raise ValueError(
                 f"{side}: unknown key(s) {unknown}; a layout sidecar may state {list(SIDECAR_KEYS)}"
             )
-        for key in ("histogram_bins", "histogram_stack", "obs_dim"):
+        for key in ("histogram_bins", "obs_dim"):
             v = data.get(key)
             if key in data and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
                 raise ValueError(f"{side}: {key!r} must be an integer >= 1, got {v!r}")
@@ -338,7 +340,6 @@ class OnnxActor:
             )
         batch = shape[0] if isinstance(shape[0], int) and shape[0] > 0 else None
         width = shape[1] if isinstance(shape[1], int) and shape[1] > 0 else None
-        stack = data.get("histogram_stack", 1)
         bins = data.get("histogram_bins")
         dim = data.get("obs_dim")
         if width is not None and dim is not None and dim != width:
@@ -354,21 +355,19 @@ class OnnxActor:
                     "histogram size cannot be inferred",
                     f'state it in {where}: {{"histogram_bins": M}} (the input is then 6 + M² wide)',
                 )
-            rest = width - 6
-            bins = _square_root(rest // stack) if rest > 0 and rest % stack == 0 else None
+            bins = _square_root(width - 6)
             if bins is None:
-                k = "" if stack == 1 else f"{stack}·"
                 raise self._fail(
-                    f"its input width {width} is not 6 + {k}m² for an integer m (the evader "
+                    f"its input width {width} is not 6 + m² for an integer m (the evader "
                     "observation: goal offset 3, velocity 3, the m × m proximity histogram)",
                     f"if it is an evader of another layout, state it in {where}: "
-                    '{"histogram_bins": M, "histogram_stack": K}',
+                    '{"histogram_bins": M}',
                 )
-        implied = 6 + stack * bins * bins
+        implied = 6 + bins * bins
         if width is not None and width != implied:
             raise self._fail(
-                f"{where} states {_histograms_text(bins, stack)} ({implied} = "
-                f"{_obs_text(bins, stack)} inputs) and its input {inp.name!r} is {width} wide",
+                f"{where} states one {bins} × {bins} histogram ({implied} = 6 + {bins}² "
+                f"inputs) and its input {inp.name!r} is {width} wide",
                 f"correct {where}",
             )
         out_names = [o.name for o in outputs]
@@ -391,7 +390,6 @@ class OnnxActor:
         return GenericLayout(
             obs_dim=implied,
             histogram_bins=bins,
-            histogram_stack=stack,
             squash=data.get("squash", "none"),
             input=inp.name,
             output=output,
@@ -479,17 +477,15 @@ class OnnxActor:
 
 def _hint(actor: OnnxActor, params: CatMouseParams) -> str:
     bins = actor.metadata.get(KEY_HISTOGRAM_BINS, "?")
-    stack = actor.metadata.get(KEY_HISTOGRAM_STACK, "1")
     return (
-        f" (6 + k m² values: the model's run used {stack} stacked {bins} × {bins} "
-        f"histogram(s), the world has histogram_stack={params.histogram_stack}, "
+        f" (6 + m² values: the model's run used a {bins} × {bins} histogram, the world has "
         f"histogram_bins={params.histogram_bins}; pass --preset of the run it was exported "
         "from)"
     )
 
 
-def _presets_with(bins: int, stack: int) -> list[str]:
-    """The packaged presets whose test world has ``stack`` histograms of ``bins`` × ``bins``."""
+def _presets_with(bins: int) -> list[str]:
+    """The packaged presets whose test world has a ``bins`` × ``bins`` histogram."""
     from darl.train.config import load_config
     from darl.train.sections import PRESETS
 
@@ -499,34 +495,29 @@ def _presets_with(bins: int, stack: int) -> list[str]:
             world = load_config(name).stage2_test_env()
         except Exception:  # a preset that does not load names nothing
             continue
-        if (world.histogram_bins, world.histogram_stack) == (bins, stack):
+        if world.histogram_bins == bins:
             out.append(name)
     return out
 
 
 def _generic_mismatch(actor: OnnxActor, params: CatMouseParams) -> str | None:
     """The error text when the generic model's layout does not fit ``params``, else None."""
-    lay = actor.layout
-    m, k = params.histogram_bins, params.histogram_stack
-    if (lay.obs_dim, lay.histogram_bins, lay.histogram_stack) == (params.evader_obs_dim, m, k):
+    lay, m = actor.layout, params.histogram_bins
+    if (lay.obs_dim, lay.histogram_bins) == (params.evader_obs_dim, m):
         return None
-    names = _presets_with(lay.histogram_bins, lay.histogram_stack)
-    wanted = _histograms_text(lay.histogram_bins, lay.histogram_stack)
+    names = _presets_with(lay.histogram_bins)
+    wanted = f"one {lay.histogram_bins} × {lay.histogram_bins} histogram"
     if names:
         has = "its world has" if len(names) == 1 else "their worlds have"
         fix = "pass " + " or ".join(f"--preset {n}" for n in names) + f" ({has} {wanted})"
     else:
         fix = f"pass --preset P --set env.histogram_bins={lay.histogram_bins}"
-        if lay.histogram_stack != 1:
-            fix += f" --set env.histogram_stack={lay.histogram_stack}"
-    stated = {"histogram_bins", "histogram_stack"} & set(lay.stated)
+    stated = "histogram_bins" in lay.stated
     how = "stated in its sidecar" if stated else "inferred from its input width"
     return (
-        f"the ONNX evader {actor.path} expects {lay.obs_dim} inputs = "
-        f"{_obs_text(lay.histogram_bins, lay.histogram_stack)} ({wanted}, {how}), but the "
-        f"world of this evaluation gives {params.evader_obs_dim} = {_obs_text(m, k)} "
-        f"(histogram_bins={m}, histogram_stack={k}); {fix}, or retrain the model in a "
-        f"{m} × {m} world"
+        f"the ONNX evader {actor.path} expects {lay.obs_dim} inputs = 6 + {lay.histogram_bins}² "
+        f"({wanted}, {how}), but the world of this evaluation gives {params.evader_obs_dim} = "
+        f"6 + {m}² (histogram_bins={m}); {fix}, or retrain the model in a {m} × {m} world"
     )
 
 
@@ -535,6 +526,7 @@ def model_config(path: str | os.PathLike):
     (``darl.config_json``), so ``darl evaluate`` plays it in its training run's world; None for
     a generic model (no darl metadata: it carries no world, the caller picks one)."""
     from darl.train.config import config_from_json
+    from darl.train.sections import RetiredOptionError
 
     actor = OnnxActor(path)
     if actor.generic:
@@ -544,6 +536,8 @@ def model_config(path: str | os.PathLike):
         raise ValueError(f"{actor.path}: no darl.config_json in its metadata; pass --preset")
     try:
         return config_from_json(raw)
+    except RetiredOptionError as e:
+        raise ValueError(e.for_run(f"{actor.path} (darl.config_json)")) from None
     except (ValueError, TypeError) as e:
         raise ValueError(f"{actor.path}: corrupt darl.config_json ({e}); pass --preset") from None
 

@@ -31,7 +31,6 @@ from darl.evaluate.onnx_policy import (
     FORMAT,
     KEY_FORMAT,
     KEY_HISTOGRAM_BINS,
-    KEY_HISTOGRAM_STACK,
     KEY_OBS_DIM,
     KEY_ROLE,
 )
@@ -59,12 +58,6 @@ def evader_layout(world) -> list[dict]:
              f"elevation asin(z / d) in bin e of {m} over [-pi/2, pi/2], 0 when none is "
              f"within {world.sensor_range:g} m; bodies are spheres of {world.body_radius:g} m "
              f"sampled at {world.points_per_body} points"),
-    ] + [
-        _seg(f"proximity_histogram_{j}_steps_ago", 6 + j * m * m, m * m, world.sensor_range,
-             "m", f"the proximity histogram of {j} environment step(s) earlier "
-             f"({world.dt:g} s each), same layout; at an episode's start the first histogram "
-             "repeated (histogram_stack, beyond the paper)")
-        for j in range(1, world.histogram_stack)
     ]  # fmt: skip
 
 
@@ -182,7 +175,6 @@ def metadata(
     }
     if role == "evader":
         meta[KEY_HISTOGRAM_BINS] = world.histogram_bins
-        meta[KEY_HISTOGRAM_STACK] = world.histogram_stack
         meta["darl.sensor_range_m"] = world.sensor_range
     else:
         meta["darl.num_adversaries"] = world.num_adversaries

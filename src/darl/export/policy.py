@@ -93,9 +93,7 @@ def _load(d: Path, config, policy: str | int):
     test = config.stage2_test_env()
     if policy == "evader":
         world = config.stage1_env() if stage == "stage1" else config.stage2_env()
-        params = test.replace(
-            histogram_bins=world.histogram_bins, histogram_stack=world.histogram_stack
-        )
+        params = test.replace(histogram_bins=world.histogram_bins)
         actor, p = loaders.load_evader_actor(d, params, "mean")
         return "evader", "evader", world, evader_layout(world), actor, p
     actor, plist = loaders.load_adversary_actors(d, test)

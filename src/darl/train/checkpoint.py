@@ -35,6 +35,11 @@ import jax
 import numpy as np
 
 FORMAT_VERSION = 1
+RETIRED_LEAVES = ("env_state/obstacle_vel", "env_state/hists")
+"""State fields of removed options (:data:`darl.train.sections.RETIRED_KEYS`), left out when a
+checkpoint written before their removal is loaded: the Stage I obstacle velocities of
+``env1.obstacle_speed`` (all 0 at its off value; a run with drifting obstacles has a config
+that no longer loads) and the histogram stack of ``env.histogram_stack`` (``None`` at 1)."""
 _PACKAGES = ("darl", "jax", "jaxlib", "flax", "optax", "numpy", "tensorboardX")
 
 
@@ -236,11 +241,20 @@ def _load_one(d: Path, name: str, template: Any, kind, method):
             f"but this run uses {method!r}"
         )
     expected = tree_shapes(template)
-    bad = _shape_mismatch(meta.get("shapes", {}), expected)
+    saved = {k: v for k, v in meta.get("shapes", {}).items() if k not in RETIRED_LEAVES}
+    bad = _shape_mismatch(saved, expected)
     if bad:
         raise ValueError(f"checkpoint {data_path} does not match this run's shapes: {bad}")
     try:
-        state = flax.serialization.from_bytes(template, data)
+        raw = flax.serialization.msgpack_restore(data)
+        for leaf in RETIRED_LEAVES:
+            *up, key = leaf.split("/")
+            node = raw
+            for k in up:
+                node = node.get(k) if isinstance(node, dict) else None
+            if isinstance(node, dict):
+                node.pop(key, None)
+        state = flax.serialization.from_state_dict(template, raw)
     except Exception as e:  # msgpack/flax raise assorted errors on bad data
         raise _CorruptError(f"corrupt checkpoint {data_path}: {type(e).__name__}: {e}") from None
     got = tree_shapes(state)

@@ -49,6 +49,7 @@ from darl.train.sections import (
     EvalConfig,
     RunConfig,
     build_section,
+    drop_retired,
     freeze,
     read_toml,
     resolve_preset,
@@ -398,13 +399,13 @@ def config_from_dict(data: dict[str, Any], preset: str = "custom") -> TrainConfi
         except ValueError as e:
             msg = str(e)
             if section in ("adversary_sac", "controller_sac") and msg.startswith("sac."):
-                msg = section.removesuffix("sac") + msg
-            raise ValueError(msg) from None
+                raise ValueError(section.removesuffix("sac") + msg) from None
+            raise  # as raised (a RetiredOptionError keeps its type)
     for section in _ENV_SECTIONS:
         values = data.get(section, {})
         if not isinstance(values, dict):
             raise ValueError(f"[{section}] must be a table, got {values!r}")
-        kwargs[section] = values
+        kwargs[section] = drop_retired(section, values)
     return TrainConfig(**kwargs, preset=preset)
 
 

@@ -148,25 +148,58 @@ def coerce(section: str, cls, key: str, value: Any) -> Any:
 
 
 RETIRED_KEYS = {
-    ("stage2", "evader_buffer_reset"): False,
-    ("stage2", "teacher_fraction"): 0.0,
-    ("stage2", "adversary_ramp_start"): 1.0,
-    ("stage2", "adversary_ramp_steps"): 0,
+    ("stage2", "evader_buffer_reset"): (False, "e0d516e"),
+    ("stage2", "teacher_fraction"): (0.0, "e0d516e"),
+    ("stage2", "adversary_ramp_start"): (1.0, "b4033a0"),
+    ("stage2", "adversary_ramp_steps"): (0, "b4033a0"),
+    ("env", "histogram_stack"): (1, "433ff7e"),
+    ("env1", "obstacle_speed"): (0.0, "433ff7e"),
+    ("env2", "evader_time_penalty"): (0.0, "433ff7e"),
 }
-"""Options that were studied, measured no gain or a loss and removed, with the value that ran the code as it
-is now. A saved run config (``config.json``) that holds them at that value still loads; any
-other value is an error pointing at the study's record (docs/notebook.md)."""
+"""Options that were studied, measured no gain or a loss and removed: ``(off value, commit)``,
+the value that ran the code as it is now and the last commit (short hash) that has the option.
+A saved run config (``config.json``) that holds them at the off value still loads; any other
+value is a :class:`RetiredOptionError` naming the option, the study's record (docs/notebook.md)
+and that commit."""
 
 
-def _drop_retired(section: str, values: dict) -> dict:
+class RetiredOptionError(ValueError):
+    """A config sets a removed option (:data:`RETIRED_KEYS`) at a value other than its off
+    value. ``name`` (``section.key``), ``value``, ``off`` and ``commit`` say which and where it
+    last existed; :meth:`for_run` words it for a saved run."""
+
+    def __init__(self, name: str, value: Any, off: Any, commit: str):
+        self.name, self.value, self.off, self.commit = name, value, off, commit
+        super().__init__(
+            f"{name}={value!r}: this option has since been removed ({self._why()}); only its "
+            f"off value {off!r} is accepted. {self._there('a run trained with it')}"
+        )
+
+    @staticmethod
+    def _why() -> str:
+        return "its study measured no gain or a loss; the record is in docs/notebook.md"
+
+    def _there(self, run: str) -> str:
+        c = self.commit
+        return f"The last commit that has it is {c}: evaluate {run} there (git checkout {c})"
+
+    def for_run(self, where: str) -> str:
+        """The message for the saved run config ``where`` (the run was trained with it)."""
+        return (
+            f"{where}: the run was trained with {self.name}={self.value!r}, an option that has "
+            f"since been removed ({self._why()}); this darl runs only its off value "
+            f"{self.off!r}. {self._there('the run')}"
+        )
+
+
+def drop_retired(section: str, values: dict) -> dict:
+    """``values`` without the :data:`RETIRED_KEYS` of ``section`` held at their off value;
+    :class:`RetiredOptionError` for one at any other value."""
     out = dict(values)
-    for (sec, key), off in RETIRED_KEYS.items():
+    for (sec, key), (off, commit) in RETIRED_KEYS.items():
         if sec == section and key in out:
-            if out[key] != off:
-                raise ValueError(
-                    f"{section}.{key} was removed (its study measured no gain; the record is in "
-                    f"docs/notebook.md); only the off value {off!r} is accepted, got {out[key]!r}"
-                )
+            if out[key] != off or isinstance(out[key], bool) != isinstance(off, bool):
+                raise RetiredOptionError(f"{section}.{key}", out[key], off, commit)
             del out[key]
     return out
 
@@ -176,7 +209,7 @@ def build_section(section: str, cls, values: Any):
     if not isinstance(values, dict):
         raise ValueError(f"[{section}] must be a table, got {values!r}")
     names = {f.name for f in dataclasses.fields(cls)}
-    values = _drop_retired(section, values)
+    values = drop_retired(section, values)
     bad = sorted(set(values) - names)
     if bad:
         raise ValueError(

@@ -241,7 +241,6 @@ def _world_hint(d: Path, obs_dim: int) -> str:
         return ""
     return (
         f" (the Stage I run saw {world.evader_obs_dim} observation values: histogram_bins="
-        f"{world.histogram_bins}, histogram_stack={world.histogram_stack}; this run's world "
-        f"implies {obs_dim}: give Stage II the same env settings, e.g. --set "
-        f"env.histogram_stack={world.histogram_stack})"
+        f"{world.histogram_bins}; this run's world implies {obs_dim}: give Stage II the same "
+        f"env settings, e.g. --set env.histogram_bins={world.histogram_bins})"
     )

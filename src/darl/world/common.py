@@ -46,10 +46,6 @@ class WorldParams:
     points_per_body: int = 50  # Fibonacci lattice over the whole sphere [decision]
     sensor_range: float = 10.0  # m
     histogram_bins: int = 30  # m × m bins [ref]
-    #: the evader sees its last ``histogram_stack`` histograms, newest first (1: the paper's
-    #: one histogram). Beyond the paper ("motion in the observation"): one histogram
-    #: cannot tell an approaching body from a still one. 1 in every preset.
-    histogram_stack: int = 1
 
     def __post_init__(self):
         self.validate()
@@ -74,7 +70,6 @@ class WorldParams:
         check_int("points_per_body", self.points_per_body, low=1, high=100_000)
         check_float("sensor_range", self.sensor_range, low=0.0, low_open=True)
         check_int("histogram_bins", self.histogram_bins, low=1, high=1024)
-        check_int("histogram_stack", self.histogram_stack, low=1, high=8)
 
     @property
     def mean_motion(self) -> float:
@@ -92,9 +87,8 @@ class WorldParams:
 
     @property
     def evader_obs_dim(self) -> int:
-        """3 (goal / goal_distance) + 3 (velocity / velocity_scale) + k · m² histogram values
-        (k = ``histogram_stack``, 1 in the paper)."""
-        return 6 + self.histogram_stack * self.histogram_size
+        """3 (goal / goal_distance) + 3 (velocity / velocity_scale) + m² histogram values."""
+        return 6 + self.histogram_size
 
     def replace(self, **overrides):
         """A copy with some fields changed; unknown names raise a ValueError listing the fields."""
@@ -118,28 +112,7 @@ def uniform_in_ball(key: jax.Array, radius: float, shape=()) -> jnp.ndarray:
 def evader_observation(
     params: WorldParams, pos: jnp.ndarray, vel: jnp.ndarray, goal: jnp.ndarray, hist: jnp.ndarray
 ) -> jnp.ndarray:
-    """``[(goal - p) / goal_distance, v / velocity_scale, H_f]`` (docs/spec.md §3), float32.
-
-    ``hist``: the m² histogram, or with ``histogram_stack`` k > 1 the (k, m²) stack of the last
-    k histograms, newest first (flattened in that order); with k > 1 a single histogram stands
-    for a stack of k copies of it (a state that holds no stack yet)."""
-    if params.histogram_stack > 1 and hist.ndim == 1:
-        hist = stack_histograms(params, None, hist)
+    """``[(goal - p) / goal_distance, v / velocity_scale, H_f]`` (docs/spec.md §3), float32."""
     return jnp.concatenate(
-        [(goal - pos) / params.goal_distance, vel / params.velocity_scale, hist.reshape(-1)],
-        axis=-1,
+        [(goal - pos) / params.goal_distance, vel / params.velocity_scale, hist], axis=-1
     ).astype(jnp.float32)
-
-
-def stack_histograms(
-    params: WorldParams, stack: jnp.ndarray | None, hist: jnp.ndarray
-) -> jnp.ndarray | None:
-    """The (k, m²) histogram stack with ``hist`` newest: ``stack`` pushed by one (its oldest
-    dropped), or without a stack (a reset) ``hist`` repeated k times, nothing having moved yet.
-    ``None`` when ``histogram_stack`` k is 1 (the state holds no stack)."""
-    k = params.histogram_stack
-    if k == 1:
-        return None
-    if stack is None:
-        return jnp.broadcast_to(hist, (k, hist.shape[-1]))
-    return jnp.concatenate([hist[None], stack[:-1]], axis=0)

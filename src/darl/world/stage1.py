@@ -15,14 +15,6 @@ Rewards (docs/spec.md §3 [ref]); d = distance to the goal after the step, t = 0
   * collision, or d > out_of_bounds: ``-(1000 - min(t, 1000))``, terminated;
   * step ``max_steps``: truncated.
 If several events happen in one step, the priority is collision > goal > out of bounds.
-
-Beyond the paper (0, the paper's static obstacles, in every preset):
-``obstacle_speed`` > 0 makes every obstacle drift in a straight line at a constant velocity
-drawn at reset (uniform direction, speed uniform in [0, obstacle_speed] m/s), so that the Stage
-I evader meets moving bodies before Stage II. The drift is a straight line, not a
-Clohessy-Wiltshire orbit (over an episode the difference is a few cm at GEO); obstacles may
-leave the region and the sensor range. At 0 the positions, keys and rewards are those of the
-static task bit for bit (the velocity key is folded from the reset key, not split from it).
 """
 
 from __future__ import annotations
@@ -43,7 +35,6 @@ from darl.world.common import (
     TIMEOUT,
     WorldParams,
     evader_observation,
-    stack_histograms,
     uniform_direction,
     uniform_in_ball,
 )
@@ -61,7 +52,6 @@ class ObstacleAvoidanceParams(WorldParams):
     num_obstacles: int = 5  # default count at reset, in [0, max_obstacles]
     obstacle_region_fraction: float = 0.45  # ball radius = fraction × goal_distance [ref]
     obstacle_clearance: float = 5.0  # m, minimum distance of obstacle centres to start and goal
-    obstacle_speed: float = 0.0  # m/s, largest drift speed of an obstacle (beyond the paper: 0)
 
     def validate(self) -> None:
         super().validate()
@@ -69,7 +59,6 @@ class ObstacleAvoidanceParams(WorldParams):
         check_int("num_obstacles", self.num_obstacles, low=0, high=self.max_obstacles)
         check_float("obstacle_region_fraction", self.obstacle_region_fraction, low=0.0)
         check_float("obstacle_clearance", self.obstacle_clearance, low=0.0)
-        check_float("obstacle_speed", self.obstacle_speed, low=0.0)
         region = self.obstacle_region_fraction * self.goal_distance
         if self.max_obstacles and self.obstacle_clearance >= region + 0.5 * self.goal_distance:
             raise ValueError(
@@ -105,11 +94,8 @@ class Stage1State:
     vel: jnp.ndarray  # (3,) evader velocity, m/s
     goal: jnp.ndarray  # (3,) goal position, m
     obstacles: jnp.ndarray  # (O, 3) obstacle centres, m
-    obstacle_vel: jnp.ndarray  # (O, 3) obstacle drift velocities, m/s (0 unless obstacle_speed)
     active: jnp.ndarray  # (O,) bool, which obstacles exist
     t: jnp.ndarray  # int32, steps taken
-    #: (k, m²) the last k histograms, newest first, when ``histogram_stack`` k > 1; else None
-    hists: jnp.ndarray | None = None
 
 
 def _place_obstacle(key, goal, params: ObstacleAvoidanceParams):
@@ -135,23 +121,9 @@ def _place_obstacle(key, goal, params: ObstacleAvoidanceParams):
     return c
 
 
-def _drift_velocities(key: jax.Array, params: ObstacleAvoidanceParams) -> jnp.ndarray:
-    """(O, 3) obstacle velocities (m/s): uniform directions, speeds uniform in [0,
-    ``obstacle_speed``]; zeros (and no draw) when it is 0. The key is folded from the reset
-    key, so the static task's draws are unchanged."""
-    n = params.max_obstacles
-    if params.obstacle_speed == 0.0:
-        return jnp.zeros((n, 3), jnp.float32)
-    k_dir, k_speed = jax.random.split(jax.random.fold_in(key, 0x0B57))
-    speed = jax.random.uniform(k_speed, (n, 1)) * params.obstacle_speed
-    return (uniform_direction(k_dir, (n,)) * speed).astype(jnp.float32)
-
-
 def observe(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarray:
-    """The evader observation (906 values by default), float32. With ``histogram_stack`` > 1
-    the stack is the state's (a state built without one gets the current histogram repeated)."""
-    hist = state.hists if state.hists is not None else _histogram(state, params)
-    return evader_observation(params, state.pos, state.vel, state.goal, hist)
+    """The evader observation (906 values by default), float32."""
+    return evader_observation(params, state.pos, state.vel, state.goal, _histogram(state, params))
 
 
 def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
@@ -173,12 +145,9 @@ def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
         vel=zero,
         goal=goal.astype(jnp.float32),
         obstacles=obstacles.astype(jnp.float32),
-        obstacle_vel=_drift_velocities(key, params),
         active=active,
         t=jnp.zeros((), jnp.int32),
     )
-    if params.histogram_stack > 1:
-        state = state.replace(hists=stack_histograms(params, None, _histogram(state, params)))
     return state, observe(state, params)
 
 
@@ -207,15 +176,10 @@ def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: Obstac
         params.max_speed,
     )
     new = state.replace(pos=pos, vel=vel, t=state.t + 1)
-    if params.obstacle_speed > 0.0:
-        new = new.replace(obstacles=new.obstacles + new.obstacle_vel * params.dt)
     pts = sensing.body_points(new.obstacles, params.body_radius, params.points_per_body)
     hist = sensing.proximity_histogram(
         pos, pts, new.active, params.histogram_bins, params.sensor_range
     )
-    if params.histogram_stack > 1:
-        new = new.replace(hists=stack_histograms(params, state.hists, hist))
-        hist = new.hists
     obs = evader_observation(params, pos, vel, new.goal, hist)
 
     d = jnp.linalg.norm(new.goal - pos)
@@ -242,7 +206,7 @@ def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: Obstac
         "evader_pos": pos,
         "evader_vel": vel,
         "obstacle_pos": new.obstacles,
-        "obstacle_vel": new.obstacle_vel,
+        "obstacle_vel": jnp.zeros_like(new.obstacles),
         "obstacle_active": new.active,
         "goal": new.goal,
         "distance": d,

@@ -53,7 +53,6 @@ from darl.world.common import (
     TIMEOUT,
     WorldParams,
     evader_observation,
-    stack_histograms,
     uniform_direction,
 )
 
@@ -74,9 +73,6 @@ class CatMouseParams(WorldParams):
     adversary_goal_penalty: float = 1000.0
     adversary_capture_reward: float = 500.0
     adversary_leash_penalty: float = 1000.0
-    #: evader reward per step spent, beyond the dense -d / scale (a cost for waiting; 0 in
-    #: the paper and every preset: an option beyond the paper)
-    evader_time_penalty: float = 0.0
 
     def validate(self) -> None:
         super().validate()
@@ -93,7 +89,6 @@ class CatMouseParams(WorldParams):
         check_float("adversary_goal_penalty", self.adversary_goal_penalty)
         check_float("adversary_capture_reward", self.adversary_capture_reward)
         check_float("adversary_leash_penalty", self.adversary_leash_penalty)
-        check_float("evader_time_penalty", self.evader_time_penalty, low=0.0)
         far = self.adversary_distance_max + self.adversary_offset_max - self.body_radius
         if self.num_adversaries and far <= self.collision_radius:
             raise ValueError(
@@ -130,9 +125,6 @@ class Stage2State:
     first_goal: jnp.ndarray  # (3,) m
     goal_index: jnp.ndarray  # int32: 0 heading to the goal, 1 returning to the start
     t: jnp.ndarray  # int32 steps taken
-    #: (k, m²) the evader's last k histograms, newest first, when ``histogram_stack`` k > 1;
-    #: else None
-    hists: jnp.ndarray | None = None
 
     @property
     def goal(self) -> jnp.ndarray:
@@ -174,10 +166,8 @@ def _histogram(state: Stage2State, params: CatMouseParams) -> jnp.ndarray:
 
 
 def observe(state: Stage2State, params: CatMouseParams) -> dict:
-    """Observations of every agent: evader (6 + k m²,) and adversaries (K, 12 + 6 (K-1)).
-    With ``histogram_stack`` k > 1 the evader's stack is the state's (a state built without
-    one gets its current histogram repeated)."""
-    hist = state.hists if state.hists is not None else _histogram(state, params)
+    """Observations of every agent: evader (6 + m²,) and adversaries (K, 12 + 6 (K-1))."""
+    hist = _histogram(state, params)
     return {
         "evader": evader_observation(params, state.evader_pos, state.evader_vel, state.goal, hist),
         "adversary": _adversary_obs(state, params),
@@ -230,8 +220,6 @@ def reset(key: jax.Array, params: CatMouseParams):
         goal_index=jnp.zeros((), jnp.int32),
         t=jnp.zeros((), jnp.int32),
     )
-    if params.histogram_stack > 1:
-        state = state.replace(hists=stack_histograms(params, None, _histogram(state, params)))
     return state, observe(state, params)
 
 
@@ -315,8 +303,6 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         + jnp.where(hit, params.goal_reward, 0.0)
         - jnp.where(crash, params.crash_penalty, 0.0)
     )
-    if params.evader_time_penalty:  # a static option: the paper's reward is unchanged
-        r_e = r_e - params.evader_time_penalty
     r_a = (
         d / params.reward_distance_scale
         - jnp.where(hit, params.adversary_goal_penalty, 0.0)
@@ -336,8 +322,6 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         goal_index=goal_index,
         t=t,
     )
-    if params.histogram_stack > 1:
-        new = new.replace(hists=stack_histograms(params, state.hists, _histogram(new, params)))
     obs = observe(new, params)
     cause = jnp.select(
         [collision, second, oob, truncated], [COLLISION, GOAL, OUT_OF_BOUNDS, TIMEOUT], RUNNING
