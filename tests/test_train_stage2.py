@@ -345,3 +345,32 @@ def test_bfloat16_run_independent_of_chunking():
     assert int(a.iteration) == 40 and int(a.evader_updates) > 0
     assert np.all(np.asarray(a.adversary_updates) > 0)
     assert _same(a, b)
+
+
+def test_update_schedules_give_exact_counts():
+    """The pure credit schedules of the trainer: over any run of iterations the updates
+    run are floor(inserted * p / q) up to the last due point, the remainder carried."""
+    from darl.train.stage2_trainer import adversary_schedule, evader_schedule
+
+    rng = np.random.default_rng(0)
+    p, q, every = 3, 16, 4
+    credit_a = np.zeros(2, np.int32)
+    credit_e = np.int32(0)
+    total_in, done_a, done_e, gained = np.zeros(2, int), np.zeros(2, int), 0, 0
+    for it in range(64):
+        inserted = rng.integers(0, 9, size=2).astype(np.int32)
+        group_end = (it + 1) % every == 0
+        n_a, credit_a = adversary_schedule(credit_a, inserted, p, q, True, group_end)
+        n_e, credit_e = evader_schedule(credit_e, 8 * p, q, group_end)
+        total_in += inserted
+        done_a += np.asarray(n_a)
+        done_e += int(n_e)
+        gained += 8 * p
+        if group_end:
+            np.testing.assert_array_equal(done_a, (total_in * p) // q)
+            assert done_e == gained // q
+        else:
+            assert int(n_e) == 0 and not np.asarray(n_a).any()
+    # nothing accrues while a learner does not learn
+    n_a, c = adversary_schedule(credit_a, np.array([5, 5], np.int32), p, q, False, True)
+    np.testing.assert_array_equal(np.asarray(c), np.asarray(credit_a) - np.asarray(n_a) * q)

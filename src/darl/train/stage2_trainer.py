@@ -138,6 +138,42 @@ def _stack(tree, n: int):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)).copy(), tree)
 
 
+def route_adversaries(buffers, obs, actions, reward, terminal, trunc, active, draw, n_pol):
+    """Alg. 1's per-policy buffers (step 3 above): slot ``(e, j)`` of ``[N, K]`` goes to
+    column ``e * K + j`` of buffer ``draw[e]`` iff adversary ``j`` was still in the game.
+    Returns the stacked buffers and the transitions inserted per policy ``[n]``."""
+    n_envs, k_adv = active.shape
+    cols = n_envs * k_adv
+    route = (draw[None, :, None] == jnp.arange(n_pol)[:, None, None]) & active[None]
+    route = route.reshape(n_pol, cols)
+    trunc_a = jnp.broadcast_to(trunc[:, None], (n_envs, k_adv)).reshape(cols)
+    flat = (
+        obs.reshape(cols, -1),
+        actions.reshape(cols, actions.shape[-1]),
+        reward.reshape(cols),
+        terminal.reshape(cols),
+    )
+    buffers = jax.vmap(lambda b, m: replay.insert(b, *flat, trunc_a, m))(buffers, route)
+    return buffers, jnp.sum(route, axis=1, dtype=jnp.int32)
+
+
+def adversary_schedule(credit, inserted, p: int, q: int, learn, due_now):
+    """Exact integer update credits of the adversary policies (step 4): ``p / q`` updates per
+    transition inserted into a policy's buffer while ``learn``; the whole updates are due at
+    a group end or at the flush (``due_now``). Returns (updates due ``[n]``, new credit)."""
+    credit = credit + jnp.where(learn, inserted * p, 0)
+    due = jnp.where(due_now, credit // q, 0).astype(jnp.int32)
+    return due, credit - due * q
+
+
+def evader_schedule(credit, gain, q: int, group_end):
+    """The evader's integer credit: ``gain`` (``num_envs * p`` per iteration of the evader
+    phase, else 0); the whole updates are due at a group end. Returns (due, new credit)."""
+    credit = credit + gain
+    due = jnp.where(group_end, credit // q, 0).astype(jnp.int32)
+    return due, jnp.where(group_end, credit % q, credit)
+
+
 def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     """Build (and cache per config but the seed, so that repeated runs in one process share
     compiled code) the jitted ``init(key, evader_learner)``, ``chunk(state)`` and
@@ -284,38 +320,29 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 trunc,
                 jnp.ones((n_envs,), bool),
             )
-            # adversary routing: slot (e, j) -> column e*K + j of buffer draw[e], if active
-            active = st.env_state.adv_active  # [N, K] before the step
-            route = (st.draw[None, :, None] == jnp.arange(n_pol)[:, None, None]) & active[None]
-            route = route.reshape(n_pol, cols)
-            trunc_a = jnp.broadcast_to(trunc[:, None], (n_envs, k_adv)).reshape(cols)
-            ab = jax.vmap(
-                lambda b, m: replay.insert(
-                    b,
-                    st.obs["adversary"].reshape(cols, obs_a),
-                    a_a.reshape(cols, act_dim),
-                    rew["adversary"].reshape(cols),
-                    term["adversary"].reshape(cols),
-                    trunc_a,
-                    m,
-                )
-            )(st.adversary_buffers, route)
-            inserted = jnp.sum(route, axis=1, dtype=jnp.int32)  # [n]
+            ab, inserted = route_adversaries(
+                st.adversary_buffers,
+                st.obs["adversary"],
+                a_a,
+                rew["adversary"],
+                term["adversary"],
+                trunc,
+                st.env_state.adv_active,  # [N, K] before the step
+                st.draw,
+                n_pol,
+            )
             # adversary updates (before t_update, after their warm-up)
             a_learn = adv_phase & ~adv_warm
             group_end = (st.iteration + 1) % every == 0
             # the last iteration of the adversary phase runs every due update (flush)
             last_adv = adv_phase & ((st.iteration + 1) * n_envs >= st.t_switch)
-            a_credit = st.adversary_credit + jnp.where(a_learn, inserted * pa, 0)
-            due = jnp.where(group_end | last_adv, a_credit // qa, 0)
-            n_a = due.astype(jnp.int32)
-            a_credit = a_credit - n_a * qa
+            n_a, a_credit = adversary_schedule(
+                st.adversary_credit, inserted, pa, qa, a_learn, group_end | last_adv
+            )
             advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t, axis)
             # evader updates (from t_update)
             e_gain = jnp.where(adv_phase, 0, n_envs * pe)
-            e_credit = st.evader_credit + e_gain
-            n_e = jnp.where(group_end, e_credit // qe, 0).astype(jnp.int32)
-            e_credit = jnp.where(group_end, e_credit % qe, e_credit)
+            n_e, e_credit = evader_schedule(st.evader_credit, e_gain, qe, group_end)
             evader, e_sums, e_done = run_updates(
                 evader_update(sac_e, s2, env, st.anchor, st.t_switch, t),
                 st.evader,
