@@ -43,7 +43,7 @@ from darl.evaluate.players import resolve_adversaries, resolve_evader, world_par
 from darl.train.config import load_config
 from darl.world import stage2
 
-TRAIN_ADV = ("zero", "lqr-experts,R=1000", "lqr-experts@0.6")
+TRAIN_ADV = ("zero", "lqr-experts@0.6")  # never the test experts or the held-out trackers
 EVAL_ADV = ("experts", "lqr-experts,R=1000", "zero")
 SAT = 0.999  # a label value at least this far out counts as saturated
 
@@ -51,7 +51,9 @@ SAT = 0.999  # a label value at least this far out counts as saturated
 def make_collect(params, teacher, adversary, actor: LearnedActor, n: int):
     """Compiled ``(key, actor_params, use_teacher) -> (obs [n, T, D], label [n, T, 3],
     alive [n, T])``: ``n`` episodes played by the teacher (``use_teacher``) or the actor's
-    mean action, labelled by the teacher with its own carry along the played trajectory."""
+    mean action, labelled by the teacher with its own carry along the played trajectory.
+    The episode loop of :func:`darl.world.rollout.rollout_catmouse` does not serve here: it
+    records neither the evader's observations nor a second policy's actions along the way."""
 
     def one(key, actor_params, use_teacher):
         fitted = actor.policy(actor_params)
