@@ -61,8 +61,15 @@ def _record(key, params, evader, adversary, episodes: int):
     def one(k):
         k_reset, k_ev, k_adv, k_run = jax.random.split(k, 4)
         state, obs = stage2.reset(k_reset, params)
-        init = (state, obs, evader.init(k_ev, state), adversary.init(k_adv, state),
-                jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+        init = (
+            state,
+            obs,
+            evader.init(k_ev, state),
+            adversary.init(k_adv, state),
+            jnp.zeros((), bool),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), jnp.int32),
+        )
 
         def body(c, k_t):
             st0, ob0, ce, ca, done, res, cause = c
@@ -75,9 +82,15 @@ def _record(key, params, evader, adversary, episodes: int):
             alive = ~done
             keep = lambda a, b: jax.tree.map(lambda x, y: jnp.where(alive, x, y), a, b)  # noqa: E731
             ended = term["evader"] | trunc
-            new = (keep(st, st0), keep(ob, ob0), keep(ce2, ce), keep(ca2, ca), done | ended,
-                   jnp.where(alive, info["result"], res),
-                   jnp.where(alive & ended, info["cause"], cause))
+            new = (
+                keep(st, st0),
+                keep(ob, ob0),
+                keep(ce2, ce),
+                keep(ca2, ca),
+                done | ended,
+                jnp.where(alive, info["result"], res),
+                jnp.where(alive & ended, info["cause"], cause),
+            )
             return new, (ob0["evader"], a_e, rew["evader"], alive)
 
         final, (o, a, r, al) = jax.lax.scan(body, init, jax.random.split(k_run, params.max_steps))
@@ -121,45 +134,64 @@ def main(argv=None) -> None:
     adv = resolve_adversaries(a.adversaries, params)
     players = list(a.player or ["sensed-reactive"]) + ([str(run)] if a.self_ else [])
     alpha = float(jnp.exp(learner.log_alpha))
-    print(f"critic of {run} (gamma {gamma}, alpha {alpha:.3f}); adversaries {a.adversaries}; "
-          f"{a.episodes} episodes, training world")
+    print(
+        f"critic of {run} (gamma {gamma}, alpha {alpha:.3f}); adversaries {a.adversaries}; "
+        f"{a.episodes} episodes, training world"
+    )
     q_fn = jax.jit(lambda o, act: sac.critic.apply(learner.critic_params, o, act))
     mu_fn = jax.jit(lambda o: jnp.tanh(sac.actor.apply(learner.actor_params, o)[0]))
     h0, h1 = 6, 6 + params.histogram_size
     for spec in players:
         ev = resolve_evader(spec, params)
-        obs, act, rew, alive, res, cause = _record(jax.random.key(a.seed), params, ev, adv,
-                                                   a.episodes)
+        obs, act, rew, alive, res, cause = _record(
+            jax.random.key(a.seed), params, ev, adv, a.episodes
+        )
         g = _returns_to_go(rew, alive, gamma)
         length = alive.sum(1)
         t = np.arange(alive.shape[1])[None, :]
-        timeout = cause == stage2.CAUSE_NAMES.index("timeout") if hasattr(
-            stage2, "CAUSE_NAMES") else length >= params.max_steps
+        timeout = (
+            cause == stage2.CAUSE_NAMES.index("timeout")
+            if hasattr(stage2, "CAUSE_NAMES")
+            else length >= params.max_steps
+        )
         use = alive & ~(timeout[:, None] & (t >= params.max_steps - 300))
         o, ac, gg = obs[use], act[use], g[use]
         ep = np.broadcast_to(np.arange(len(res))[:, None], alive.shape)[use]
         ok = (res == stage2.SUCCESS)[ep]
         near = o[:, h0:h1].max(1) > 0
-        q_a = np.concatenate([np.asarray(q_fn(o[i:i + 8192], ac[i:i + 8192]))
-                              for i in range(0, len(o), 8192)])
-        mu = np.concatenate([np.asarray(mu_fn(o[i:i + 8192])) for i in range(0, len(o), 8192)])
-        q_mu = np.concatenate([np.asarray(q_fn(o[i:i + 8192], mu[i:i + 8192]))
-                               for i in range(0, len(o), 8192)])
+        q_a = np.concatenate(
+            [np.asarray(q_fn(o[i : i + 8192], ac[i : i + 8192])) for i in range(0, len(o), 8192)]
+        )
+        mu = np.concatenate([np.asarray(mu_fn(o[i : i + 8192])) for i in range(0, len(o), 8192)])
+        q_mu = np.concatenate(
+            [np.asarray(q_fn(o[i : i + 8192], mu[i : i + 8192])) for i in range(0, len(o), 8192)]
+        )
         qmin_a, qmin_mu = q_a.min(1), q_mu.min(1)
-        print(f"\nplayer {spec}: success {100 * np.mean(res == stage2.SUCCESS):.1f}% of "
-              f"{len(res)} episodes, {len(o)} states")
-        print(f"{'states':22s} {'n':>7s} {'G':>14s} {'Qmin(a)':>14s} {'Qmin(a)-G':>14s} "
-              f"{'adv a vs mu':>14s} {'|Q1-Q2|(a)':>14s} {'|Q1-Q2|(mu)':>14s} {'adv>0 %':>8s}")
-        for name, m in (("near, all", near), ("near, success ep.", near & ok),
-                        ("near, failed ep.", near & ~ok), ("far, all", ~near),
-                        ("far, success ep.", ~near & ok), ("far, failed ep.", ~near & ~ok)):
+        print(
+            f"\nplayer {spec}: success {100 * np.mean(res == stage2.SUCCESS):.1f}% of "
+            f"{len(res)} episodes, {len(o)} states"
+        )
+        print(
+            f"{'states':22s} {'n':>7s} {'G':>14s} {'Qmin(a)':>14s} {'Qmin(a)-G':>14s} "
+            f"{'adv a vs mu':>14s} {'|Q1-Q2|(a)':>14s} {'|Q1-Q2|(mu)':>14s} {'adv>0 %':>8s}"
+        )
+        for name, m in (
+            ("near, all", near),
+            ("near, success ep.", near & ok),
+            ("near, failed ep.", near & ~ok),
+            ("far, all", ~near),
+            ("far, success ep.", ~near & ok),
+            ("far, failed ep.", ~near & ~ok),
+        ):
             if m.sum() == 0:
                 continue
             adv_ = qmin_a[m] - qmin_mu[m]
-            print(f"{name:22s} {m.sum():7d} {_stat(gg[m])} {_stat(qmin_a[m])} "
-                  f"{_stat(qmin_a[m] - gg[m])} {_stat(adv_)} "
-                  f"{_stat(np.abs(q_a[m, 0] - q_a[m, 1]))} {_stat(np.abs(q_mu[m, 0] - q_mu[m, 1]))}"
-                  f" {100 * np.mean(adv_ > 0):8.1f}")
+            print(
+                f"{name:22s} {m.sum():7d} {_stat(gg[m])} {_stat(qmin_a[m])} "
+                f"{_stat(qmin_a[m] - gg[m])} {_stat(adv_)} "
+                f"{_stat(np.abs(q_a[m, 0] - q_a[m, 1]))} {_stat(np.abs(q_mu[m, 0] - q_mu[m, 1]))}"
+                f" {100 * np.mean(adv_ > 0):8.1f}"
+            )
 
 
 if __name__ == "__main__":

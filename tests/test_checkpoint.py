@@ -1,7 +1,9 @@
 """Checkpoints: msgpack + JSON sidecar, atomic writes, clear errors on mismatch/corruption."""
 
 import json
+from typing import Any
 
+import flax.struct
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -125,3 +127,25 @@ def test_checkpoint_from_before_a_removed_option_loads(tmp_path):
     # any other unexpected leaf is still an error
     with pytest.raises(ValueError, match=r"unexpected \['step'\]"):
         ckpt.load_checkpoint(tmp_path, {"env_state": Now(jnp.zeros((2, 3)))})
+
+
+@flax.struct.dataclass
+class _Before:
+    a: Any
+
+
+@flax.struct.dataclass
+class _After:
+    a: Any
+    b: Any = None  # a field added later, None while its option is off
+
+
+def test_checkpoint_from_before_an_added_field_loads(tmp_path):
+    """A state written before a field was added loads into a template where that field is
+    off (None); with the field on, the missing leaves are a clear shape error."""
+    ckpt.save_checkpoint(tmp_path, _Before(a=np.arange(3.0)), kind="stage2", step=1)
+    state, _ = ckpt.load_checkpoint(tmp_path, _After(a=np.zeros(3)), kind="stage2")
+    np.testing.assert_array_equal(state.a, np.arange(3.0))
+    assert state.b is None
+    with pytest.raises(ValueError, match="leaves missing from the checkpoint"):
+        ckpt.load_checkpoint(tmp_path, _After(a=np.zeros(3), b=np.zeros(2)), kind="stage2")

@@ -7,10 +7,10 @@ import jax
 import numpy as np
 import pytest
 
+from darl.agents.sac import SACConfig, make_sac
 from darl.train.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage2 import make_stage2_trainer, train_stage2
-from darl.agents.sac import SACConfig, make_sac
 from darl.train.stage2_aids import adversary_actions, evader_actions, term_weight
 
 BASE = [
@@ -234,7 +234,8 @@ def test_correlated_evader_noise():
         eps.append(np.asarray(noise))
     mean, log_std = sac.actor.apply(params, obs)
     np.testing.assert_allclose(
-        np.asarray(a), np.tanh(np.asarray(mean) + np.exp(np.asarray(log_std)) * eps[-1]),
+        np.asarray(a),
+        np.tanh(np.asarray(mean) + np.exp(np.asarray(log_std)) * eps[-1]),
         atol=1e-6,
     )
     e = np.stack(eps[20:])  # [T, N, 3], stationary after ~20 steps (0.9^20 = 0.12)
