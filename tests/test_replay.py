@@ -367,3 +367,69 @@ def test_sample_many_stacked_falls_back_only_where_needed():
     }
     assert set(_tags(np.asarray(out["obs"][0]).reshape(-1, 5))) <= dense_valid
     assert set(_tags(np.asarray(out["obs"][1]).reshape(-1, 5))) == {(0, 0)}
+
+
+def _n_step_reference(rewards, terminal, truncated, obs, t, n, gamma, newest):
+    """Plain-Python n-step return of the step written at time t of one column (times 0..newest)."""
+    ret, disc, m, term = 0.0, 1.0, 0, False
+    for j in range(n):
+        i = t + j
+        if j > 0:
+            prev = t + j - 1
+            if terminal[prev] or truncated[prev]:
+                break
+            # step i must itself be sampleable: terminal, or not truncated with a successor
+            if i > newest or not (terminal[i] or (not truncated[i] and i + 1 <= newest)):
+                break
+        ret += disc * rewards[i]
+        disc *= gamma
+        m += 1
+        term = bool(terminal[i])
+    next_obs = obs[t] if term else obs[t + m]
+    return ret, disc, term, next_obs
+
+
+def test_n_step_returns_match_a_plain_reference():
+    """``sample_many(n_step=n)``: for every sampleable row, the discounted sum of up to n rewards
+    cut at terminals, truncations and the newest row, the bootstrap discount gamma^m and the
+    observation m rows later, exactly as a plain loop computes them; n = 1 is the one-step
+    batch."""
+    rng = np.random.default_rng(0)
+    steps, cols, n, gamma = 40, 2, 4, 0.9
+    buf = R.init_buffer(64, cols, 2, 0, 1)
+    rewards = rng.normal(size=(steps, cols)).astype(np.float32)
+    terminal = rng.random((steps, cols)) < 0.1
+    truncated = (rng.random((steps, cols)) < 0.1) & ~terminal
+    obs = rng.normal(size=(steps, cols, 2)).astype(np.float32)
+    for t in range(steps):
+        buf = R.insert(
+            buf,
+            obs[t],
+            np.zeros((cols, 1)),
+            rewards[t],
+            terminal[t],
+            truncated[t],
+            np.ones(cols, bool),
+        )
+    rows = buf.rows
+    slots = [
+        (t, c)
+        for c in range(cols)
+        for t in range(steps)
+        if steps - 1 - t < rows and (terminal[t, c] or (not truncated[t, c] and steps - 1 - t >= 1))
+    ]
+    r = jnp.array([t % rows for t, _ in slots])
+    c_ = jnp.array([c for _, c in slots])
+    got = jax.jit(R._gather_n, static_argnums=(3, 4))(buf, r, c_, n, gamma)
+    for i, (t, c) in enumerate(slots):
+        ret, disc, term, nxt = _n_step_reference(
+            rewards[:, c], terminal[:, c], truncated[:, c], obs[:, c], t, n, gamma, steps - 1
+        )
+        np.testing.assert_allclose(float(got["reward"][i]), ret, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(float(got["discount"][i]), disc, rtol=1e-6)
+        assert bool(got["terminal"][i]) == term
+        np.testing.assert_allclose(np.asarray(got["next_obs"][i]), nxt, rtol=1e-6)
+    assert len(slots) > 40
+    assert R._gather_n(buf, r, c_, 1, gamma).keys() == R._gather(buf, r, c_).keys()
+    batch = R.sample_many(buf, jax.random.key(0), 2, 8, n_step=n, gamma=gamma)
+    assert batch["discount"].shape == (2, 8) and bool(jnp.all(batch["discount"] <= gamma))

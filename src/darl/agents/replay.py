@@ -274,6 +274,45 @@ def _gather(buffer: ReplayBuffer, r: jax.Array, c: jax.Array) -> dict[str, jax.A
     }
 
 
+def _gather_n(buffer: ReplayBuffer, r, c, n_step: int, gamma: float) -> dict[str, jax.Array]:
+    """:func:`_gather` with ``n_step``-step returns (``n_step == 1``: :func:`_gather` itself).
+
+    From the sampled row ``t`` it follows the column's later rows while the steps continue
+    (not terminal, ``next_valid``) and are sampleable themselves, up to ``m <= n_step`` steps:
+    ``reward = sum_{i < m} gamma^i r_{t+i}``, ``next_obs`` the observation of row ``t + m``,
+    ``terminal`` that of step ``t + m - 1``, and ``discount = gamma^m`` (the TD target's
+    bootstrap factor). A truncated step, the newest row of a column and a terminal step each
+    end the sum where the one-step rule (module docstring) would: so ``m`` is shorter at
+    episode ends and for the newest data, never reaching past what is stored."""
+    base = _gather(buffer, r, c)
+    if n_step == 1:
+        return base
+    rows = buffer.rows
+    after = (buffer.ptr[c] - 1 - r) % rows  # rows of column c written after row r
+    term = buffer.terminal[r, c]
+    go = ~term & buffer.next_valid[r, c]
+    ret, disc, m = base["reward"], jnp.full(r.shape, gamma, jnp.float32), jnp.ones_like(r)
+    for j in range(1, n_step):
+        rj = (r + j) % rows
+        t_j = buffer.terminal[rj, c]
+        ok = go & (j <= after) & (t_j | (buffer.next_valid[rj, c] & (j + 1 <= after)))
+        ret = ret + jnp.where(ok, disc * buffer.reward[rj, c], 0.0)
+        disc = jnp.where(ok, disc * gamma, disc)
+        m = m + ok.astype(m.dtype)
+        term = jnp.where(ok, t_j, term)
+        go = ok & ~t_j & buffer.next_valid[rj, c]
+    next_obs = _decode_obs(buffer, (r + m) % rows, c)
+    obs = base["obs"]
+    return {
+        "obs": obs,
+        "action": base["action"],
+        "reward": ret,
+        "next_obs": jnp.where(term[..., None], obs, next_obs),
+        "terminal": term.astype(jnp.float32),
+        "discount": disc,
+    }
+
+
 def _exact_slots(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]):
     """O(capacity) exact draw: ``(r, c, flat, valid_flat, total)`` for ``shape`` draws."""
     valid = valid_mask(buffer).reshape(-1)
@@ -336,10 +375,14 @@ def sample_many(
     num_batches: int,
     batch_size: int,
     axis: str | None = None,
+    n_step: int = 1,
+    gamma: float = 0.99,
 ) -> dict[str, jax.Array]:
     """Draw ``num_batches`` independent batches of ``batch_size`` for several gradient steps on
     the same buffer contents, in O(columns + num_batches * batch_size) (rejection sampling,
     module docstring) unless the buffer is nearly empty (then one exact O(capacity) pass).
+    ``n_step > 1``: multi-step returns at discount ``gamma`` (:func:`_gather_n`; the batch
+    gains ``discount``).
 
     Same distribution per entry as :func:`sample` (uniform with replacement among sampleable
     transitions). Returns the :func:`sample` keys with a leading ``[num_batches]`` axis
@@ -358,7 +401,7 @@ def sample_many(
     r, c, nonempty = jax.lax.cond(
         all_seeds(enough, axis), lambda _: (r, c, jnp.bool_(True)), exact, None
     )
-    return dict(_gather(buffer, r, c), nonempty=nonempty)
+    return dict(_gather_n(buffer, r, c, n_step, gamma), nonempty=nonempty)
 
 
 def sample_many_stacked(

@@ -261,7 +261,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         alpha = jnp.exp(log_alpha)
         next_action, next_log_prob = sample_and_log_prob(actor_params, batch["next_obs"], key)
         next_q = critic.apply(target_critic_params, batch["next_obs"], next_action)
-        y = td_target(batch["reward"], batch["terminal"], next_q, next_log_prob, alpha, cfg.gamma)
+        gamma = batch["discount"] if "discount" in batch else cfg.gamma  # n-step: gamma^m
+        y = td_target(batch["reward"], batch["terminal"], next_q, next_log_prob, alpha, gamma)
         y = jax.lax.stop_gradient(y)
         q = critic.apply(critic_params, batch["obs"], batch["action"])
         loss = jnp.sum(jnp.mean(0.5 * jnp.square(q - y[:, None]), axis=0))

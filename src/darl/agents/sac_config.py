@@ -58,6 +58,10 @@ class SACConfig:
             float32 accumulation, parameters and everything else float32; see
             :mod:`darl.agents.networks`). An addition to docs/spec.md §7 for bfloat16 matrix
             hardware; the presets keep float32.
+        n_step: not in the paper (1 = the paper's one-step TD target). Steps of the
+            multi-step return ``sum_{i<m} gamma^i r_{t+i} + gamma^m V(s_{t+m})``, ``m <=
+            n_step`` cut at episode ends (:func:`darl.agents.replay.sample_many`); integer in
+            [1, 64]. The intermediate steps are the stored (behaviour) actions, uncorrected.
         activation: hidden-layer activation of actor and critic, ``"relu"`` (default,
             docs/spec.md §7) or ``"tanh"`` (the reference's go-to-goal controller recipe,
             docs/spec.md §5).
@@ -79,6 +83,7 @@ class SACConfig:
     buffer_capacity: int = 1_000_000
     matmul_dtype: str = "float32"
     activation: str = "relu"
+    n_step: int = 1
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, list):
@@ -128,6 +133,8 @@ class SACConfig:
             raise ValueError(
                 f"sac.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}"
             )
+        if not _is_int(self.n_step) or not 1 <= self.n_step <= 64:
+            raise ValueError(f"sac.n_step must be an integer in [1, 64], got {self.n_step!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(
                 f"sac.activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}"

@@ -196,6 +196,8 @@ HASH_NEUTRAL_DEFAULTS = {
     ("adversary_sac", "matmul_dtype"): "float32",
     ("sac", "activation"): "relu",
     ("adversary_sac", "activation"): "relu",
+    ("sac", "n_step"): 1,
+    ("adversary_sac", "n_step"): 1,
     # Stage II options off: the paper's fixed hand-over, no anchor, no unopposed play, no
     # cloning term
     ("stage2", "handover_win_rate"): 0.0,

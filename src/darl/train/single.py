@@ -166,7 +166,17 @@ def make_chunk(
             n_upd = jnp.where(group_end, credit // q, 0).astype(jnp.int32)
             credit = jnp.where(group_end, credit % q, credit)
             learner, sums, n_done = run_updates(
-                sac.update, st.learner, buffer, k_upd, n_upd, max_n, scfg.batch_size, zeros, axis
+                sac.update,
+                st.learner,
+                buffer,
+                k_upd,
+                n_upd,
+                max_n,
+                scfg.batch_size,
+                zeros,
+                axis,
+                scfg.n_step,
+                scfg.gamma,
             )
             acting = refresh_acting(sac, n_done > 0, learner.actor_params, acting, axis)
             done = term | trunc

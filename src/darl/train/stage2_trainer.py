@@ -392,6 +392,8 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 ecfg.batch_size,
                 zeros_e,
                 axis,
+                ecfg.n_step,
+                ecfg.gamma,
             )
             acting_e = refresh_acting(sac_e, e_done > 0, evader.actor_params, acting_e, axis)
             acting_a = tuple(

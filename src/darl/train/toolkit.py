@@ -118,16 +118,19 @@ def run_updates(
     batch_size: int,
     zeros: dict,
     axis: str | None = None,
+    n_step: int = 1,
+    gamma: float = 0.99,
 ):
     """``n`` (traced, <= ``max_n``) sequential ``update_fn(learner, batch, key)`` steps on
     batches from one :func:`replay.sample_many` pass; skipped entirely when ``n == 0`` or the
     buffer has no sampleable transition. Returns ``(learner, metric_sums, n_done)``.
-    ``axis``: the seed axis when run inside a ``vmap`` over seeds (:func:`any_seed`)."""
+    ``axis``: the seed axis when run inside a ``vmap`` over seeds (:func:`any_seed`);
+    ``n_step`` / ``gamma``: multi-step returns (``sac.n_step``, :func:`replay.sample_many`)."""
 
     def do(operand):
         learner, key = operand
         k_s, k_u = jax.random.split(key)
-        batches = replay.sample_many(buffer, k_s, max_n, batch_size, axis)
+        batches = replay.sample_many(buffer, k_s, max_n, batch_size, axis, n_step, gamma)
         nonempty = batches.pop("nonempty")
         n_eff = jnp.where(nonempty, n, 0).astype(jnp.int32)
 
