@@ -21,6 +21,8 @@ ON = {
     ("env", "histogram_stack"): 2,
     ("env1", "obstacle_speed"): 0.01,
     ("env2", "evader_time_penalty"): 0.25,
+    ("stage2", "scripted_fraction"): 0.5,
+    ("stage2", "scripted_cruise"): 0.3,
 }
 
 

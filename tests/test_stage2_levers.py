@@ -14,9 +14,6 @@ from darl.train.stage2 import make_stage2_trainer, train_stage2
 from darl.train.stage2_aids import (
     adversary_actions,
     evader_actions,
-    redraw_scripted,
-    scripted_actions,
-    scripted_blockers,
     term_weight,
 )
 
@@ -40,7 +37,6 @@ LEVERS = [
     "stage2.anchor_kl_decay=512",
     "stage2.unopposed_fraction=0.5",
     "stage2.evader_noise_correlation=0.9",
-    "stage2.scripted_fraction=0.5",
 ]
 
 
@@ -70,9 +66,6 @@ def test_option_errors():
         ("unopposed_fraction", "1.0"),
         ("evader_noise_correlation", "1.0"),
         ("evader_noise_correlation", "-0.1"),
-        ("scripted_fraction", "1.0"),
-        ("scripted_cruise", "0.0"),
-        ("scripted_cruise", "1.5"),
     ):
         with pytest.raises(ValueError, match=f"stage2.{key}"):
             load_config("smoke", [f"stage2.{key}={bad}"])
@@ -253,46 +246,3 @@ def test_correlated_evader_noise():
     assert abs(e.std() - 1.0) < 0.03
     lag1 = np.mean(e[1:] * e[:-1]) / np.mean(e * e)
     assert abs(lag1 - rho) < 0.02
-
-
-def test_scripted_blockers_play_only_their_episodes():
-    """``stage2.scripted_fraction``: the LQR blockers' actions replace the drawn policy's in the
-    evader phase's scripted episodes only; an ended episode redraws (share ~ the fraction) and
-    restarts its blockers' memory; off, nothing is built and nothing changes."""
-    from darl.world import stage2 as world
-
-    cfg = load_config("smoke", ["stage2.scripted_fraction=0.5"])
-    env = cfg.stage2_env()
-    assert scripted_blockers(env, load_config("smoke").stage2) is None
-    blockers = scripted_blockers(env, cfg.stage2)
-    n = 64
-    states, obs = jax.vmap(lambda k: world.reset(k, env))(jax.random.split(jax.random.key(0), n))
-    memory = jax.vmap(blockers.init)(jax.random.split(jax.random.key(1), n), states)
-    learned = np.full((n, env.num_adversaries, 3), 0.25, np.float32)
-    mask = np.arange(n) % 2 == 0
-    key = jax.random.key(2)
-    a, new_memory = scripted_actions(
-        blockers, key, obs["adversary"], states, memory, mask, True, learned
-    )
-    a = np.asarray(a)
-    np.testing.assert_array_equal(a[~mask], 0.25)
-    assert not np.allclose(a[mask], 0.25)
-    a_phase, _ = scripted_actions(
-        blockers, key, obs["adversary"], states, memory, mask, False, learned
-    )
-    np.testing.assert_array_equal(np.asarray(a_phase), 0.25)
-    done = np.arange(n) < n // 2
-    drawn, restarted = redraw_scripted(
-        blockers, jax.random.key(3), done, states, new_memory, mask, 0.5
-    )
-    drawn = np.asarray(drawn)
-    np.testing.assert_array_equal(drawn[~done], mask[~done])
-    assert 0.2 < drawn[done].mean() < 0.8
-    for fresh, kept, r in zip(
-        jax.tree.leaves(memory),
-        jax.tree.leaves(new_memory),
-        jax.tree.leaves(restarted),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(np.asarray(r)[done], np.asarray(fresh)[done])
-        np.testing.assert_array_equal(np.asarray(r)[~done], np.asarray(kept)[~done])

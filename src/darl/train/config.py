@@ -170,13 +170,6 @@ class Stage2Config:
             marginal, correlation time ``-1 / ln rho`` steps), so that exploration holds a
             thrust direction long enough to carry the evader sideways past a body. Only the
             behaviour changes: the SAC losses are the paper's.
-        scripted_fraction: not in the paper (0 = off). In [0, 1): in the evader phase each
-            training episode is, with this probability, played against scripted blockers
-            instead of the drawn adversary policy: the LQR experts (blocker and collider,
-            the ``lqr-experts`` adversaries) cruising at ``scripted_cruise`` of the speed
-            limit, so that the evader also meets moving bodies it can get past.
-        scripted_cruise: the scripted blockers' cruise fraction, in (0, 1] (the
-            ``lqr-experts@F`` adversaries of an evaluation; 0.9 is ``lqr-experts``).
     """
 
     method: str = "darl"
@@ -194,8 +187,6 @@ class Stage2Config:
     teacher_bc: float = 0.0
     teacher_bc_decay: int = 0
     evader_noise_correlation: float = 0.0
-    scripted_fraction: float = 0.0
-    scripted_cruise: float = 0.6
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -224,12 +215,6 @@ class Stage2Config:
             low=0.0,
             high=1.0,
             high_open=True,
-        )
-        check_float(
-            "stage2.scripted_fraction", self.scripted_fraction, low=0.0, high=1.0, high_open=True
-        )
-        check_float(
-            "stage2.scripted_cruise", self.scripted_cruise, low=0.0, high=1.0, low_open=True
         )
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:

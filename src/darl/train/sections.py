@@ -155,6 +155,8 @@ RETIRED_KEYS = {
     ("env", "histogram_stack"): (1, "433ff7e"),
     ("env1", "obstacle_speed"): (0.0, "433ff7e"),
     ("env2", "evader_time_penalty"): (0.0, "433ff7e"),
+    ("stage2", "scripted_fraction"): (0.0, "09f708f"),
+    ("stage2", "scripted_cruise"): (0.6, "09f708f"),
 }
 """Options that were studied, measured no gain or a loss and removed: ``(off value, commit)``,
 the value that ran the code as it is now and the last commit (short hash) that has the option.

@@ -8,8 +8,6 @@ study, positive or negative, is in docs/notebook.md.
 - :func:`adversary_actions`: the adversaries' actions as the evader phase plays them (zero
   thrust in the episodes drawn unopposed, ``stage2.unopposed_fraction``);
 - :func:`draw_unopposed`: the per-episode unopposed draw;
-- :func:`scripted_blockers`, :func:`scripted_actions`, :func:`redraw_scripted`: scripted LQR
-  blockers playing a share of the evader phase's episodes (``stage2.scripted_fraction``);
 - :func:`evader_actions`: the evader's training actions, with temporally correlated
   exploration noise in the evader phase (``stage2.evader_noise_correlation``);
 - :func:`term_weight`: the schedule of the anchor and cloning terms' weights;
@@ -24,8 +22,6 @@ import jax
 import jax.numpy as jnp
 
 from darl.agents import experts
-from darl.agents.control import TrackerConfig
-from darl.agents.policy import Policy, lqr_expert_adversaries
 from darl.agents.sac import SAC
 
 ANCHOR_METRICS = ("anchor_kl", "anchor_weight")
@@ -52,40 +48,6 @@ def draw_unopposed(key, done, unopposed, fraction: float):
         return unopposed
     new = jax.random.bernoulli(key, fraction, done.shape)
     return jnp.where(done, new, unopposed)
-
-
-def scripted_blockers(env, s2) -> Policy | None:
-    """The scripted adversaries of ``stage2.scripted_fraction`` (the ``lqr-experts@F``
-    blocker and collider, ``F = stage2.scripted_cruise``), or None when the option is off."""
-    if s2.scripted_fraction <= 0:
-        return None
-    return lqr_expert_adversaries(env, tracker=TrackerConfig(cruise_fraction=s2.scripted_cruise))
-
-
-def scripted_actions(policy, key, obs, env_state, carry, scripted, evader_phase, actions):
-    """The adversaries' actions ``[N, K, 3]`` with the scripted blockers' in the evader phase's
-    episodes drawn scripted (``scripted`` ``[N]``), and the blockers' next memory; unchanged
-    (``actions``, ``carry``) when ``policy`` is None."""
-    if policy is None:
-        return actions, carry
-    n = actions.shape[0]
-    a_s, carry = jax.vmap(policy.act)(jax.random.split(key, n), obs, env_state, carry)
-    return jnp.where((scripted & evader_phase)[:, None, None], a_s, actions), carry
-
-
-def redraw_scripted(policy, key, done, env_state, carry, scripted, fraction: float):
-    """Each env whose episode just ended (``done`` ``[N]``, ``env_state`` already reset) plays
-    its next episode scripted with probability ``fraction``, and its blockers' memory starts
-    from the new episode; unchanged when ``policy`` is None."""
-    if policy is None:
-        return scripted, carry
-    k_draw, k_init = jax.random.split(key)
-    n = done.shape[0]
-    fresh = jax.vmap(policy.init)(jax.random.split(k_init, n), env_state)
-    carry = jax.tree.map(
-        lambda a, b: jnp.where(done.reshape((n,) + (1,) * (a.ndim - 1)), a, b), fresh, carry
-    )
-    return draw_unopposed(k_draw, done, scripted, fraction), carry
 
 
 def evader_actions(sac: SAC, acting_params, obs, key, noise, rho: float, evader_phase):

@@ -62,9 +62,6 @@ from darl.train.stage2_aids import (
     draw_unopposed,
     evader_actions,
     evader_update,
-    redraw_scripted,
-    scripted_actions,
-    scripted_blockers,
 )
 from darl.train.stage2_eval import make_evaluate, make_handover
 from darl.train.stage2_policies import (  # noqa: F401  (re-exported)
@@ -115,8 +112,6 @@ class Stage2TrainState:
     unopposed: jax.Array  # [num_envs] this episode's adversaries do not thrust
     anchor: Any = None  # the Stage I evader's actor (stage2.anchor_kl > 0), else None
     evader_noise: Any = None  # [num_envs, 3] (stage2.evader_noise_correlation > 0), else None
-    scripted: Any = None  # [num_envs] this episode's blockers are scripted (scripted_fraction)
-    scripted_memory: Any = None  # the scripted blockers' per-env memory, else None
 
 
 class Stage2Trainer(NamedTuple):
@@ -232,7 +227,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             return jnp.float32(0.0)
         return kl_schedule(t, s2.kl_alpha, s2.kl_t_start, s2.kl_t_stop)
 
-    blockers = scripted_blockers(env, s2)
     step_auto = auto_reset(lambda k, p: stage2.reset(k, p), stage2.step, stage2.observe)
     vstep = jax.vmap(lambda k, s, a: step_auto(k, s, a, env))
 
@@ -265,14 +259,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 jnp.zeros((n_envs, act_dim), jnp.float32)
                 if s2.evader_noise_correlation > 0
                 else None
-            ),
-            scripted=None if blockers is None else jnp.zeros((n_envs,), bool),
-            scripted_memory=(
-                None
-                if blockers is None
-                else jax.vmap(blockers.init)(
-                    jax.random.split(jax.random.fold_in(key, 0x5C), n_envs), env_state
-                )
             ),
         )
 
@@ -331,17 +317,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             a_rand = jax.random.uniform(k_rand, a_a.shape, minval=-1.0, maxval=1.0)
             a_a = jnp.where(adv_warm, a_rand, a_a)
             # beyond the paper (stage2_aids; unchanged when the options are off)
-            k_s = jax.random.fold_in(k_aa, 0x5C)
-            a_a, s_memory = scripted_actions(
-                blockers,
-                k_s,
-                st.obs["adversary"],
-                st.env_state,
-                st.scripted_memory,
-                st.scripted,
-                ~adv_phase,
-                a_a,
-            )
             a_a = adversary_actions(a_a, s2, ~adv_phase, st.unopposed)
             env_state, obs, rew, term, trunc, info = vstep(
                 jax.random.split(k_env, n_envs),
@@ -407,15 +382,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             draw = jnp.where(done, new_draw, st.draw)
             k_u = jax.random.fold_in(k_draw, 1)
             unopposed = draw_unopposed(k_u, done, st.unopposed, s2.unopposed_fraction)
-            scripted, s_memory = redraw_scripted(
-                blockers,
-                jax.random.fold_in(k_draw, 2),
-                done,
-                env_state,
-                s_memory,
-                st.scripted,
-                s2.scripted_fraction,
-            )
             acc = tally(
                 acc,
                 done=done,
@@ -446,8 +412,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 ep_return_a=jnp.where(done[:, None], 0.0, ret_a),
                 unopposed=unopposed,
                 evader_noise=e_noise,
-                scripted=scripted,
-                scripted_memory=s_memory,
             )
             return (new, advs, acc, acting_e, acting_a), None
 
