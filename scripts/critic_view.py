@@ -37,22 +37,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from darl.evaluate import loaders
+from darl.evaluate.loaders import load_evader_learner
 from darl.evaluate.players import resolve_adversaries, resolve_evader, world_params
-from darl.train import checkpoint as ckpt
 from darl.world import stage2
-
-
-def _load_learner(run: Path, params):
-    meta = loaders._finished_evader_meta(run)
-    stage = loaders.EVADER_KINDS[meta["kind"]]
-    config = loaders.read_run_config(run)
-    env = config.stage1_env() if stage == "stage1" else config.stage2_env()
-    sac = loaders._sac(config.sac, env.evader_obs_dim)
-    learner, _ = ckpt.load_checkpoint(
-        run, loaders._zeros_template(sac), kind=meta["kind"], name="evader"
-    )
-    return config, sac, jax.device_put(learner)
+from darl.world.common import CAUSE_NAMES
 
 
 def _record(key, params, evader, adversary, episodes: int):
@@ -129,7 +117,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     run = Path(a.run)
     params = world_params(protocol="train", preset=a.preset, overrides=a.set)
-    config, sac, learner = _load_learner(run, params)
+    config, sac, learner = load_evader_learner(run, params)
     gamma = config.sac.gamma
     adv = resolve_adversaries(a.adversaries, params)
     players = list(a.player or ["sensed-reactive"]) + ([str(run)] if a.self_ else [])
@@ -147,13 +135,8 @@ def main(argv=None) -> None:
             jax.random.key(a.seed), params, ev, adv, a.episodes
         )
         g = _returns_to_go(rew, alive, gamma)
-        length = alive.sum(1)
         t = np.arange(alive.shape[1])[None, :]
-        timeout = (
-            cause == stage2.CAUSE_NAMES.index("timeout")
-            if hasattr(stage2, "CAUSE_NAMES")
-            else length >= params.max_steps
-        )
+        timeout = cause == CAUSE_NAMES.index("timeout")
         use = alive & ~(timeout[:, None] & (t >= params.max_steps - 300))
         o, ac, gg = obs[use], act[use], g[use]
         ep = np.broadcast_to(np.arange(len(res))[:, None], alive.shape)[use]

@@ -251,6 +251,19 @@ def load_evader_actor(
     ``FileNotFoundError`` when the directory or checkpoint is missing.
     """
     det = check_evader_actions(actions)
+    config, sac, learner = load_evader_learner(run_dir, params)
+    stage = EVADER_KINDS[_finished_evader_meta(_run_dir(run_dir))["kind"]]
+    label = _method_label(config, stage)
+    actor = LearnedActor(config.sac, sac.obs_dim, "evader", f"{label} evader", det)
+    return actor, learner.actor_params
+
+
+def load_evader_learner(run_dir: str | Path, params: CatMouseParams):
+    """``(config, sac, learner)`` of the final evader of a finished Stage I or II run: its
+    :class:`~darl.train.config.TrainConfig`, the :class:`~darl.agents.sac.SAC` functions and
+    the whole :class:`~darl.agents.sac.SACState` (actor, twin critics, temperature), for
+    diagnostics that read the critic (``scripts/critic_view.py``). Checks and errors as
+    :func:`load_evader_actor`."""
     d = _run_dir(run_dir)
     meta = _finished_evader_meta(d)
     stage = EVADER_KINDS[meta["kind"]]
@@ -262,9 +275,7 @@ def load_evader_actor(
         learner, _ = ckpt.load_checkpoint(d, _zeros_template(sac), kind=meta["kind"], name="evader")
     except ValueError as e:
         raise ValueError(f"cannot load the evader of run {d}: {e}") from None
-    label = _method_label(config, stage)
-    actor = LearnedActor(config.sac, env.evader_obs_dim, "evader", f"{label} evader", det)
-    return actor, jax.device_put(learner.actor_params)
+    return config, sac, jax.device_put(learner)
 
 
 def load_evader_policy(
