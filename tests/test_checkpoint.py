@@ -149,3 +149,11 @@ def test_checkpoint_from_before_an_added_field_loads(tmp_path):
     assert state.b is None
     with pytest.raises(ValueError, match="leaves missing from the checkpoint"):
         ckpt.load_checkpoint(tmp_path, _After(a=np.zeros(3), b=np.zeros(2)), kind="stage2")
+
+
+def test_checkpoint_with_a_removed_off_field_loads(tmp_path):
+    """A state written while a since-removed field was off (None) loads into the template
+    without it."""
+    ckpt.save_checkpoint(tmp_path, _After(a=np.arange(3.0)), kind="stage2", step=1)
+    state, _ = ckpt.load_checkpoint(tmp_path, _Before(a=np.zeros(3)), kind="stage2")
+    np.testing.assert_array_equal(state.a, np.arange(3.0))

@@ -254,11 +254,16 @@ def _load_one(d: Path, name: str, template: Any, kind, method):
                 node = node.get(k) if isinstance(node, dict) else None
             if isinstance(node, dict):
                 node.pop(key, None)
-        if isinstance(raw, dict):  # a field added later, off (None) in this run: absent in
-            # checkpoints written before it existed
-            for field, value in flax.serialization.to_state_dict(template).items():
+        if isinstance(raw, dict):
+            fields = flax.serialization.to_state_dict(template)
+            # a field added later, off (None) in this run: absent in checkpoints written
+            # before it existed
+            for field, value in fields.items():
                 if field not in raw and getattr(template, field, 0) is None:
                     raw[field] = value
+            # a field of a removed option, off (None) when the checkpoint was written
+            for field in [k for k, v in raw.items() if v is None and k not in fields]:
+                del raw[field]
         state = flax.serialization.from_state_dict(template, raw)
     except Exception as e:  # msgpack/flax raise assorted errors on bad data
         raise _CorruptError(f"corrupt checkpoint {data_path}: {type(e).__name__}: {e}") from None
