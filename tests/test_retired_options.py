@@ -23,6 +23,7 @@ ON = {
     ("env2", "evader_time_penalty"): 0.25,
     ("stage2", "scripted_fraction"): 0.5,
     ("stage2", "scripted_cruise"): 0.3,
+    ("stage2", "evader_noise_correlation"): 0.95,
 }
 
 

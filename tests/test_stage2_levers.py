@@ -7,13 +7,11 @@ import jax
 import numpy as np
 import pytest
 
-from darl.agents.sac import SACConfig, make_sac
 from darl.train.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage2 import make_stage2_trainer, train_stage2
 from darl.train.stage2_aids import (
     adversary_actions,
-    evader_actions,
     term_weight,
 )
 
@@ -36,7 +34,6 @@ LEVERS = [
     "stage2.anchor_kl=10.0",
     "stage2.anchor_kl_decay=512",
     "stage2.unopposed_fraction=0.5",
-    "stage2.evader_noise_correlation=0.9",
 ]
 
 
@@ -64,8 +61,6 @@ def test_option_errors():
         ("anchor_kl", "-1.0"),
         ("anchor_kl_decay", "-5"),
         ("unopposed_fraction", "1.0"),
-        ("evader_noise_correlation", "1.0"),
-        ("evader_noise_correlation", "-0.1"),
     ):
         with pytest.raises(ValueError, match=f"stage2.{key}"):
             load_config("smoke", [f"stage2.{key}={bad}"])
@@ -213,36 +208,3 @@ def test_teacher_bc_weight_decays_after_the_handover(evader):
     assert w_const == pytest.approx(5.0)
     with pytest.raises(ValueError, match="stage2.teacher_bc_decay"):
         load_config("smoke", ["stage2.teacher_bc_decay=-1"])
-
-
-def test_correlated_evader_noise():
-    """``evader_actions``: off, SAC's own sample and no noise state; on, SAC's sample in the
-    adversary phase (bit for bit) while the AR(1) noise runs on, and in the evader phase
-    ``tanh(mu + sigma eps)`` with ``eps`` of unit variance and lag-1 correlation ``rho``."""
-    sac = make_sac(SACConfig(hidden=(8,)), 5, 3)
-    params = sac.init(jax.random.PRNGKey(1)).actor_params
-    obs = jax.random.normal(jax.random.PRNGKey(2), (2000, 5))
-    key = jax.random.PRNGKey(3)
-    plain = np.asarray(sac.act(params, obs, key, False))
-    a, n = evader_actions(sac, params, obs, key, None, 0.0, True)
-    assert n is None
-    np.testing.assert_array_equal(np.asarray(a), plain)
-    rho, noise = 0.9, np.zeros((2000, 3), np.float32)
-    a, noise = evader_actions(sac, params, obs, key, noise, rho, False)
-    np.testing.assert_array_equal(np.asarray(a), plain)
-    xi = np.asarray(jax.random.normal(key, (2000, 3)))
-    np.testing.assert_allclose(np.asarray(noise), np.sqrt(1 - rho**2) * xi, rtol=1e-6)
-    eps = []
-    for k in jax.random.split(jax.random.PRNGKey(4), 60):
-        a, noise = evader_actions(sac, params, obs, k, noise, rho, True)
-        eps.append(np.asarray(noise))
-    mean, log_std = sac.actor.apply(params, obs)
-    np.testing.assert_allclose(
-        np.asarray(a),
-        np.tanh(np.asarray(mean) + np.exp(np.asarray(log_std)) * eps[-1]),
-        atol=1e-6,
-    )
-    e = np.stack(eps[20:])  # [T, N, 3], stationary after ~20 steps (0.9^20 = 0.12)
-    assert abs(e.std() - 1.0) < 0.03
-    lag1 = np.mean(e[1:] * e[:-1]) / np.mean(e * e)
-    assert abs(lag1 - rho) < 0.02

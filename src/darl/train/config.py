@@ -163,13 +163,6 @@ class Stage2Config:
         teacher_bc_decay: env steps after the handover over which the cloning weight falls
             linearly from ``teacher_bc`` to 0 (0 = it stays ``teacher_bc``), so that the
             evader's own SAC objective alone shapes the rest of its training.
-        evader_noise_correlation: not in the paper (0 = off, SAC's independent sampling).
-            In [0, 1): in the evader phase the evader's training actions are
-            ``tanh(mu(s) + sigma(s) eps_t)`` with ``eps_t = rho eps_{t-1} + sqrt(1 - rho^2)
-            xi_t``, ``xi_t ~ N(0, I)`` per env (an AR(1) process with the same N(0, I)
-            marginal, correlation time ``-1 / ln rho`` steps), so that exploration holds a
-            thrust direction long enough to carry the evader sideways past a body. Only the
-            behaviour changes: the SAC losses are the paper's.
     """
 
     method: str = "darl"
@@ -186,7 +179,6 @@ class Stage2Config:
     unopposed_fraction: float = 0.0
     teacher_bc: float = 0.0
     teacher_bc_decay: int = 0
-    evader_noise_correlation: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -209,13 +201,6 @@ class Stage2Config:
         )
         check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
         check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
-        check_float(
-            "stage2.evader_noise_correlation",
-            self.evader_noise_correlation,
-            low=0.0,
-            high=1.0,
-            high_open=True,
-        )
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(

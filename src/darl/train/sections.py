@@ -157,6 +157,7 @@ RETIRED_KEYS = {
     ("env2", "evader_time_penalty"): (0.0, "433ff7e"),
     ("stage2", "scripted_fraction"): (0.0, "09f708f"),
     ("stage2", "scripted_cruise"): (0.6, "09f708f"),
+    ("stage2", "evader_noise_correlation"): (0.0, "31af04d"),
 }
 """Options that were studied, measured no gain or a loss and removed: ``(off value, commit)``,
 the value that ran the code as it is now and the last commit (short hash) that has the option.

@@ -8,8 +8,6 @@ study, positive or negative, is in docs/notebook.md.
 - :func:`adversary_actions`: the adversaries' actions as the evader phase plays them (zero
   thrust in the episodes drawn unopposed, ``stage2.unopposed_fraction``);
 - :func:`draw_unopposed`: the per-episode unopposed draw;
-- :func:`evader_actions`: the evader's training actions, with temporally correlated
-  exploration noise in the evader phase (``stage2.evader_noise_correlation``);
 - :func:`term_weight`: the schedule of the anchor and cloning terms' weights;
 - :func:`evader_update`: the evader's SAC update with the optional trust-region term to the
   Stage I evader (``stage2.anchor_kl``) and the optional behaviour-cloning term to the
@@ -48,25 +46,6 @@ def draw_unopposed(key, done, unopposed, fraction: float):
         return unopposed
     new = jax.random.bernoulli(key, fraction, done.shape)
     return jnp.where(done, new, unopposed)
-
-
-def evader_actions(sac: SAC, acting_params, obs, key, noise, rho: float, evader_phase):
-    """The evader's training actions ``[N, 3]`` and the next noise state ``[N, 3]`` (or None).
-
-    Off (``rho == 0``, ``noise`` None): ``sac.act``'s sample, SAC's independent noise. On: the
-    same standard-normal draw ``xi`` that ``sac.act`` makes with ``key`` feeds the AR(1)
-    process ``eps' = rho eps + sqrt(1 - rho^2) xi`` (marginal N(0, I) once stationary), and
-    in the evader phase the action is ``tanh(mu + sigma eps')``; in the adversary phase it is
-    ``sac.act``'s sample, bit for bit, while the process runs on (so that it is stationary at
-    the handover)."""
-    plain = sac.act(acting_params, obs, key, False)
-    if rho <= 0:
-        return plain, noise
-    mean, log_std = sac.actor.apply(acting_params, obs)
-    xi = jax.random.normal(key, mean.shape, mean.dtype)
-    eps = jnp.float32(rho) * noise + jnp.float32((1.0 - rho * rho) ** 0.5) * xi
-    correlated = jnp.tanh(mean + jnp.exp(log_std) * eps)
-    return jnp.where(evader_phase, correlated, plain), eps
 
 
 def term_weight(t, t_switch, weight: float, decay: int):

@@ -60,7 +60,6 @@ from darl.train.stage2_aids import (
     TEACHER_METRICS,
     adversary_actions,
     draw_unopposed,
-    evader_actions,
     evader_update,
 )
 from darl.train.stage2_eval import make_evaluate, make_handover
@@ -111,7 +110,6 @@ class Stage2TrainState:
     t_switch: jax.Array  # env step at which the evader phase starts (stage2.t_update or earlier)
     unopposed: jax.Array  # [num_envs] this episode's adversaries do not thrust
     anchor: Any = None  # the Stage I evader's actor (stage2.anchor_kl > 0), else None
-    evader_noise: Any = None  # [num_envs, 3] (stage2.evader_noise_correlation > 0), else None
 
 
 class Stage2Trainer(NamedTuple):
@@ -255,11 +253,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             t_switch=jnp.asarray(s2.t_update, jnp.int32),
             unopposed=jnp.zeros((n_envs,), bool),
             anchor=evader.actor_params if s2.anchor_kl > 0 else None,
-            evader_noise=(
-                jnp.zeros((n_envs, act_dim), jnp.float32)
-                if s2.evader_noise_correlation > 0
-                else None
-            ),
         )
 
     def adversary_updates(learners, buffers, key, n_k, t, axis):
@@ -291,15 +284,8 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             t = st.iteration * n_envs
             adv_phase = t < st.t_switch
             adv_warm = t < acfg.warmup_steps
-            # beyond the paper (stage2_aids): SAC's own sample when the option is off
-            a_e, e_noise = evader_actions(
-                sac_e,
-                acting_from(sac_e, acting_e, st.evader.actor_params),
-                st.obs["evader"],
-                k_ae,
-                st.evader_noise,
-                s2.evader_noise_correlation,
-                ~adv_phase,
+            a_e = sac_e.act(
+                acting_from(sac_e, acting_e, st.evader.actor_params), st.obs["evader"], k_ae, False
             )
             k_pol = jax.random.split(k_aa, n_pol)
             a_all = jnp.stack(
@@ -411,7 +397,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
                 ep_return_e=jnp.where(done, 0.0, ret_e),
                 ep_return_a=jnp.where(done[:, None], 0.0, ret_a),
                 unopposed=unopposed,
-                evader_noise=e_noise,
             )
             return (new, advs, acc, acting_e, acting_a), None
 
