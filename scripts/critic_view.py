@@ -44,7 +44,10 @@ from darl.world.common import CAUSE_NAMES
 
 
 def _record(key, params, evader, adversary, episodes: int):
-    """(obs [E,T,D], action [E,T,3], reward [E,T], alive [E,T], result [E], cause [E])."""
+    """(obs [E,T,D], action [E,T,3], reward [E,T], alive [E,T], result [E], cause [E]).
+
+    Its own episode loop: :func:`darl.world.rollout.rollout_catmouse` records positions and
+    histograms, not the evader's observations, actions and rewards step by step."""
 
     def one(k):
         k_reset, k_ev, k_adv, k_run = jax.random.split(k, 4)
@@ -84,7 +87,7 @@ def _record(key, params, evader, adversary, episodes: int):
         final, (o, a, r, al) = jax.lax.scan(body, init, jax.random.split(k_run, params.max_steps))
         return o, a, r, al, final[5], final[6]
 
-    f = jax.jit(jax.vmap(one), static_argnums=())
+    f = jax.jit(jax.vmap(one))
     return [np.asarray(x) for x in f(jax.random.split(key, episodes))]
 
 

@@ -433,3 +433,30 @@ def test_n_step_returns_match_a_plain_reference():
     assert R._gather_n(buf, r, c_, 1, gamma).keys() == R._gather(buf, r, c_).keys()
     batch = R.sample_many(buf, jax.random.key(0), 2, 8, n_step=n, gamma=gamma)
     assert batch["discount"].shape == (2, 8) and bool(jnp.all(batch["discount"] <= gamma))
+
+
+def test_n_step_needs_gamma_and_reaches_stacked_buffers():
+    """``n_step > 1`` without the discount is an error naming it; the stacked sampler (the
+    adversaries') gives the same multi-step batch per buffer."""
+    buf = R.init_buffer(16, 1, 2, 0, 1)
+    for t in range(6):
+        buf = R.insert(
+            buf,
+            np.full((1, 2), t, np.float32),
+            np.zeros((1, 1)),
+            np.ones(1),
+            np.zeros(1, bool),
+            np.zeros(1, bool),
+            np.ones(1, bool),
+        )
+    with pytest.raises(ValueError, match="gamma"):
+        R.sample_many(buf, jax.random.key(0), 1, 4, n_step=3)
+    stacked = jax.tree.map(lambda x: jnp.stack([x, x]), buf)
+    out = R.sample_many_stacked(stacked, jax.random.key(1), 2, 8, n_step=3, gamma=0.5)
+    assert out["discount"].shape == (2, 2, 8)
+    # rows 0..4 are sampleable; from row t <= 2 three rewards of 1 follow, later rows fewer
+    start = np.asarray(out["obs"][..., 0]).astype(int)
+    m = np.minimum(3, 5 - start)
+    np.testing.assert_allclose(np.asarray(out["discount"]), 0.5**m)
+    np.testing.assert_allclose(np.asarray(out["reward"]), (1 - 0.5**m) / 0.5)
+    np.testing.assert_allclose(np.asarray(out["next_obs"][..., 0]), start + m)

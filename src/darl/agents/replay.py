@@ -274,7 +274,7 @@ def _gather(buffer: ReplayBuffer, r: jax.Array, c: jax.Array) -> dict[str, jax.A
     }
 
 
-def _gather_n(buffer: ReplayBuffer, r, c, n_step: int, gamma: float) -> dict[str, jax.Array]:
+def _gather_n(buffer: ReplayBuffer, r, c, n_step: int, gamma: float | None) -> dict[str, jax.Array]:
     """:func:`_gather` with ``n_step``-step returns (``n_step == 1``: :func:`_gather` itself).
 
     From the sampled row ``t`` it follows the column's later rows while the steps continue
@@ -283,15 +283,17 @@ def _gather_n(buffer: ReplayBuffer, r, c, n_step: int, gamma: float) -> dict[str
     ``terminal`` that of step ``t + m - 1``, and ``discount = gamma^m`` (the TD target's
     bootstrap factor). A truncated step, the newest row of a column and a terminal step each
     end the sum where the one-step rule (module docstring) would: so ``m`` is shorter at
-    episode ends and for the newest data, never reaching past what is stored."""
-    base = _gather(buffer, r, c)
+    episode ends and for the newest data, never reaching past what is stored. ``gamma`` is
+    required when ``n_step > 1`` (the learner's discount)."""
     if n_step == 1:
-        return base
+        return _gather(buffer, r, c)
+    if gamma is None:
+        raise ValueError(f"n_step={n_step} needs the discount gamma of the TD target")
     rows = buffer.rows
     after = (buffer.ptr[c] - 1 - r) % rows  # rows of column c written after row r
     term = buffer.terminal[r, c]
     go = ~term & buffer.next_valid[r, c]
-    ret, disc, m = base["reward"], jnp.full(r.shape, gamma, jnp.float32), jnp.ones_like(r)
+    ret, disc, m = buffer.reward[r, c], jnp.full(r.shape, gamma, jnp.float32), jnp.ones_like(r)
     for j in range(1, n_step):
         rj = (r + j) % rows
         t_j = buffer.terminal[rj, c]
@@ -301,11 +303,11 @@ def _gather_n(buffer: ReplayBuffer, r, c, n_step: int, gamma: float) -> dict[str
         m = m + ok.astype(m.dtype)
         term = jnp.where(ok, t_j, term)
         go = ok & ~t_j & buffer.next_valid[rj, c]
+    obs = _decode_obs(buffer, r, c)
     next_obs = _decode_obs(buffer, (r + m) % rows, c)
-    obs = base["obs"]
     return {
         "obs": obs,
-        "action": base["action"],
+        "action": buffer.action[r, c],
         "reward": ret,
         "next_obs": jnp.where(term[..., None], obs, next_obs),
         "terminal": term.astype(jnp.float32),
@@ -376,13 +378,13 @@ def sample_many(
     batch_size: int,
     axis: str | None = None,
     n_step: int = 1,
-    gamma: float = 0.99,
+    gamma: float | None = None,
 ) -> dict[str, jax.Array]:
     """Draw ``num_batches`` independent batches of ``batch_size`` for several gradient steps on
     the same buffer contents, in O(columns + num_batches * batch_size) (rejection sampling,
     module docstring) unless the buffer is nearly empty (then one exact O(capacity) pass).
-    ``n_step > 1``: multi-step returns at discount ``gamma`` (:func:`_gather_n`; the batch
-    gains ``discount``).
+    ``n_step > 1``: multi-step returns at discount ``gamma`` (required then; :func:`_gather_n`;
+    the batch gains ``discount``).
 
     Same distribution per entry as :func:`sample` (uniform with replacement among sampleable
     transitions). Returns the :func:`sample` keys with a leading ``[num_batches]`` axis
@@ -410,12 +412,15 @@ def sample_many_stacked(
     num_batches: int,
     batch_size: int,
     axis: str | None = None,
+    n_step: int = 1,
+    gamma: float | None = None,
 ) -> dict[str, jax.Array]:
     """:func:`sample_many` for ``n`` buffers stacked on a leading axis (one key split ``n``
     ways): leaves ``[n, num_batches, batch_size, ...]``, ``nonempty [n]``. The exact fallback
     runs (for every buffer) only when some buffer needs it, so that, unlike ``vmap`` of
     :func:`sample_many` (which would compute both branches), the usual cost stays
-    O(columns + draws) per buffer (``axis``: as for :func:`sample_many`)."""
+    O(columns + draws) per buffer (``axis``, ``n_step``, ``gamma``: as for
+    :func:`sample_many`)."""
     n = buffers.reward.shape[0]
     shape = (num_batches, batch_size)
     keys = jax.random.split(key, n)
@@ -433,4 +438,5 @@ def sample_many_stacked(
     r, c, nonempty = jax.lax.cond(
         all_seeds(jnp.all(enough), axis), lambda _: (r, c, jnp.ones((n,), bool)), exact, None
     )
-    return dict(jax.vmap(_gather)(buffers, r, c), nonempty=nonempty)
+    gather = jax.vmap(lambda b, r_, c_: _gather_n(b, r_, c_, n_step, gamma))
+    return dict(gather(buffers, r, c), nonempty=nonempty)

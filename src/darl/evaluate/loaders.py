@@ -251,11 +251,10 @@ def load_evader_actor(
     ``FileNotFoundError`` when the directory or checkpoint is missing.
     """
     det = check_evader_actions(actions)
-    config, sac, learner = load_evader_learner(run_dir, params)
-    stage = EVADER_KINDS[_finished_evader_meta(_run_dir(run_dir))["kind"]]
+    config, sac, learner, stage = _load_evader(run_dir, params)
     label = _method_label(config, stage)
     actor = LearnedActor(config.sac, sac.obs_dim, "evader", f"{label} evader", det)
-    return actor, learner.actor_params
+    return actor, jax.device_put(learner.actor_params)
 
 
 def load_evader_learner(run_dir: str | Path, params: CatMouseParams):
@@ -264,6 +263,12 @@ def load_evader_learner(run_dir: str | Path, params: CatMouseParams):
     the whole :class:`~darl.agents.sac.SACState` (actor, twin critics, temperature), for
     diagnostics that read the critic (``scripts/critic_view.py``). Checks and errors as
     :func:`load_evader_actor`."""
+    config, sac, learner, _ = _load_evader(run_dir, params)
+    return config, sac, jax.device_put(learner)
+
+
+def _load_evader(run_dir: str | Path, params: CatMouseParams):
+    """``(config, sac, learner on the host, stage)`` of a finished run's final evader."""
     d = _run_dir(run_dir)
     meta = _finished_evader_meta(d)
     stage = EVADER_KINDS[meta["kind"]]
@@ -275,7 +280,7 @@ def load_evader_learner(run_dir: str | Path, params: CatMouseParams):
         learner, _ = ckpt.load_checkpoint(d, _zeros_template(sac), kind=meta["kind"], name="evader")
     except ValueError as e:
         raise ValueError(f"cannot load the evader of run {d}: {e}") from None
-    return config, sac, jax.device_put(learner)
+    return config, sac, learner, stage
 
 
 def load_evader_policy(

@@ -262,7 +262,9 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
         def do(operand):
             learners, key = operand
             k_s, k_u = jax.random.split(key)
-            batches = replay.sample_many_stacked(buffers, k_s, max_a, acfg.batch_size, axis)
+            batches = replay.sample_many_stacked(
+                buffers, k_s, max_a, acfg.batch_size, axis, acfg.n_step, acfg.gamma
+            )
             nonempty = batches.pop("nonempty")
             n_eff = jnp.where(nonempty, n_k, 0).astype(jnp.int32)
             w = kl_weight(t)

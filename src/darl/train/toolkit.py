@@ -119,7 +119,7 @@ def run_updates(
     zeros: dict,
     axis: str | None = None,
     n_step: int = 1,
-    gamma: float = 0.99,
+    gamma: float | None = None,
 ):
     """``n`` (traced, <= ``max_n``) sequential ``update_fn(learner, batch, key)`` steps on
     batches from one :func:`replay.sample_many` pass; skipped entirely when ``n == 0`` or the
