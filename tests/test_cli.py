@@ -190,8 +190,13 @@ def test_reproduce_needs_a_preset_and_says_what_each_costs(capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "required: --preset" in err
-    for line in ("smoke  a few minutes", "quick  roughly an hour per seed", "paper  "):
-        assert line in err
+    for name, words in [
+        ("smoke", "a few minutes"),
+        ("quick", "roughly an hour per seed"),
+        ("paper", "the paper's full scale"),
+        ("paper-nstep", "paper with quick's evader settings"),
+    ]:
+        assert re.search(rf"^  {re.escape(name)} +{re.escape(words)}", err, re.M), name
     assert "GPU" in err
 
 

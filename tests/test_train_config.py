@@ -85,11 +85,33 @@ def test_overrides_are_toml_literals():
         ("env1.num_adversaries=1", "env1.num_adversaries"),
         ("sac.batch_size", "section.key=value"),
         ("batch_size=3", "section.key"),
+        ("stage2.evader_n_step=65", "stage2.evader_n_step"),
+        ("stage2.evader_n_step=-1", "stage2.evader_n_step"),
     ],
 )
 def test_validation_names_the_key(override, fragment):
     with pytest.raises(ValueError, match=fragment.replace(".", r"\.")):
         load_config("smoke", [override])
+
+
+def test_stage2_evader_n_step_sets_stage2_alone():
+    """``stage2.evader_n_step`` changes the evader's Stage II learner only; 0 keeps sac's."""
+    base = load_config("smoke", ["sac.n_step=3"])
+    assert base.evader_sac_stage2() == base.sac  # 0: inherits sac.n_step
+    cfg = load_config("smoke", ["sac.n_step=3", "stage2.evader_n_step=10"])
+    assert cfg.sac.n_step == 3  # Stage I's learner
+    e2 = cfg.evader_sac_stage2()
+    assert e2.n_step == 10
+    assert e2 == cfg.sac.__class__(**{**cfg.sac.__dict__, "n_step": 10})
+
+
+def test_quick_preset_learner_settings():
+    """The quick preset's evader: target entropy -3 in both stages, 10-step targets in
+    Stage II alone (its comment gives the measurements); the adversaries keep 0.3 and 1-step."""
+    cfg = load_config("quick")
+    assert cfg.sac.target_entropy == -3.0 and cfg.sac.n_step == 1
+    assert cfg.evader_sac_stage2().n_step == 10
+    assert cfg.adversary_sac.target_entropy == 0.3 and cfg.adversary_sac.n_step == 1
 
 
 def test_unknown_method_lists_allowed():
@@ -191,3 +213,42 @@ def test_bad_eval_section_in_a_file(tmp_path):
     bad.write_text("eval = 3\n")
     with pytest.raises(ValueError, match=r"\[eval\] must be a table"):
         load_config(bad)
+
+
+def test_a_preset_file_can_vary_a_base_preset(tmp_path):
+    """``base = NAME|FILE``: the file's keys replace the base's one by one, the rest is the
+    base's; chains resolve relative to the file; bad bases and cycles are errors."""
+    import dataclasses
+
+    from darl.train.sections import preset_eval
+
+    paper, variant = load_config("paper"), load_config("paper-nstep")
+    assert variant.sac.target_entropy == -3.0 and variant.stage2.evader_n_step == 10
+    assert variant.adversary_sac == paper.adversary_sac and variant.eval == paper.eval
+    same = dataclasses.replace(
+        variant,
+        preset="paper",
+        sac=dataclasses.replace(variant.sac, target_entropy=paper.sac.target_entropy),
+        stage2=dataclasses.replace(variant.stage2, evader_n_step=0),
+    )
+    assert same == paper  # nothing else differs
+    (tmp_path / "a.toml").write_text('base = "smoke"\n[sac]\nbatch_size = 64\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n[sac]\nhidden = [8, 8]\n[eval]\nbatch = 3\n')
+    b, smoke = load_config(tmp_path / "b.toml"), load_config("smoke")
+    assert (b.sac.batch_size, b.sac.hidden, b.eval.batch) == (64, (8, 8), 3)
+    assert b.sac.actor_lr == smoke.sac.actor_lr and b.stage1 == smoke.stage1
+    assert preset_eval(tmp_path / "b.toml") == b.eval
+    assert load_config(tmp_path / "b.toml", ["sac.batch_size=32"]).sac.batch_size == 32
+    (tmp_path / "c.toml").write_text('base = "d.toml"\n')
+    (tmp_path / "d.toml").write_text('base = "c.toml"\n')
+    with pytest.raises(ValueError, match="cycle"):
+        load_config(tmp_path / "c.toml")
+    (tmp_path / "e.toml").write_text("base = 3\n")
+    with pytest.raises(ValueError, match="base in .*e.toml must be a preset name"):
+        load_config(tmp_path / "e.toml")
+    (tmp_path / "f.toml").write_text('base = "nosuch"\n')
+    with pytest.raises(ValueError, match="must be one of"):
+        load_config(tmp_path / "f.toml")
+    (tmp_path / "g.toml").write_text('base = "missing.toml"\n')
+    with pytest.raises(FileNotFoundError, match="missing.toml"):
+        load_config(tmp_path / "g.toml")

@@ -15,13 +15,14 @@ STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
 #: tested), not imported here so that building the parser stays cheap.
 CONTROLLER_NAMES = ("calibrated", "strong")
 #: Packaged presets, smallest first (kept in sync with darl.train.sections.PRESETS; tested).
-PRESETS = ("smoke", "quick", "paper")
+PRESETS = ("smoke", "quick", "paper", "paper-nstep")
 
 PRESET_COSTS = (
-    "  smoke  a few minutes: checks that everything runs; the numbers mean nothing\n"
-    "  quick  roughly an hour per seed on a 2-core CPU; results of reduced scale\n"
-    "  paper  the paper's full scale: a GPU job, far too long for a CPU\n"
-    "  FILE   a preset TOML file of your own"
+    "  smoke        a few minutes: checks that everything runs; the numbers mean nothing\n"
+    "  quick        roughly an hour per seed on a 2-core CPU; results of reduced scale\n"
+    "  paper        the paper's full scale: a GPU job, far too long for a CPU\n"
+    "  paper-nstep  paper with quick's evader settings (target entropy -3, 10-step Stage II)\n"
+    '  FILE         a preset TOML file of your own (base = "quick" starts from a preset)'
 )
 
 

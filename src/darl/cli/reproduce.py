@@ -55,7 +55,7 @@ def preset_defaults(key: str) -> str:
     from darl.train.sections import PRESETS, preset_eval
 
     groups: dict[str, list[str]] = {}
-    for name in sorted(PRESETS, key=("smoke", "quick", "paper").index):
+    for name in sorted(PRESETS, key=("smoke", "quick", "paper", "paper-nstep").index):
         groups.setdefault(_fmt(getattr(preset_eval(name), key)), []).append(name)
     return ", ".join(f"{'/'.join(names)} {v}" for v, names in groups.items())
 
@@ -109,7 +109,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         required=True,
         metavar="NAME|FILE",
         help="required: smoke (minutes, a check), quick (about an hour per seed on a 2-core "
-        "CPU), paper (full scale, a GPU job) or a preset TOML file",
+        "CPU), paper (full scale, a GPU job), paper-nstep (paper with quick's evader "
+        "settings) or a preset TOML file",
     )
     r.add_argument(
         "--seeds",

@@ -206,6 +206,7 @@ HASH_NEUTRAL_DEFAULTS = {
     ("stage2", "unopposed_fraction"): 0.0,
     ("stage2", "teacher_bc"): 0.0,
     ("stage2", "teacher_bc_decay"): 0,
+    ("stage2", "evader_n_step"): 0,
 }
 """Config fields added after reproductions were first run, left out of ``config_sha`` while
 they hold the value that runs exactly the older code (so finished jobs stay valid)."""

@@ -51,7 +51,7 @@ from darl.train.sections import (
     build_section,
     drop_retired,
     freeze,
-    read_toml,
+    read_preset,
     resolve_preset,
 )
 from darl.train.sections import preset_path as preset_path  # re-exported
@@ -163,6 +163,10 @@ class Stage2Config:
         teacher_bc_decay: env steps after the handover over which the cloning weight falls
             linearly from ``teacher_bc`` to 0 (0 = it stays ``teacher_bc``), so that the
             evader's own SAC objective alone shapes the rest of its training.
+        evader_n_step: not in the paper (0 = ``sac.n_step``, which also sets Stage I). Steps
+            of the evader's multi-step TD target in Stage II alone, integer in [0, 64]
+            (``sac.n_step``'s meaning); the ``quick`` preset's 10 was measured on a Stage I
+            trained with one-step targets (docs/results.md, "Multi-step returns").
     """
 
     method: str = "darl"
@@ -179,6 +183,7 @@ class Stage2Config:
     unopposed_fraction: float = 0.0
     teacher_bc: float = 0.0
     teacher_bc_decay: int = 0
+    evader_n_step: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -201,6 +206,7 @@ class Stage2Config:
         )
         check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
         check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
+        check_int("stage2.evader_n_step", self.evader_n_step, low=0, high=64)
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(
@@ -335,6 +341,13 @@ class TrainConfig:
         """``adversary_sac`` with the actor output of the Stage II method (docs/spec.md §9)."""
         return dataclasses.replace(self.adversary_sac, output=self.stage2.spec.output)
 
+    def evader_sac_stage2(self) -> SACConfig:
+        """``sac`` as the evader learns in Stage II: ``n_step`` is ``stage2.evader_n_step``
+        where that is set (> 0), else ``sac.n_step`` (the one Stage I uses)."""
+        if not self.stage2.evader_n_step:
+            return self.sac
+        return dataclasses.replace(self.sac, n_step=self.stage2.evader_n_step)
+
     def for_seed(self, seed: int) -> TrainConfig:
         """This config as the one run of ``seed`` (``run.seed = seed``, ``run.seeds`` unset):
         the config of each seed of a batched run (:mod:`darl.train.seeds`)."""
@@ -434,10 +447,12 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 
 
 def load_config(preset: str | Path = "quick", overrides: list[str] | tuple[str, ...] = ()):
-    """Load a preset by name (``paper``, ``quick``, ``smoke``) or a TOML file path, apply
-    ``section.key=value`` overrides in order, validate, and return a :class:`TrainConfig`."""
+    """Load a preset by name (``paper``, ``paper-nstep``, ``quick``, ``smoke``) or a TOML file
+    path (which may name a ``base`` preset it varies, :func:`~darl.train.sections.read_preset`),
+    apply ``section.key=value`` overrides in order, validate, and return a
+    :class:`TrainConfig`."""
     path, name = resolve_preset(preset)
-    data = read_toml(path)
+    data = read_preset(path)
     for ov in overrides:
         section, key, value = parse_override(ov)
         data.setdefault(section, {})

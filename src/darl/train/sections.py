@@ -17,7 +17,7 @@ from typing import Any
 
 from darl.config import check_int
 
-PRESETS = ("paper", "quick", "smoke")
+PRESETS = ("paper", "paper-nstep", "quick", "smoke")
 
 EVADER_ACTIONS = ("sample", "mean")
 """How a learned evader acts at test (as :data:`darl.evaluate.loaders.EVADER_ACTIONS`)."""
@@ -300,7 +300,7 @@ class RunConfig:
 
 
 def preset_path(name: str) -> Path:
-    """Path of a packaged preset (``paper``, ``quick``, ``smoke``)."""
+    """Path of a packaged preset (one of :data:`PRESETS`)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; allowed: {list(PRESETS)} or a .toml path")
     return Path(str(resources.files("darl.train") / "presets" / f"{name}.toml"))
@@ -326,6 +326,43 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ValueError(f"invalid TOML in {path}: {e}") from None
 
 
+MAX_BASE_DEPTH = 8
+"""How many ``base = ...`` links a preset may follow (a longer chain is taken as a cycle)."""
+
+
+def read_preset(path: Path, _depth: int = 0) -> dict[str, Any]:
+    """A preset file's tables, with its optional top-level ``base`` resolved.
+
+    ``base = "NAME"`` (a packaged preset) or ``base = "FILE.toml"`` (relative to this file's
+    folder) makes the file a variant: it starts from the base's tables and replaces them key
+    by key (``[sac] target_entropy = -3.0`` changes that one value and keeps the rest of the
+    base's ``[sac]``). A base may have a base of its own. ``ValueError`` for a ``base`` that
+    is not a string, names no preset or file, or forms a cycle."""
+    data = read_toml(path)
+    if "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"base in {path} must be a preset name or a .toml path, got {base!r}")
+    if _depth >= MAX_BASE_DEPTH:
+        raise ValueError(f"base in {path}: more than {MAX_BASE_DEPTH} links (a cycle?)")
+    if base in PRESETS:
+        base_path = preset_path(base)
+    else:
+        base_path = Path(base) if Path(base).is_absolute() else path.parent / base
+        if base_path.suffix != ".toml":
+            raise ValueError(
+                f"base in {path} must be one of {list(PRESETS)} or a .toml path, got {base!r}"
+            )
+    merged = read_preset(base_path, _depth + 1)
+    for section, table in data.items():
+        if isinstance(table, dict) and isinstance(merged.get(section), dict):
+            merged[section] = {**merged[section], **table}
+        else:
+            merged[section] = table
+    return merged
+
+
 def preset_eval(preset: str | Path) -> EvalConfig:
     """The validated ``[eval]`` section of a preset name or TOML file (no JAX import)."""
-    return build_section("eval", EvalConfig, read_toml(resolve_preset(preset)[0]).get("eval", {}))
+    return build_section("eval", EvalConfig, read_preset(resolve_preset(preset)[0]).get("eval", {}))

@@ -199,7 +199,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     k_adv = env.num_adversaries
     if k_adv < 1:
         raise ValueError("env2.num_adversaries must be >= 1 for Stage II training")
-    ecfg = config.sac
+    ecfg = config.evader_sac_stage2()  # sac, with stage2.evader_n_step where set
     acfg = config.adversary_sac_resolved()
     obs_e, obs_a, act_dim = env.evader_obs_dim, env.adversary_obs_dim, 3
     sac_e = make_sac(ecfg, obs_e, act_dim)
