@@ -12,7 +12,7 @@ section             contents
 ``sac``             the evader's SAC learner (:class:`darl.agents.sac.SACConfig`, docs/spec.md §7)
 ``adversary_sac``   each adversary policy's SAC learner (``output`` is set by the method)
 ``stage1``          Stage I length and curriculum (:class:`Stage1Config`, docs/spec.md §3)
-``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config`, §8, §9)
+``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config` in :mod:`darl.train.stage2_config`, §8, §9)
 ``env``             world fields applied to BOTH stages (:class:`darl.world.common.WorldParams`)
 ``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`)
 ``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`)
@@ -55,47 +55,13 @@ from darl.train.sections import (
     resolve_preset,
 )
 from darl.train.sections import preset_path as preset_path  # re-exported
+from darl.train.stage2_config import METHODS as METHODS  # re-exported
+from darl.train.stage2_config import MethodSpec as MethodSpec  # re-exported
+from darl.train.stage2_config import Stage2Config as Stage2Config  # re-exported
+from darl.train.stage2_config import method_spec as method_spec  # re-exported
 from darl.world.common import WorldParams
 from darl.world.stage1 import ObstacleAvoidanceParams
 from darl.world.stage2 import CatMouseParams
-
-# --------------------------------------------------------------------------------------
-# Methods (docs/spec.md §9)
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class MethodSpec:
-    """A Stage II method: number of adversary policies, divergent loss on/off, actor output."""
-
-    name: str
-    n_policies: int
-    divergent: bool
-    output: str
-    description: str
-
-
-METHODS: dict[str, MethodSpec] = {
-    "sa": MethodSpec("sa", 1, False, "linear", "single adversary policy, no divergent loss"),
-    "ma": MethodSpec("ma", 2, False, "linear", "two adversary policies, no divergent loss"),
-    "darl": MethodSpec("darl", 2, True, "sine", "two policies, divergent loss, sine output"),
-    "nsa": MethodSpec("nsa", 2, True, "linear", "two policies, divergent loss, linear output"),
-}
-
-
-def method_spec(name: str) -> MethodSpec:
-    """The :class:`MethodSpec` of a method id (case-insensitive: SA, MA, DARL, NSA).
-
-    Raises ``ValueError`` listing the allowed ids for an unknown name.
-    """
-    key = str(name).lower()
-    if key not in METHODS:
-        raise ValueError(
-            f"stage2.method must be one of {sorted(m.upper() for m in METHODS)} "
-            f"(case-insensitive), got {name!r}"
-        )
-    return METHODS[key]
-
 
 # --------------------------------------------------------------------------------------
 # Sections
@@ -128,100 +94,6 @@ class Stage1Config:
         check_float(
             "stage1.curriculum_end", self.curriculum_end, low=self.curriculum_start, high=1.0
         )
-
-
-@dataclass(frozen=True)
-class Stage2Config:
-    """Stage II (docs/spec.md §8, §9).
-
-    Attributes:
-        method: ``SA``, ``MA``, ``DARL`` or ``NSA`` (case-insensitive, stored lower case).
-        n_policies: adversary policies; 0 = the method's (SA 1, others 2).
-        total_steps: t_train, env steps of Stage II (paper 30M).
-        t_update: env step at which the adversaries freeze and the evader starts learning
-            (paper 12M); must be <= total_steps.
-        kl_alpha: alpha of the divergent-loss weight w(t) = alpha * schedule(t) (paper 100).
-        kl_c: c_KL, target KL in nats per action dimension (1.0).
-        kl_t_start, kl_t_stop: linear decay window of schedule(t), env steps (0, 10M).
-        handover_win_rate: not in the paper (0 = off, the paper's fixed
-            ``t_update``). In (0, 1): the adversary phase ends at the first chunk end where
-            the evader's training success rate over the chunk is at or below this value, or
-            at ``t_update`` at the latest; the evader phase then runs to ``total_steps``.
-        anchor_kl: not in the paper (0 = off). Weight of a trust-region term ``w *
-            KL(pi || pi_BE)`` in the evader's actor loss, ``pi_BE`` the Stage I evader
-            (:func:`darl.agents.sac.anchor_kl_loss`).
-        anchor_kl_decay: env steps after the handover over which the anchor weight falls
-            linearly from ``anchor_kl`` to 0 (0 = it stays ``anchor_kl``).
-        unopposed_fraction: not in the paper (0 = off). In the evader phase each training
-            episode is, with this probability, played against adversaries that do not thrust
-            (as the ``zero`` adversaries of the test), so that the evader keeps flying to its
-            goal around bodies that stand still.
-        teacher_bc: not in the paper (0 = off). Weight w of a behaviour-cloning term
-            ``w * mean (tanh(mu(s)) - a_rule(s))^2`` in the evader's actor loss on every
-            sampled batch, ``a_rule`` the ``sensed-reactive`` rule's action for the batch's
-            observations (:func:`darl.agents.sac.imitation_loss`); evader phase only.
-        teacher_bc_decay: env steps after the handover over which the cloning weight falls
-            linearly from ``teacher_bc`` to 0 (0 = it stays ``teacher_bc``), so that the
-            evader's own SAC objective alone shapes the rest of its training.
-        evader_n_step: not in the paper (0 = ``sac.n_step``, which also sets Stage I). Steps
-            of the evader's multi-step TD target in Stage II alone, integer in [0, 64]
-            (``sac.n_step``'s meaning); the ``quick`` preset's 10 was measured on a Stage I
-            trained with one-step targets (docs/results.md, "Multi-step returns").
-    """
-
-    method: str = "darl"
-    n_policies: int = 0
-    total_steps: int = 30_000_000
-    t_update: int = 12_000_000
-    kl_alpha: float = 100.0
-    kl_c: float = 1.0
-    kl_t_start: float = 0.0
-    kl_t_stop: float = 10_000_000.0
-    handover_win_rate: float = 0.0
-    anchor_kl: float = 0.0
-    anchor_kl_decay: int = 0
-    unopposed_fraction: float = 0.0
-    teacher_bc: float = 0.0
-    teacher_bc_decay: int = 0
-    evader_n_step: int = 0
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.method, str):
-            raise ValueError(f"stage2.method must be a string, got {self.method!r}")
-        object.__setattr__(self, "method", method_spec(self.method).name)
-        check_int("stage2.n_policies", self.n_policies, low=0, high=64)
-        check_int("stage2.total_steps", self.total_steps, low=1)
-        check_int("stage2.t_update", self.t_update, low=0, high=self.total_steps)
-        check_float("stage2.kl_alpha", self.kl_alpha, low=0.0)
-        check_float("stage2.kl_c", self.kl_c)
-        check_float("stage2.kl_t_start", self.kl_t_start, low=0.0)
-        check_float("stage2.kl_t_stop", self.kl_t_stop, low=self.kl_t_start)
-        check_float(
-            "stage2.handover_win_rate", self.handover_win_rate, low=0.0, high=1.0, high_open=True
-        )
-        check_float("stage2.anchor_kl", self.anchor_kl, low=0.0)
-        check_int("stage2.anchor_kl_decay", self.anchor_kl_decay, low=0)
-        check_float(
-            "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
-        )
-        check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
-        check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
-        check_int("stage2.evader_n_step", self.evader_n_step, low=0, high=64)
-        spec = method_spec(self.method)
-        if self.n_policies and spec.divergent and self.n_policies < 2:
-            raise ValueError(
-                f"stage2.n_policies must be >= 2 for method {spec.name.upper()} (divergent "
-                f"loss), got {self.n_policies}"
-            )
-
-    @property
-    def spec(self) -> MethodSpec:
-        return method_spec(self.method)
-
-    @property
-    def num_policies(self) -> int:
-        """Resolved number of adversary policies."""
-        return self.n_policies or self.spec.n_policies
 
 
 @dataclass(frozen=True)
