@@ -22,13 +22,8 @@ pytest.importorskip("onnxruntime")
 from darl import cli  # noqa: E402
 from darl.agents.sac import SACConfig, make_sac  # noqa: E402
 from darl.evaluate import loaders  # noqa: E402
-from darl.evaluate.onnx_policy import (  # noqa: E402
-    FORMAT,
-    MissingExtraError,
-    OnnxActor,
-    load_onnx_evader,
-    onnx_actor,
-)
+from darl.evaluate.onnx_evader import load_onnx_evader, onnx_actor  # noqa: E402
+from darl.evaluate.onnx_policy import FORMAT, MissingExtraError, OnnxActor  # noqa: E402
 from darl.evaluate.players import resolve_adversaries, resolve_evader  # noqa: E402
 from darl.evaluate.protocol import evaluate  # noqa: E402
 from darl.export.graph import actor_model  # noqa: E402

@@ -19,12 +19,8 @@ pytest.importorskip("onnxruntime")
 
 from darl import cli  # noqa: E402
 from darl.agents.policy import Policy  # noqa: E402
-from darl.evaluate.onnx_policy import (  # noqa: E402
-    OnnxActor,
-    load_onnx_evader,
-    onnx_actor,
-    sidecar_path,
-)
+from darl.evaluate.onnx_evader import load_onnx_evader, onnx_actor  # noqa: E402
+from darl.evaluate.onnx_policy import OnnxActor, sidecar_path  # noqa: E402
 from darl.evaluate.players import resolve_adversaries, resolve_evader  # noqa: E402
 from darl.evaluate.protocol import evaluate  # noqa: E402
 from darl.train.config import load_config  # noqa: E402

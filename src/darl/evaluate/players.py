@@ -144,7 +144,7 @@ def world_params(
     for spec in evader_specs:
         spec = spec.strip() if isinstance(spec, str) else spec
         if isinstance(spec, str) and _is_onnx(spec) and Path(spec).expanduser().is_file():
-            from darl.evaluate.onnx_policy import model_config
+            from darl.evaluate.onnx_evader import model_config
 
             config = model_config(spec)  # the world of the run the model was exported from
             if config is None:  # a generic model (no darl metadata) carries no world
@@ -197,7 +197,7 @@ def resolve_evader(spec: str, params: CatMouseParams, actions: str = "sample") -
         return _named_evader(spec, params)
     path = Path(spec).expanduser()
     if path.suffix.lower() == ".onnx":  # darl export's model, mean actions (onnx_policy)
-        from darl.evaluate.onnx_policy import load_onnx_evader
+        from darl.evaluate.onnx_evader import load_onnx_evader
 
         return validate_policy(load_onnx_evader(path, params), params, "evader", f"model {spec!r}")
     if path.is_dir():
