@@ -4,7 +4,9 @@
 
 Writes ``table1.png``: Table 1's success % per method, the paper's beside ours (`quick`, the
 mean over the training seeds with its 95% Student-t interval, clipped to [0, 100]; where
-the seeds are all equal, the Wilson interval over the pooled episodes). The run
+the seeds are all equal, the Wilson interval over the pooled episodes): the `quick` preset as
+it is (``table1``) and, where the JSON holds it, the earlier root trained with the paper's
+evader learner settings (``table1_paper_learner``: target entropy 0.3, one-step targets). The run
 directories that produced the numbers are not in the repository, so the figure is drawn from
 the JSON, which copies them from docs/notebook.md.
 """
@@ -37,62 +39,49 @@ def mean_ci(values: list[float]) -> tuple[float, float, float]:
     return m, max(0.0, m - half), min(100.0, m + half)
 
 
+def _stats(table: dict) -> list[tuple[float, float, float]]:
+    out = []
+    for m in ORDER:
+        mean, lo, hi = mean_ci(table["methods"][m]["experts"]["success"])
+        if hi == lo:  # equal seeds: no spread to estimate; the pooled episodes' Wilson interval
+            lo, hi = table["methods"][m]["pooled"]["success_wilson95"]
+        out.append((mean, lo, hi))
+    return out
+
+
 def table1(data: dict, out: Path) -> Path:
     paper = data["paper_table1"]
-    ours = data["table1"]["methods"]
-    seeds = data["table1"]["seeds"]
-    stats = []
-    for m in ORDER:
-        mean, lo, hi = mean_ci(ours[m]["experts"]["success"])
-        if hi == lo:  # equal seeds: no spread to estimate; the pooled episodes' Wilson interval
-            lo, hi = ours[m]["pooled"]["success_wilson95"]
-        stats.append((mean, lo, hi))
-    x = range(len(ORDER))
-    w = 0.38
-    fig, ax = plt.subplots(figsize=(6.4, 3.4), dpi=150)
-    ax.bar(
-        [i - w / 2 for i in x],
-        [paper[m]["success"] for m in ORDER],
-        w,
-        color="#bbbbbb",
-        label="paper (Table 1)",
-    )
-    ax.bar(
-        [i + w / 2 for i in x],
-        [s[0] for s in stats],
-        w,
-        yerr=[[s[0] - s[1] for s in stats], [s[2] - s[0] for s in stats]],
-        capsize=3,
-        color="#1f77b4",
-        label=f"ours, quick, {len(seeds)} seeds (mean, 95% t-interval)",
-    )
-    for i, s in zip(x, stats, strict=True):
-        ax.annotate(
-            f"{s[0]:.1f}",
-            (i + w / 2, s[2]),
-            ha="center",
-            va="bottom",
-            fontsize=7,
-            xytext=(0, 2),
-            textcoords="offset points",
-        )
-    for i, m in zip(x, ORDER, strict=True):
-        v = paper[m]["success"]
-        ax.annotate(
-            f"{v:g}",
-            (i - w / 2, v),
-            ha="center",
-            va="bottom",
-            fontsize=7,
-            xytext=(0, 2),
-            textcoords="offset points",
-            color="#555555",
-        )
-    ax.set_xticks(list(x), ORDER)
+    bars = [("paper (Table 1)", [(paper[m]["success"],) * 3 for m in ORDER], "#bbbbbb", False)]
+    if "table1_paper_learner" in data:
+        t = data["table1_paper_learner"]
+        label = f"ours, paper's evader learner (entropy 0.3, 1-step), {len(t['seeds'])} seeds"
+        bars.append((label, _stats(t), "#9ecae1", True))
+    t = data["table1"]
+    bars.append((f"ours, quick preset, {len(t['seeds'])} seeds", _stats(t), "#1f77b4", True))
+    x = list(range(len(ORDER)))
+    w = 0.8 / len(bars)
+    fig, ax = plt.subplots(figsize=(7.2, 3.6), dpi=150)
+    for b, (label, stats, color, errors) in enumerate(bars):
+        pos = [i + (b - (len(bars) - 1) / 2) * w for i in x]
+        yerr = [[s[0] - s[1] for s in stats], [s[2] - s[0] for s in stats]] if errors else None
+        ax.bar(pos, [s[0] for s in stats], w, yerr=yerr, capsize=2, color=color, label=label)
+        for p, s in zip(pos, stats, strict=True):
+            ax.annotate(
+                f"{s[0]:.1f}" if errors else f"{s[0]:g}",
+                (p, s[2]),
+                ha="center",
+                va="bottom",
+                fontsize=6,
+                xytext=(0, 2),
+                textcoords="offset points",
+                color="#222222" if errors else "#555555",
+            )
+    ax.set_xticks(x, ORDER)
     ax.set_ylabel("success % vs the test experts")
-    ax.set_ylim(0, 55)
+    top = max(s[2] for _, stats, _, _ in bars for s in stats)
+    ax.set_ylim(0, max(55.0, 10 * math.ceil(top / 10) + 5))
     ax.spines[["top", "right"]].set_visible(False)
-    ax.legend(frameon=False, fontsize=8, loc="upper left")
+    ax.legend(frameon=False, fontsize=7, loc="upper left")
     fig.tight_layout()
     out.mkdir(parents=True, exist_ok=True)
     path = out / "table1.png"
