@@ -630,20 +630,23 @@ def test_cli_help_quotes_the_presets_eval_sections(capsys):
     from darl.train.sections import preset_eval
 
     smoke, quick, paper = (preset_eval(p) for p in ("smoke", "quick", "paper"))
+    assert preset_eval("paper-nstep") == paper  # the variant keeps its base's [eval]
     assert cli_reproduce.preset_defaults("episodes") == (
-        f"smoke {smoke.episodes}, quick/paper {quick.episodes}"
+        f"smoke {smoke.episodes}, quick/paper/paper-nstep {quick.episodes}"
     )
     assert cli_reproduce.preset_defaults("crossplay_episodes") == (
         f"smoke {smoke.crossplay_episodes}, quick {quick.crossplay_episodes}, "
-        f"paper {paper.crossplay_episodes}"
+        f"paper/paper-nstep {paper.crossplay_episodes}"
     )
-    assert cli_reproduce.preset_defaults("expert_trackers") == "smoke none, quick/paper 1000"
+    assert cli_reproduce.preset_defaults("expert_trackers") == (
+        "smoke none, quick/paper/paper-nstep 1000"
+    )
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     for key in cli_reproduce.SIZE_OPTIONS[:-1]:
         assert f"[eval] {key}: {cli_reproduce.preset_defaults(key)}" in text, key
-    assert "smoke 8, quick/paper 1000" in text
+    assert "smoke 8, quick/paper/paper-nstep 1000" in text
 
 
 def test_stage2_options_added_later_are_hash_neutral():
