@@ -20,8 +20,10 @@ import argparse
 import json
 from pathlib import Path
 
-from darl.evaluate.stats import paired_differences
+from darl.evaluate.protocol import PAPER_TABLE1
+from darl.evaluate.stats import paired_differences, t_interval
 from darl.files import read_json
+from darl.reproduce.jobs import METHODS
 from darl.reproduce.tables import collect
 from darl.viz.figures import job_done, plan_jobs
 
@@ -102,20 +104,7 @@ def entry(root: Path) -> dict:
     return out
 
 
-ORDER = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
-PAPER = {
-    "EVADE": (100, 0),
-    "BE": (58.7, 7.32),
-    "SA": (40, 26),
-    "MA": (35.5, 36.5),
-    "DARL": (29, 48.5),
-    "NSA": (32, 40),
-}  # failure, success % (the paper's Table 1)
-
-
 def _mci(values: list) -> str:
-    from darl.evaluate.stats import t_interval
-
     v = [x for x in values if x is not None]
     m = sum(v) / len(v)
     ci = t_interval(v)
@@ -139,7 +128,7 @@ def _seeds(values: list) -> str:
 
 
 def markdown(e: dict) -> str:
-    ms = [m for m in ORDER if m in e["methods"]]
+    ms = [m for m in METHODS if m in e["methods"]]
     out = [
         "| method | paper failure | paper success | ours failure | ours success | success "
         "per seed | − BE (pp) | time-out / collision % |",
@@ -147,7 +136,7 @@ def markdown(e: dict) -> str:
     ]
     for m in ms:
         r = e["methods"][m]
-        pf, ps = PAPER[m]
+        pf, ps = PAPER_TABLE1[m]
         pb = e["paired_minus_BE_experts_pp"].get(m)
         po = r["pooled"]
         out.append(

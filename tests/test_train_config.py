@@ -1,5 +1,7 @@
 """Run configuration: presets, overrides, validation messages, methods (docs/spec.md §7-§10)."""
 
+import dataclasses
+
 import pytest
 
 from darl.train.config import (
@@ -101,8 +103,7 @@ def test_stage2_evader_n_step_sets_stage2_alone():
     cfg = load_config("smoke", ["sac.n_step=3", "stage2.evader_n_step=10"])
     assert cfg.sac.n_step == 3  # Stage I's learner
     e2 = cfg.evader_sac_stage2()
-    assert e2.n_step == 10
-    assert e2 == cfg.sac.__class__(**{**cfg.sac.__dict__, "n_step": 10})
+    assert e2 == dataclasses.replace(cfg.sac, n_step=10)  # nothing else changes
 
 
 def test_quick_preset_learner_settings():
@@ -218,8 +219,6 @@ def test_bad_eval_section_in_a_file(tmp_path):
 def test_a_preset_file_can_vary_a_base_preset(tmp_path):
     """``base = NAME|FILE``: the file's keys replace the base's one by one, the rest is the
     base's; chains resolve relative to the file; bad bases and cycles are errors."""
-    import dataclasses
-
     from darl.train.sections import preset_eval
 
     paper, variant = load_config("paper"), load_config("paper-nstep")

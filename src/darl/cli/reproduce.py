@@ -26,7 +26,14 @@ import re
 import sys
 from pathlib import Path
 
-from darl.cli.args import PRESET_COSTS, DarlParser, check_controller, command, int_at_least
+from darl.cli.args import (
+    PRESET_COSTS,
+    PRESETS,
+    DarlParser,
+    check_controller,
+    command,
+    int_at_least,
+)
 from darl.cli.args import positive_int as _positive
 from darl.cli.render import add_player_options
 
@@ -52,10 +59,10 @@ def _fmt(value) -> str:
 def preset_defaults(key: str) -> str:
     """``"smoke 8, quick/paper 1000"``: the packaged presets' ``[eval]`` value of ``key``
     (presets with equal values joined by ``/``), read from the preset files."""
-    from darl.train.sections import PRESETS, preset_eval
+    from darl.train.sections import preset_eval
 
     groups: dict[str, list[str]] = {}
-    for name in sorted(PRESETS, key=("smoke", "quick", "paper", "paper-nstep").index):
+    for name in PRESETS:  # smallest first (darl.cli.args)
         groups.setdefault(_fmt(getattr(preset_eval(name), key)), []).append(name)
     return ", ".join(f"{'/'.join(names)} {v}" for v, names in groups.items())
 

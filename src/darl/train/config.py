@@ -12,7 +12,8 @@ section             contents
 ``sac``             the evader's SAC learner (:class:`darl.agents.sac.SACConfig`, docs/spec.md §7)
 ``adversary_sac``   each adversary policy's SAC learner (``output`` is set by the method)
 ``stage1``          Stage I length and curriculum (:class:`Stage1Config`, docs/spec.md §3)
-``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config` in :mod:`darl.train.stage2_config`, §8, §9)
+``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config`, §8,
+                    §9; defined in :mod:`darl.train.stage2_config`)
 ``env``             world fields applied to BOTH stages (:class:`darl.world.common.WorldParams`)
 ``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`)
 ``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`)
