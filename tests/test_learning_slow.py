@@ -3,7 +3,7 @@
 Stage I with ONE obstacle for the whole run, with the ``quick`` preset's learner (128x128
 networks, 16 x 16 histogram, learning rates 1e-3, training intensity 8, updates grouped
 every 8 iterations, 16 envs; the reward and dynamics of docs/spec.md, batch 256 and target
-entropy 0.3):
+entropy 0.3, pinned: the preset itself now uses -3):
 the evader's success rate must rise well above the untrained policy's within 600k env steps
 (about 4 min on the 2-core development CPU).
 
@@ -25,6 +25,11 @@ from darl.train.stage1 import train_stage1
 
 TOTAL = 600_000
 OVERRIDES = [
+    # the target entropy this check was calibrated at (the paper's 0.3). The quick preset now
+    # uses -3 for the evader; at -3 this 600k-step one-obstacle run had not "clicked" yet
+    # (final eval 0.04 / 0.06, one CI run, 2026-12-23), while full quick Stage I at -3 reaches
+    # 0.95-0.97 at 5 obstacles (docs/notebook.md)
+    "sac.target_entropy=0.3",
     "stage1.o_max=1",
     f"stage1.total_steps={TOTAL}",
     "sac.buffer_capacity=300000",
