@@ -506,6 +506,32 @@ def test_expert_trackers_option(capsys):
     assert "--expert-trackers takes LQR thrust weights > 0" in capsys.readouterr().err
 
 
+def test_job_states_read_the_done_markers(tmp_path):
+    """``job_states``: a job with a matching ``done.json`` is done (``ran`` kept), one whose
+    marker holds other inputs or that has none is "not run" unless the status says it failed,
+    whatever a stale ``status.json`` claims; so ``darl report`` counts jobs finished by
+    ``darl reproduce --job ID`` (which writes no status)."""
+    from darl.reproduce.jobdirs import job_states, write_done
+
+    a, b, c, d = (rj.Job(f"eval/{k}", "evaluate", f"x/{k}", (), {"k": k}) for k in "abcd")
+    for job in (a, b):
+        (tmp_path / job.out).mkdir(parents=True)
+        write_done(job, tmp_path / job.out, 1.0, {})
+    stale = rj.Job(c.id, c.kind, c.out, (), {"k": "other"})
+    (tmp_path / c.out).mkdir(parents=True)
+    write_done(stale, tmp_path / c.out, 1.0, {})
+    plan = {"jobs": [j.to_dict() for j in (a, b, c, d)]}
+    status = {b.id: {"state": "ran"}, c.id: {"state": "done"}, d.id: {"state": "failed"}}
+    states = job_states(tmp_path, plan, status)
+    assert states == {
+        a.id: {"state": "done"},
+        b.id: {"state": "ran"},
+        c.id: {"state": "not run"},
+        d.id: {"state": "failed"},
+    }
+    assert job_states(tmp_path, plan)[d.id] == {"state": "not run"}
+
+
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_report_command_rewrites_the_report(passes, tmp_path, capsys):
     """``darl report ROOT --out DIR`` writes the same report from the finished jobs, running

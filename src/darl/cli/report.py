@@ -64,8 +64,10 @@ def run(args) -> int:
     plan = _read(plan_path, "the plan")
     status_path = root / "status.json"
     status = _read(status_path, "the status") if status_path.is_file() else {}
+    from darl.reproduce.jobdirs import job_states
     from darl.reproduce.report import write_report
 
+    status = job_states(root, plan, status)
     out = write_report(root, plan, status=status, out=args.out)
     done = sum(v.get("state") in ("done", "ran") for v in status.values())
     print(f"report: {out / 'report.md'} ({done} of {len(plan.get('jobs', []))} jobs done)")

@@ -65,6 +65,25 @@ def is_done(job: Job, root: str | Path) -> bool:
         return False
 
 
+def job_states(root: str | Path, plan: dict, status: dict | None = None) -> dict:
+    """``{job id: entry}`` for every job of ``plan`` (the ``plan.json`` dict), read from the
+    job directories: ``{"state": "done"}`` where a matching ``done.json`` says so (``"ran"``
+    kept when ``status`` has it), else the job's ``status.json`` entry if there is one, else
+    ``{"state": "not run"}``. The markers are the record: ``darl reproduce --job ID`` finishes
+    jobs without writing ``status.json``, and a status written earlier can be stale."""
+    status = status or {}
+    out = {}
+    for d in plan.get("jobs", []):
+        job = Job.from_dict(d)
+        old = status.get(job.id, {})
+        if is_done(job, root):
+            out[job.id] = old if old.get("state") == "ran" else {"state": "done"}
+        else:
+            bad = old and old.get("state") not in ("done", "ran")
+            out[job.id] = old if bad else {"state": "not run"}
+    return out
+
+
 def check_conflict(job: Job, root: str | Path) -> None:
     """Raise ``ValueError`` when ``job``'s directory holds a job made from other inputs."""
     p = Path(root) / job.out / "job.json"
