@@ -223,12 +223,13 @@ def test_a_preset_file_can_vary_a_base_preset(tmp_path):
 
     paper, variant = load_config("paper"), load_config("paper-nstep")
     assert variant.sac.target_entropy == -3.0 and variant.stage2.evader_n_step == 10
+    assert variant.stage2.unopposed_fraction == 0.25
     assert variant.adversary_sac == paper.adversary_sac and variant.eval == paper.eval
     same = dataclasses.replace(
         variant,
         preset="paper",
         sac=dataclasses.replace(variant.sac, target_entropy=paper.sac.target_entropy),
-        stage2=dataclasses.replace(variant.stage2, evader_n_step=0),
+        stage2=dataclasses.replace(variant.stage2, evader_n_step=0, unopposed_fraction=0.0),
     )
     assert same == paper  # nothing else differs
     (tmp_path / "a.toml").write_text('base = "smoke"\n[sac]\nbatch_size = 64\n')
