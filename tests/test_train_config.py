@@ -107,11 +107,13 @@ def test_stage2_evader_n_step_sets_stage2_alone():
 
 
 def test_quick_preset_learner_settings():
-    """The quick preset's evader: target entropy -3 in both stages, 10-step targets in
-    Stage II alone (its comment gives the measurements); the adversaries keep 0.3 and 1-step."""
+    """The quick preset's evader: target entropy -3 in both stages, 10-step targets and a
+    quarter of unopposed episodes in Stage II alone (its comment gives the measurements); the
+    adversaries keep 0.3 and 1-step."""
     cfg = load_config("quick")
     assert cfg.sac.target_entropy == -3.0 and cfg.sac.n_step == 1
     assert cfg.evader_sac_stage2().n_step == 10
+    assert cfg.stage2.unopposed_fraction == 0.25
     assert cfg.adversary_sac.target_entropy == 0.3 and cfg.adversary_sac.n_step == 1
 
 

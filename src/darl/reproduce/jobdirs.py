@@ -78,9 +78,10 @@ def job_states(root: str | Path, plan: dict, status: dict | None = None) -> dict
         old = status.get(job.id, {})
         if is_done(job, root):
             out[job.id] = old if old.get("state") == "ran" else {"state": "done"}
+        elif old.get("state") not in (None, "done", "ran"):
+            out[job.id] = old  # failed or skipped: the status says why
         else:
-            bad = old and old.get("state") not in ("done", "ran")
-            out[job.id] = old if bad else {"state": "not run"}
+            out[job.id] = {"state": "not run"}
     return out
 
 
