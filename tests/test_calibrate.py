@@ -20,7 +20,8 @@ from darl.agents.controller import (
 )
 from darl.agents.networks import Actor
 from darl.evaluate import calibrate as cal
-from darl.evaluate.players import _parse_expert_variant, resolve_adversaries
+from darl.evaluate.expert_specs import parse_expert_variant
+from darl.evaluate.players import _allowed, resolve_adversaries
 from darl.train.config import load_config
 from darl.world import stage2
 
@@ -73,7 +74,7 @@ def test_named_controllers_ship_with_the_package():
 
 
 def test_expert_variant_with_a_named_controller():
-    assert _parse_expert_variant("experts,c=strong") == (
+    assert parse_expert_variant("experts,c=strong", _allowed("adversaries")) == (
         "experts",
         None,
         None,
@@ -81,7 +82,11 @@ def test_expert_variant_with_a_named_controller():
         False,
         "strong",
     )
-    assert _parse_expert_variant("blocker,det,c=strong,N=30")[3:] == (30, True, "strong")
+    assert parse_expert_variant("blocker,det,c=strong,N=30", _allowed("adversaries"))[3:] == (
+        30,
+        True,
+        "strong",
+    )
     for bad, match in (
         ("experts,c=weak", "must be one of calibrated, strong"),
         ("experts,c=strong,c=strong", "c is given twice"),

@@ -49,14 +49,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import os
-import re
 from pathlib import Path
 from typing import Any
 
 from darl.agents.control import TrackerConfig
-from darl.agents.controller import NAMED_CONTROLLERS
 from darl.agents.experts import RETARGET_EVERY
 from darl.agents.policy import (
     Policy,
@@ -68,6 +65,14 @@ from darl.agents.policy import (
     scripted_evader,
     sensed_reactive_evader,
     zero_policy,
+)
+from darl.evaluate.expert_specs import (
+    EXPERT_ROLES,
+    LQR,
+    expert_base,
+    is_expert_variant,
+    parse_expert_variant,
+    role_of,
 )
 from darl.evaluate.plugins import (  # noqa: F401  (re-exported: darl.evaluate.players.<name>)
     _is_plugin,
@@ -90,8 +95,6 @@ ADVERSARY_SPECS = (
     "random",
 )
 """Named adversary specs; ``module:callable`` is accepted too."""
-
-_EXPERT_ROLES = {"blocker": 0, "collider": 1}
 
 
 def _allowed(role: str) -> str:
@@ -241,8 +244,10 @@ def resolve_adversaries(
     ctrl = None if controller is None else str(Path(controller).expanduser())
     if spec in ADVERSARY_SPECS:
         return _named_adversaries(spec, params=params, controller=ctrl)
-    if _is_expert_variant(spec):
-        return _named_adversaries(*_parse_expert_variant(spec), params=params, controller=ctrl)
+    if is_expert_variant(spec):
+        return _named_adversaries(
+            *parse_expert_variant(spec, _allowed("adversaries")), params=params, controller=ctrl
+        )
     run = _learned_spec(spec)
     if run is not None:
         return _learned_adversaries(spec, *run, params)
@@ -261,10 +266,10 @@ def adversary_controller(spec: str, controller: str | os.PathLike | None = None)
     from darl.agents.controller import DEFAULT_CONTROLLER, controller_from
 
     spec = _check_spec(spec, "adversaries")
-    if spec in ("experts", *_EXPERT_ROLES):
+    if spec in ("experts", *EXPERT_ROLES):
         cname = None
-    elif _is_expert_variant(spec) and not _expert_base(spec).startswith(_LQR):
-        cname = _parse_expert_variant(spec)[5]
+    elif is_expert_variant(spec) and not expert_base(spec).startswith(LQR):
+        cname = parse_expert_variant(spec, _allowed("adversaries"))[5]
     else:
         return None
     which = cname if cname is not None else controller
@@ -311,96 +316,6 @@ def _learned_adversaries(spec: str, path: Path, index: str | None, params) -> Po
     return validate_policy(policies[k], params, "adversaries", label)
 
 
-_LQR = "lqr-"
-
-
-def _expert_base(spec: str) -> str:
-    """The name before any ``@`` or ``,`` of ``spec`` (``"lqr-experts@0.5,R=10"`` ->
-    ``"lqr-experts"``)."""
-    return re.split(r"[@,]", spec, maxsplit=1)[0].strip()
-
-
-def _role_of(base: str) -> str:
-    return base.removeprefix(_LQR)
-
-
-def _is_expert_variant(spec: str) -> bool:
-    base = _expert_base(spec)
-    return spec != base and _role_of(base) in ("experts", *_EXPERT_ROLES)
-
-
-#: Settings of an expert variant spec after a comma: name -> (what, parse, check, allowed).
-_VARIANT_KEYS = {
-    "R": ("the tracker thrust weight", float, lambda v: v > 0 and math.isfinite(v), "> 0"),
-    "N": ("the retarget interval", int, lambda v: v >= 1, "an integer >= 1 (steps)"),
-}
-
-
-def _parse_expert_variant(spec: str) -> tuple:
-    """``"lqr-experts@0.5,R=1000,N=30"`` -> ``("lqr-experts", 0.5, 1000.0, 30, False, None)``,
-    ``"experts,det,N=30,c=strong"`` -> ``("experts", None, None, 30, True, "strong")``; an
-    omitted setting is
-    ``None`` (the default). ValueError naming the spec, the setting and the allowed forms."""
-    head, *settings = spec.split(",")
-    base, at, frac = head.partition("@")
-    base = base.strip()
-    lqr = base.startswith(_LQR)
-    if at and not lqr:
-        raise ValueError(
-            f"adversaries {spec!r}: '@F' (cruise fraction) applies to the LQR experts only "
-            f"(lqr-{base}@F); allowed: {_allowed('adversaries')}"
-        )
-    fraction = None
-    if at:
-        try:
-            fraction = float(frac)
-        except ValueError:
-            fraction = float("nan")
-        if not (0.0 < fraction <= 1.0):
-            raise ValueError(
-                f"adversaries {spec!r}: the cruise fraction after '@' must be a number in "
-                f"(0, 1], got {frac.strip()!r}"
-            )
-    values: dict[str, float | int] = {}
-    det = False
-    cname = None
-    options = "R=W (tracker thrust weight W > 0) or N=S" if lqr else "det, c=NAME or N=S"
-    for item in settings:
-        key, eq, raw = (t.strip() for t in item.partition("="))
-        if not lqr and key == "det" and not eq:
-            if det:
-                raise ValueError(f"adversaries {spec!r}: det is given twice")
-            det = True
-            continue
-        if not lqr and key == "c" and eq:
-            if cname is not None:
-                raise ValueError(f"adversaries {spec!r}: c is given twice")
-            if raw not in NAMED_CONTROLLERS:
-                raise ValueError(
-                    f"adversaries {spec!r}: c (the shipped controller c()) must be one of "
-                    f"{', '.join(NAMED_CONTROLLERS)}, got {raw!r}"
-                )
-            cname = raw
-            continue
-        if key not in _VARIANT_KEYS or not eq or (key == "R" and not lqr):
-            raise ValueError(
-                f"adversaries {spec!r}: each option of {base} after ',' must be {options} "
-                f"(retarget interval, integer S >= 1), got {item.strip()!r}; allowed: "
-                f"{_allowed('adversaries')}"
-            )
-        if key in values:
-            raise ValueError(f"adversaries {spec!r}: {key} is given twice")
-        what, parse, ok, allowed = _VARIANT_KEYS[key]
-        try:
-            value = parse(raw)
-        except ValueError:
-            value = None
-        if value is None or not ok(value):
-            raise ValueError(f"adversaries {spec!r}: {key} ({what}) must be {allowed}, got {raw!r}")
-        values[key] = value
-    return base, fraction, values.get("R"), values.get("N"), det, cname
-
-
 @functools.lru_cache(maxsize=64)
 def _named_adversaries(
     spec: str,
@@ -417,9 +332,9 @@ def _named_adversaries(
 
     k = params.num_adversaries
     n = RETARGET_EVERY if retarget is None else retarget
-    role = _role_of(spec)
-    roles = None if role == "experts" else (_EXPERT_ROLES.get(role, 0),) * k
-    if spec.startswith(_LQR):
+    role = role_of(spec)
+    roles = None if role == "experts" else (EXPERT_ROLES.get(role, 0),) * k
+    if spec.startswith(LQR):
         tracker = TrackerConfig()
         if cruise is not None:
             tracker = dataclasses.replace(tracker, cruise_fraction=cruise)
@@ -427,7 +342,7 @@ def _named_adversaries(
             tracker = dataclasses.replace(tracker, thrust_weight=thrust_weight)
         pol = lqr_expert_adversaries(params, roles, tracker, n)
         return pol._replace(name=spec + expert_variant_suffix(tracker, n))
-    if role in ("experts", *_EXPERT_ROLES):
+    if role in ("experts", *EXPERT_ROLES):
         ctrl = controller_from(cname if cname is not None else controller)
         pol = expert_adversaries(params, roles, ctrl, n, det)
         suffix = "" if cname is None else f",c={cname}"
@@ -445,8 +360,8 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
     """
     k = params.num_adversaries
     spec = spec.strip() if isinstance(spec, str) else ""
-    if _is_expert_variant(spec) or spec.startswith(_LQR):
-        spec = _role_of(_expert_base(spec))
+    if is_expert_variant(spec) or spec.startswith(LQR):
+        spec = role_of(expert_base(spec))
     if spec == "experts":
         names = [("blocker", "collider")[i % 2] for i in range(k)]
         counts = {n: names.count(n) for n in names}
@@ -456,7 +371,7 @@ def adversary_labels(spec: str, params: CatMouseParams) -> tuple[str, ...]:
             seen[n] = seen.get(n, 0) + 1
             out.append(n if counts[n] == 1 else f"{n} {seen[n] - 1}")
         return tuple(out)
-    if spec in _EXPERT_ROLES:
+    if spec in EXPERT_ROLES:
         return tuple(spec if k == 1 else f"{spec} {i}" for i in range(k))
     return tuple(f"adversary {i}" for i in range(k))
 
