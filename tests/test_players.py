@@ -325,6 +325,8 @@ def test_expert_variant_tracker_settings():
         ("blocker,det,det", r"det is given twice"),
         ("experts,N=0", r"N \(the retarget interval\) must be an integer >= 1"),
         ("collider,fast", r"must be det, c=NAME or N=S .*got 'fast'"),
+        # after a valid R=W the message still lists every adversary spec
+        ("lqr-experts,R=5,Q=3", r"got 'Q=3'; allowed: .*lqr-experts"),
     ],
 )
 def test_expert_variant_bad_settings(spec, message):

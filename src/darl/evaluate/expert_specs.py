@@ -41,8 +41,8 @@ VARIANT_KEYS = {
 def parse_expert_variant(spec: str, allowed: str) -> tuple:
     """``"lqr-experts@0.5,R=1000,N=30"`` -> ``("lqr-experts", 0.5, 1000.0, 30, False, None)``,
     ``"experts,det,N=30,c=strong"`` -> ``("experts", None, None, 30, True, "strong")``; an
-    omitted setting is
-    ``None`` (the default). ValueError naming the spec, the setting and the allowed forms."""
+    omitted setting is ``None`` (the default). ValueError naming the spec, the setting and the
+    allowed forms (``allowed``: the list of every adversary spec, for the messages)."""
     head, *settings = spec.split(",")
     base, at, frac = head.partition("@")
     base = base.strip()
@@ -92,12 +92,12 @@ def parse_expert_variant(spec: str, allowed: str) -> tuple:
             )
         if key in values:
             raise ValueError(f"adversaries {spec!r}: {key} is given twice")
-        what, parse, ok, allowed = VARIANT_KEYS[key]
+        what, parse, ok, bound = VARIANT_KEYS[key]
         try:
             value = parse(raw)
         except ValueError:
             value = None
         if value is None or not ok(value):
-            raise ValueError(f"adversaries {spec!r}: {key} ({what}) must be {allowed}, got {raw!r}")
+            raise ValueError(f"adversaries {spec!r}: {key} ({what}) must be {bound}, got {raw!r}")
         values[key] = value
     return base, fraction, values.get("R"), values.get("N"), det, cname
