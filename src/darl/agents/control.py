@@ -1,6 +1,6 @@
 """The deterministic tracking controller c() of docs/spec.md §5 [decision].
 
-Infinite-horizon discrete LQR on the exact one-step (15 s) ZOH model of the CW dynamics
+Infinite-horizon discrete LQR on the exact one-step (12 s) ZOH model of the CW dynamics
 (:func:`darl.world.dynamics.step_matrices`), with the normalised action u ∈ [-1, 1]³ as input
 (acceleration = u · T_max / m). The feedback law is
 

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from darl.config import check_float, check_int, replace_checked
-from darl.world.dynamics import mean_motion
+from darl.world.dynamics import GOVERNORS, mean_motion
 
 # End causes (``info["cause"]``)
 RUNNING, GOAL, COLLISION, OUT_OF_BOUNDS, TIMEOUT = 0, 1, 2, 3, 4
@@ -24,15 +24,18 @@ class WorldParams:
     """Physics, sensing and task constants common to both stages (docs/spec.md §1-§3).
 
     Units: m, s, kg, N. ``max_speed=None`` turns the speed governor off; ``out_of_bounds=None``
-    removes the 60 m cut-off.
+    removes the 60 m cut-off. One step moves the bodies ``substeps × substep_dt`` = 12 s (the
+    reference's clock says 15 s per step, but its integration stops at 12 s: docs/spec.md §1);
+    ``governor`` is :data:`darl.world.dynamics.GOVERNORS`' choice of speed-governor semantics.
     """
 
     semi_major_axis: float = 42_164_000.0  # m, GEO [decision]
     mass: float = 2000.0  # kg, every body [ref]
     max_thrust: float = 0.15  # N per axis (paper)
     substep_dt: float = 3.0  # s [ref]
-    substeps: int = 5  # per environment step [ref]
+    substeps: int = 4  # per environment step: the bodies move 12 s per step [ref]
     max_speed: float | None = 0.015  # m/s, governor per velocity component [ref]
+    governor: str = "reference"  # position rate clipped in the step, velocity at its end [ref]
     velocity_scale: float = 0.015  # m/s, observation normalisation of velocities
     max_steps: int = 1024  # episode limit [ref]
     goal_distance: float = 40.0  # m, start-goal distance (also the observation position scale)
@@ -57,6 +60,8 @@ class WorldParams:
         check_float("substep_dt", self.substep_dt, low=0.0, low_open=True)
         check_int("substeps", self.substeps, low=1, high=1000)
         check_float("max_speed", self.max_speed, low=0.0, low_open=True, optional=True)
+        if self.governor not in GOVERNORS:
+            raise ValueError(f"governor must be one of {GOVERNORS}, got {self.governor!r}")
         check_float("velocity_scale", self.velocity_scale, low=0.0, low_open=True)
         check_int("max_steps", self.max_steps, low=1)
         check_float("goal_distance", self.goal_distance, low=0.0, low_open=True)
@@ -78,7 +83,7 @@ class WorldParams:
 
     @property
     def dt(self) -> float:
-        """Environment step length (s)."""
+        """Time the bodies move per environment step (s): 12 s by default [ref]."""
         return self.substep_dt * self.substeps
 
     @property

@@ -43,6 +43,7 @@ PHYSICS_FIELDS = (
     "substep_dt",
     "substeps",
     "max_speed",
+    "governor",
     "velocity_scale",
 )
 
@@ -106,7 +107,7 @@ def reset(key: jax.Array, params: ControllerTaskParams):
 
 
 def step(key: jax.Array, state: ControllerState, action: jnp.ndarray, params):
-    """One 15 s step with ``action`` (3,) in [-1, 1] (sanitised like every env). Returns
+    """One step (12 s of motion) with ``action`` (3,) in [-1, 1] (sanitised like every env). Returns
     ``(state, obs, reward, terminated, truncated, info)``; ``key`` is unused."""
     del key
     if action.shape[-1:] != (3,):
@@ -120,6 +121,7 @@ def step(key: jax.Array, state: ControllerState, action: jnp.ndarray, params):
         params.substep_dt,
         params.substeps,
         params.max_speed,
+        params.governor,
     )
     new = state.replace(pos=pos, vel=vel, t=state.t + 1)
     obs = observe(new, params)

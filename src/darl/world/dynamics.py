@@ -22,9 +22,22 @@ So the matrices are accurate to machine precision for any n·t, including n = 0 
 integrator). They are computed once in float64 NumPy (n and t are configuration constants) and
 applied in JAX.
 
-One environment step is ``substeps`` (default 5) substeps of ``substep_dt`` (default 3 s), the
-thrust held over the whole step; after every substep each velocity component is clipped to
-``±max_speed`` (the speed governor, docs/spec.md §1 [ref]); ``max_speed=None`` is pure CW.
+One environment step is ``substeps`` (default 4) substeps of ``substep_dt`` (default 3 s), the
+thrust held over the whole step: the bodies move for 12 s per step, as in the reference, whose
+``forward_step`` integrates over ``t, t+3, …, t+12`` and keeps the last sample while its clock
+advances 15 s (docs/spec.md §1 [ref]). Two speed governors (``±max_speed`` per component;
+``max_speed=None`` is pure CW):
+
+* ``"reference"`` (default, the reference's ``compute_derivatives`` / ``forward_step``): inside
+  the step the *position rate* is clipped, ``ṙ = clip(v, ±v_max)``, while the velocity itself
+  follows CW and the thrust unclipped; the velocity is clipped once, at the end of the step.
+  Within each substep the exact unclipped ZOH solution is corrected by the integral of the
+  velocity's excess over the bound, ``∫ max(|v| - v_max, 0)``, with the velocity taken as linear
+  in time between the substep's ends (exact for the double integrator; the CW curvature over a
+  3 s substep is of order n·Δv·dt ≈ 1e-7 m). Tested against an ODE solve of the reference's
+  equations.
+* ``"substep"`` (darl's earlier reading): every velocity component is clipped after every
+  substep.
 """
 
 from __future__ import annotations
@@ -136,6 +149,10 @@ def thrust_acceleration(action: jnp.ndarray, max_thrust: float, mass) -> jnp.nda
     return sanitize_action(action) * max_thrust / mass[..., None]
 
 
+GOVERNORS = ("reference", "substep")
+"""Speed-governor semantics of :func:`propagate` (see the module docstring)."""
+
+
 def propagate(
     pos: jnp.ndarray,
     vel: jnp.ndarray,
@@ -144,29 +161,53 @@ def propagate(
     substep_dt: float,
     substeps: int,
     max_speed: float | None,
+    governor: str = "reference",
 ) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Advance any number of bodies by one environment step.
+    """Advance any number of bodies by one environment step (``substeps × substep_dt`` s).
 
     Args:
       pos, vel: (..., 3) positions (m) and velocities (m/s).
       accel: (..., 3) constant acceleration (m/s²) held over the whole step.
       n: mean motion (rad/s). substep_dt: substep length (s). substeps: substep count.
-      max_speed: speed governor bound (m/s) applied per component after every substep, or None.
+      max_speed: speed governor bound (m/s) per component, or None (pure CW).
+      governor: ``"reference"`` (position rate clipped within the step, velocity clipped at its
+        end) or ``"substep"`` (velocity clipped after every substep).
 
     Returns the new ``(pos, vel)``. Exact CW (ZOH) within each substep.
     """
+    if governor not in GOVERNORS:
+        raise ValueError(f"governor must be one of {GOVERNORS}, got {governor!r}")
     phi, gam = cw_zoh_matrices(n, substep_dt)
     # constant 3×3 blocks applied as fused multiply-adds (tiny batched matmuls are slow on CPU)
     dr = _matvec(gam[:3], accel)
     dv = _matvec(gam[3:], accel)
     for _ in range(substeps):
-        pos, vel = (
-            _matvec(phi[:3, :3], pos) + _matvec(phi[:3, 3:], vel) + dr,
-            _matvec(phi[3:, :3], pos) + _matvec(phi[3:, 3:], vel) + dv,
-        )
-        if max_speed is not None:
+        new_pos = _matvec(phi[:3, :3], pos) + _matvec(phi[:3, 3:], vel) + dr
+        new_vel = _matvec(phi[3:, :3], pos) + _matvec(phi[3:, 3:], vel) + dv
+        if max_speed is not None and governor == "reference":
+            # the position rate is clip(v): take away what the velocity spent beyond the bound
+            new_pos = new_pos - substep_dt * (
+                _excess(vel, new_vel, max_speed) - _excess(-vel, -new_vel, max_speed)
+            )
+        pos, vel = new_pos, new_vel
+        if max_speed is not None and governor == "substep":
             vel = jnp.clip(vel, -max_speed, max_speed)
+    if max_speed is not None and governor == "reference":
+        vel = jnp.clip(vel, -max_speed, max_speed)
     return pos, vel
+
+
+def _excess(v0: jnp.ndarray, v1: jnp.ndarray, bound: float) -> jnp.ndarray:
+    """Mean over a substep of ``max(v(t) - bound, 0)`` for ``v`` linear from ``v0`` to ``v1``
+    (m/s, elementwise): the excess rate that the reference's clipped position rate removes."""
+    a0 = v0 - bound
+    a1 = v1 - bound
+    hi = jnp.maximum(a0, a1)
+    lo = jnp.minimum(a0, a1)
+    both = 0.5 * (a0 + a1)  # the whole substep above the bound
+    # one end above: the triangle above the bound, hi² / (2 (hi - lo)) (hi - lo > 0 there)
+    cross = hi * hi / (2.0 * jnp.maximum(hi - lo, jnp.finfo(jnp.asarray(v0).dtype).tiny))
+    return jnp.where(lo >= 0.0, both, jnp.where(hi > 0.0, cross, 0.0))
 
 
 def _matvec(m: np.ndarray, x: jnp.ndarray) -> jnp.ndarray:

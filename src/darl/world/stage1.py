@@ -159,7 +159,7 @@ def _histogram(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarr
 
 
 def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: ObstacleAvoidanceParams):
-    """One environment step (15 s). ``action``: (3,) in [-1, 1] (sanitised: NaN → 0, ±inf → ±1,
+    """One environment step (12 s of motion). ``action``: (3,) in [-1, 1] (sanitised: NaN → 0, ±inf → ±1,
     then clipped). Returns ``(state, obs, reward, terminated, truncated, info)``. ``key`` is
     unused (the dynamics are deterministic) but kept for a uniform API."""
     del key
@@ -174,6 +174,7 @@ def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: Obstac
         params.substep_dt,
         params.substeps,
         params.max_speed,
+        params.governor,
     )
     new = state.replace(pos=pos, vel=vel, t=state.t + 1)
     pts = sensing.body_points(new.obstacles, params.body_radius, params.points_per_body)

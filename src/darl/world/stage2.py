@@ -239,7 +239,7 @@ def check_actions(actions: dict, params: CatMouseParams) -> None:
 
 
 def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMouseParams):
-    """One environment step (15 s) of every body. Actions are sanitised (NaN → 0, ±inf → ±1,
+    """One environment step (12 s of motion) of every body. Actions are sanitised (NaN → 0, ±inf → ±1,
     clipped to [-1, 1]). Returns ``(state, obs, rewards, terminated, truncated, info)``.
     ``key`` is unused (deterministic dynamics), kept for a uniform API."""
     del key
@@ -266,6 +266,7 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         params.substep_dt,
         params.substeps,
         params.max_speed,
+        params.governor,
     )
     # departed adversaries stay where they left
     keep = jnp.concatenate([jnp.ones(1, bool), state.adv_active])[:, None]
