@@ -209,8 +209,14 @@ def test_one_full_thrust_step_from_rest_is_the_references_arithmetic():
     assert params.dt == 12.0 and params.substeps == 4 and params.governor == "reference"
     acc = dynamics.thrust_acceleration(jnp.ones((1, 3)), params.max_thrust, params.mass)
     p1, v1 = dynamics.propagate(
-        jnp.zeros((1, 3)), jnp.zeros((1, 3)), acc, params.mean_motion, params.substep_dt,
-        params.substeps, params.max_speed, params.governor,
+        jnp.zeros((1, 3)),
+        jnp.zeros((1, 3)),
+        acc,
+        params.mean_motion,
+        params.substep_dt,
+        params.substeps,
+        params.max_speed,
+        params.governor,
     )
     np.testing.assert_allclose(np.asarray(v1[0]), 9.0e-4, rtol=2e-3)
     np.testing.assert_allclose(np.asarray(p1[0]), 5.4e-3, rtol=2e-3)
@@ -229,7 +235,9 @@ def test_reference_governor_holds_the_position_rate_at_the_bound():
     )
     assert float(v[0, 0]) == pytest.approx(vmax, abs=1e-9)
     assert float(p[0, 0]) == pytest.approx(vmax * 12.0, rel=1e-5)
-    ref = reference_step(np.array([0, 0, 0, vmax, 0, 0.0]), np.array([0.15 / 2000, 0, 0]), 0.0, vmax)
+    ref = reference_step(
+        np.array([0, 0, 0, vmax, 0, 0.0]), np.array([0.15 / 2000, 0, 0]), 0.0, vmax
+    )
     assert float(p[0, 0]) == pytest.approx(ref[0], rel=1e-6)
     with pytest.raises(ValueError, match="governor"):
         dynamics.propagate(p, v, acc, n, 3.0, 4, vmax, "bogus")

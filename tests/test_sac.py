@@ -89,6 +89,8 @@ def test_default_config_matches_spec():
         ({"warmup_steps": -1}, "sac.warmup_steps"),
         ({"training_intensity": 0.0}, "sac.training_intensity"),
         ({"buffer_capacity": 0}, "sac.buffer_capacity"),
+        ({"critic_loss": "l1"}, "sac.critic_loss"),
+        ({"sine_layers": "last"}, "sac.sine_layers"),
     ],
 )
 def test_config_validation(kwargs, field):
@@ -217,9 +219,59 @@ def test_critic_loss_terminal_ignores_next_state(sac, state):
         jax.random.PRNGKey(9),
     )
     q = jax.jit(sac.critic.apply)(state.critic_params, batch["obs"], batch["action"])
-    expected = np.sum(np.mean(0.5 * (np.asarray(q) - np.asarray(batch["reward"])[:, None]) ** 2, 0))
-    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    x = np.asarray(q) - np.asarray(batch["reward"])[:, None]
+    # the default critic loss is RLlib's Huber (delta 1), as in the reference's SAC
+    huber = np.where(np.abs(x) < 1.0, 0.5 * x**2, np.abs(x) - 0.5)
+    assert np.any(np.abs(x) >= 1.0) and np.any(np.abs(x) < 1.0)  # both branches are exercised
+    assert float(loss) == pytest.approx(np.sum(np.mean(huber, 0)), rel=1e-5)
     assert float(aux["td_target_mean"]) == pytest.approx(float(jnp.mean(batch["reward"])))
+    squared = S.make_sac(
+        S.SACConfig(hidden=HIDDEN, batch_size=B, critic_loss="squared"), OBS_DIM, ACT_DIM
+    )
+    loss_sq, _ = jax.jit(squared.critic_loss)(
+        state.critic_params,
+        state.target_critic_params,
+        state.actor_params,
+        state.log_alpha,
+        batch,
+        jax.random.PRNGKey(9),
+    )
+    assert float(loss_sq) == pytest.approx(np.sum(np.mean(0.5 * x**2, 0)), rel=1e-5)
+
+
+def test_td_loss_is_rllibs_huber_with_bounded_gradient():
+    """RLlib's ``huber_loss(x, delta=1)``: 0.5 x^2 inside |x| < 1, |x| - 0.5 outside; so a TD
+    error of 1000 (a goal reward the critic has not learnt yet) pulls with gradient 1, not 1000."""
+    x = jnp.array([-1000.0, -1.5, -0.5, 0.0, 0.25, 1.0, 3.0])
+    np.testing.assert_allclose(
+        np.asarray(S.td_loss(x, "huber")), [999.5, 1.0, 0.125, 0.0, 0.03125, 0.5, 2.5]
+    )
+    np.testing.assert_allclose(np.asarray(S.td_loss(x, "squared")), 0.5 * np.asarray(x) ** 2)
+    g = jax.vmap(jax.grad(lambda e: S.td_loss(e, "huber")))(x)
+    np.testing.assert_allclose(np.asarray(g), [-1.0, -1.0, -0.5, 0.0, 0.25, 1.0, 1.0])
+    with pytest.raises(ValueError, match="critic loss"):
+        S.td_loss(x, "l1")
+
+
+def test_sine_actor_has_the_references_layers():
+    """The reference's sine network builds ``hiddens[:-1]`` then the sine layer: 512 x 512 is one
+    hidden layer of 512 and the sine output; ``sine_layers="all"`` keeps both hidden layers."""
+    obs = jnp.zeros((1, OBS_DIM))
+    for layers, n_dense in (("reference", 2), ("all", 3)):
+        cfg = S.SACConfig(hidden=HIDDEN, output="sine", sine_layers=layers)
+        assert len(S.actor_hidden(cfg)) == n_dense - 1
+        params = Actor(S.actor_hidden(cfg), ACT_DIM, "sine").init(jax.random.PRNGKey(0), obs)
+        mlp = params["params"]["MLP_0"]
+        assert sorted(mlp) == [f"Dense_{i}" for i in range(n_dense)]
+        assert mlp["Dense_0"]["kernel"].shape == (OBS_DIM, HIDDEN[0])
+        assert mlp[f"Dense_{n_dense - 1}"]["kernel"].shape == (HIDDEN[0], 2 * ACT_DIM)
+        sac_sine = S.make_sac(cfg, OBS_DIM, ACT_DIM)
+        st = sac_sine.init(jax.random.PRNGKey(1))
+        assert sorted(st.actor_params["params"]["MLP_0"]) == sorted(mlp)
+        mean, log_std = sac_sine.actor.apply(st.actor_params, obs + 3.0)
+        assert float(jnp.max(jnp.abs(mean))) <= 1.0 and float(jnp.max(jnp.abs(log_std))) <= 1.0
+    # a linear output keeps every hidden layer whatever sine_layers says
+    assert S.actor_hidden(S.SACConfig(hidden=HIDDEN)) == HIDDEN
 
 
 @pytest.mark.parametrize("entropy, direction", [(2.0, -1), (-2.0, +1)])

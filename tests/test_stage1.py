@@ -121,13 +121,33 @@ def test_reset_distribution(k):
     c = np.asarray(s.obstacles)[active]
     g = np.repeat(goal, k, axis=0)
     if k:
-        assert np.all(np.linalg.norm(c - g / 2, axis=1) <= 0.45 * 40 + 1e-4)
+        assert np.all(np.linalg.norm(c - g / 2, axis=1) <= 0.55 * 40 + 1e-4)  # 1.1 d/2 [ref]
         assert np.all(np.linalg.norm(c, axis=1) >= 5.0)
         assert np.all(np.linalg.norm(c - g, axis=1) >= 5.0)
     # directions of the goal are spread over the sphere
     assert np.abs(goal.mean(0)).max() < 6.0
     # never in collision at the start
     assert np.all(np.linalg.norm(c, axis=1) - 1.0 > P.collision_radius)
+
+
+def test_obstacle_offsets_are_uniform_in_radius_as_the_reference():
+    """The reference's prompter: midpoint + direction × U(0, 1) × 1.1 d/2 (uniform in radius,
+    22 m for d = 40 m), rejected within 5 m of start or goal. The offsets' radii are then
+    uniform on the allowed part of [0, 22] m (no r² volume weighting): the median radius is
+    near 11 m, where uniform-in-volume ("volume") puts it near 22 · 0.5^(1/3) ≈ 17.5 m."""
+    keys = jax.random.split(jax.random.PRNGKey(5), 2000)
+    radii = {}
+    for law in ("radius", "volume"):
+        p = P.replace(obstacle_radial=law, num_obstacles=1)
+        st = jax.jit(jax.vmap(lambda k, p=p: stage1.reset(k, p)[0]))(keys)
+        c, g = np.asarray(st.obstacles)[:, 0], np.asarray(st.goal)
+        radii[law] = np.linalg.norm(c - g / 2, axis=1)
+        assert radii[law].max() <= 22.0 + 1e-4
+    # the 5 m clearance cuts only radii > 15 m near the axis: the median stays near 11 m
+    assert 9.5 < np.median(radii["radius"]) < 12.0
+    assert np.median(radii["volume"]) > 15.5
+    with pytest.raises(ValueError, match="obstacle_radial"):
+        P.replace(obstacle_radial="cube")
 
 
 def test_reset_traced_obstacle_count_is_one_program():

@@ -134,14 +134,24 @@ def test_phases_freeze_the_right_learner(phases, evader, config):
 
 
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
-def test_adversary_updates_exact_per_policy_and_flush_at_t_update(evader):
+@pytest.mark.parametrize("counting", ["inserts", "steps"])
+def test_adversary_updates_exact_per_policy_and_flush_at_t_update(evader, counting):
     """At a low update rate (about 1.4 due updates per policy and group), every policy runs
     each of its due updates at the group end where it falls due: updates x q + credit = p x
-    (transitions routed to its buffer while it learns), with credit < q after every group
-    end; the last adversary iteration runs every due update; none after t_update."""
+    (transitions routed to its buffer while it learns; with ``update_counting="steps"``, the
+    reference's, the environment steps while it learns, the same for every policy), with
+    credit < q after every group end; the last adversary iteration runs every due update;
+    none after t_update."""
     from darl.train.toolkit import update_ratio
 
-    config = load_config("smoke", [*OVERRIDES, "adversary_sac.training_intensity=0.2"])
+    config = load_config(
+        "smoke",
+        [
+            *OVERRIDES,
+            "adversary_sac.training_intensity=0.2",
+            f'stage2.update_counting="{counting}"',
+        ],
+    )
     tr = make_stage2_trainer(config)
     acfg = config.adversary_sac_resolved()
     p, q = update_ratio(acfg)
@@ -156,7 +166,10 @@ def test_adversary_updates_exact_per_policy_and_flush_at_t_update(evader):
         t0 = int(state.iteration) * n
         draw, active = jax.device_get((state.draw, state.env_state.adv_active))
         if acfg.warmup_steps <= t0 < t_update:
-            inserted += [int(((draw[:, None] == k) & active).sum()) for k in range(2)]
+            if counting == "inserts":
+                inserted += [int(((draw[:, None] == k) & active).sum()) for k in range(2)]
+            else:
+                inserted += n
         state, acc = tr.chunk(state)
         t, credit = int(state.iteration) * n, np.asarray(state.adversary_credit)
         upd = np.asarray(acc["adversary_updates"])

@@ -42,6 +42,7 @@ from darl.agents.sac_config import (
     SACConfig,
     _is_int,
     _is_real,
+    actor_hidden,
     updates_per_insert,
 )
 from darl.agents.sac_losses import (
@@ -57,6 +58,7 @@ from darl.agents.sac_losses import (
     log1m_tanh_sq,
     stack_others,
     tanh_gaussian_log_prob,
+    td_loss,
     td_target,
 )
 
@@ -91,6 +93,8 @@ __all__ = [
     "tanh_gaussian_log_prob",
     "td_target",
     "updates_per_insert",
+    "td_loss",
+    "actor_hidden",
 ]
 
 Batch = dict[str, jax.Array]
@@ -173,7 +177,7 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
 
     cfg = config
     actor = Actor(
-        hidden=cfg.hidden,
+        hidden=actor_hidden(cfg),
         act_dim=act_dim,
         output=cfg.output,
         matmul_dtype=cfg.matmul_dtype,
@@ -230,7 +234,7 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         :func:`darl.agents.networks.cast_hidden_kernels`). Works on stacked parameters too."""
         if cfg.matmul_dtype == "float32":
             return actor_params
-        return cast_hidden_kernels(actor_params, len(cfg.hidden), cfg.matmul_dtype)
+        return cast_hidden_kernels(actor_params, len(actor_hidden(cfg)), cfg.matmul_dtype)
 
     def act(
         actor_params: Params, obs: jax.Array, key: jax.Array, deterministic: bool | jax.Array
@@ -253,7 +257,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         batch: Batch,
         key: jax.Array,
     ) -> tuple[jax.Array, dict]:
-        """``J_Q = sum_k mean_B 0.5 (Q_k(s, a) - y)^2`` with ``y`` from :func:`td_target` (eq. 5).
+        """``J_Q = sum_k mean_B rho(Q_k(s, a) - y)`` with ``y`` from :func:`td_target` (eq. 5) and
+        ``rho`` = :func:`td_loss` of ``config.critic_loss`` (squared error or RLlib's Huber).
 
         ``a' ~ pi(.|s')`` is sampled with ``key``; ``y`` is held fixed (stop_gradient).
         Returns ``(loss, {"q_mean", "td_target_mean"})``.
@@ -265,7 +270,7 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         y = td_target(batch["reward"], batch["terminal"], next_q, next_log_prob, alpha, gamma)
         y = jax.lax.stop_gradient(y)
         q = critic.apply(critic_params, batch["obs"], batch["action"])
-        loss = jnp.sum(jnp.mean(0.5 * jnp.square(q - y[:, None]), axis=0))
+        loss = jnp.sum(jnp.mean(td_loss(q - y[:, None], cfg.critic_loss), axis=0))
         return loss, {"q_mean": jnp.mean(q), "td_target_mean": jnp.mean(y)}
 
     def actor_loss(

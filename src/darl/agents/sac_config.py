@@ -65,6 +65,14 @@ class SACConfig:
         activation: hidden-layer activation of actor and critic, ``"relu"`` (default,
             docs/spec.md §7) or ``"tanh"`` (the reference's go-to-goal controller recipe,
             docs/spec.md §5).
+        sine_layers: with ``output="sine"``, which hidden layers precede the sine output layer:
+            ``"reference"`` (default: all but the last, as the reference's
+            ``SirenOutFullyConnectedNetwork`` builds ``hiddens[:-1]`` then the sine layer, so
+            512 x 512 becomes one hidden layer of 512) or ``"all"`` (darl's earlier reading:
+            every hidden layer). See :attr:`actor_hidden`; the critic always has ``hidden``.
+        critic_loss: ``"huber"`` (default: the reference's SAC, RLlib's Huber loss with
+            delta 1 on each twin's TD errors) or ``"squared"`` (``0.5 x^2``, SAC eq. 5); see
+            :func:`darl.agents.sac_losses.td_loss`.
     """
 
     gamma: float = 0.99
@@ -84,6 +92,8 @@ class SACConfig:
     matmul_dtype: str = "float32"
     activation: str = "relu"
     n_step: int = 1
+    critic_loss: str = "huber"
+    sine_layers: str = "reference"
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, list):
@@ -135,10 +145,26 @@ class SACConfig:
             )
         if not _is_int(self.n_step) or not 1 <= self.n_step <= 64:
             raise ValueError(f"sac.n_step must be an integer in [1, 64], got {self.n_step!r}")
+        if self.critic_loss not in ("squared", "huber"):
+            raise ValueError(
+                f"sac.critic_loss must be one of ('squared', 'huber'), got {self.critic_loss!r}"
+            )
+        if self.sine_layers not in ("reference", "all"):
+            raise ValueError(
+                f"sac.sine_layers must be one of ('reference', 'all'), got {self.sine_layers!r}"
+            )
         if self.activation not in ACTIVATIONS:
             raise ValueError(
                 f"sac.activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}"
             )
+
+
+def actor_hidden(config: SACConfig) -> tuple[int, ...]:
+    """The actor's hidden widths: ``hidden``, or ``hidden[:-1]`` for a sine output with
+    ``sine_layers="reference"`` (possibly empty: the sine layer then reads the observation)."""
+    if config.output == "sine" and config.sine_layers == "reference":
+        return tuple(config.hidden[:-1])
+    return tuple(config.hidden)
 
 
 def updates_per_insert(config: SACConfig) -> float:

@@ -14,7 +14,9 @@ losses that apply the networks are built by :func:`darl.agents.sac.make_sac` fro
 
 * (TD)    ``y = r + gamma (1 - d) (min_k Q_theta_bar_k(s', a') - alpha log pi(a'|s'))``,
   ``a' ~ pi(.|s')``                                       [eq. 3 / 5; :func:`td_target`]
-* (Q)     ``J_Q(theta) = sum_k E[0.5 (Q_theta_k(s, a) - y)^2]``, ``y`` held fixed   [eq. 5]
+* (Q)     ``J_Q(theta) = sum_k E[rho(Q_theta_k(s, a) - y)]``, ``y`` held fixed, with
+  ``rho(x) = 0.5 x^2`` (eq. 5, ``critic_loss="squared"``) or RLlib's Huber loss with
+  ``delta = 1`` (the reference's SAC, ``critic_loss="huber"``)          [:func:`td_loss`]
 * (pi)    ``J_pi(phi) = E_s E_eps[alpha log pi(a~|s) - min_k Q_theta_k(s, a~)]``,
   ``a~ = tanh(mu + sigma eps)`` (reparameterised)                          [eq. 7]
 * (alpha) ``J(alpha) = E[-alpha (log pi(a~|s) + H_bar)]``, ``log pi`` held fixed
@@ -99,6 +101,26 @@ def td_target(
     """
     soft_value = jnp.min(next_q, axis=-1) - alpha * next_log_prob
     return reward + gamma * (1.0 - terminal) * soft_value
+
+
+def td_loss(td_error: jax.Array, kind: str) -> jax.Array:
+    """Elementwise critic loss of the TD errors ``x = Q(s, a) - y``.
+
+    ``"squared"``: ``0.5 x^2`` (SAC eq. 5). ``"huber"``: RLlib's ``huber_loss`` with
+    ``delta = 1``, ``0.5 x^2`` for ``|x| < 1`` and ``|x| - 0.5`` beyond (the reference's SAC
+    policy applies it to each twin's TD errors, ``custom_sac_torch_policy.py``): its gradient is
+    bounded by 1, so with rewards of +-1000 the critic moves at most ~lr per update and step.
+    """
+    if kind == "squared":
+        return 0.5 * jnp.square(td_error)
+    if kind == "huber":
+        a = jnp.abs(td_error)
+        return jnp.where(a < 1.0, 0.5 * jnp.square(td_error), a - 0.5)
+    raise ValueError(f"critic loss must be one of {CRITIC_LOSSES}, got {kind!r}")
+
+
+CRITIC_LOSSES = ("squared", "huber")
+"""The critic losses of :func:`td_loss`."""
 
 
 def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:

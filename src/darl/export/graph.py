@@ -37,6 +37,7 @@ import numpy as np
 
 from darl.agents.networks import ACTIVATIONS, ACTOR_OUTPUTS, LOG_STD_MAX, LOG_STD_MIN
 from darl.agents.sac import SACConfig
+from darl.agents.sac_config import actor_hidden
 from darl.evaluate.onnx_policy import ACT_DIM, INPUT, OUTPUTS, import_extra
 
 OPSET = 17
@@ -110,13 +111,13 @@ def actor_model(
 
     _check_config(config)
     layers = rounded_hidden_kernels(
-        actor_layers(actor_params, len(config.hidden)), config.matmul_dtype
+        actor_layers(actor_params, len(actor_hidden(config))), config.matmul_dtype
     )
     widths = [w.shape[1] for w, _ in layers]
-    if layers[0][0].shape[0] != obs_dim or widths != [*config.hidden, 2 * ACT_DIM]:
+    if layers[0][0].shape[0] != obs_dim or widths != [*actor_hidden(config), 2 * ACT_DIM]:
         raise ValueError(
             f"actor parameters of shapes {[w.shape for w, _ in layers]} do not fit observations "
-            f"of {obs_dim} values, hidden {list(config.hidden)} and {2 * ACT_DIM} outputs"
+            f"of {obs_dim} values, hidden {list(actor_hidden(config))} and {2 * ACT_DIM} outputs"
         )
     inits, nodes = [], []
     x = INPUT

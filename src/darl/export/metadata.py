@@ -27,6 +27,7 @@ import hashlib
 import json
 from pathlib import Path
 
+from darl.agents.sac_config import actor_hidden
 from darl.evaluate.onnx_policy import (
     FORMAT,
     KEY_FORMAT,
@@ -162,7 +163,7 @@ def metadata(
             f"{log_std}; mean (batch, 3), pre-squash mu. A sample of the policy is "
             "tanh(mean + exp(log_std) * eps), eps ~ N(0, I)"
         ),
-        "darl.hidden": ",".join(str(h) for h in sac_config.hidden),
+        "darl.hidden": ",".join(str(h) for h in actor_hidden(sac_config)),
         "darl.activation": sac_config.activation,
         "darl.output": sac_config.output,
         "darl.trained_matmul_dtype": sac_config.matmul_dtype,

@@ -16,6 +16,10 @@ from darl.config import check_float, check_int
 # --------------------------------------------------------------------------------------
 
 
+UPDATE_COUNTING = ("steps", "inserts")
+"""What the adversary policies' update credit counts (:attr:`Stage2Config.update_counting`)."""
+
+
 @dataclass(frozen=True)
 class MethodSpec:
     """A Stage II method: number of adversary policies, divergent loss on/off, actor output."""
@@ -86,6 +90,13 @@ class Stage2Config:
             of the evader's multi-step TD target in Stage II alone, integer in [0, 64]
             (``sac.n_step``'s meaning); the ``quick`` preset's 10 was measured on a Stage I
             trained with one-step targets (docs/results.md, "Multi-step returns").
+        update_counting: what an adversary policy's update credit counts. ``"steps"``
+            (default, the reference): environment steps, as the evader's, so that every
+            trained policy makes the same number of updates whatever its share of the data
+            (RLlib trains each policy once per sampling round on an equal share of the
+            batch, docs/spec.md §7); ``"inserts"`` (darl's earlier reading): transitions
+            inserted into the policy's own buffer, so that SA's one policy, fed by both
+            adversaries every episode, makes twice the updates of an MA or DARL policy.
     """
 
     method: str = "darl"
@@ -103,6 +114,7 @@ class Stage2Config:
     teacher_bc: float = 0.0
     teacher_bc_decay: int = 0
     evader_n_step: int = 0
+    update_counting: str = "steps"
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str):
@@ -126,6 +138,11 @@ class Stage2Config:
         check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
         check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
         check_int("stage2.evader_n_step", self.evader_n_step, low=0, high=64)
+        if self.update_counting not in UPDATE_COUNTING:
+            raise ValueError(
+                f"stage2.update_counting must be one of {UPDATE_COUNTING}, "
+                f"got {self.update_counting!r}"
+            )
         spec = method_spec(self.method)
         if self.n_policies and spec.divergent and self.n_policies < 2:
             raise ValueError(

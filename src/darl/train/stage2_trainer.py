@@ -22,7 +22,9 @@ One iteration (inside one jitted ``lax.scan`` per chunk, as in Stage I):
 4. updates, with exact integer credits as in Stage I (``p / q = intensity / batch``; due
    updates run every ``run.update_every`` iterations from one sampling pass):
    before ``t_update`` (env steps) only the adversaries learn, policy ``k`` at ``p / q``
-   updates per transition inserted into ITS buffer (docs/spec.md §7), each policy running all of
+   updates per environment step (``stage2.update_counting="steps"``, the reference: every
+   trained policy the same count) or per transition inserted into ITS buffer (``"inserts"``),
+   each policy running all of
    its due updates at the group end where they fall due (so the count is exact at every
    group end) and the last iteration before ``t_update`` running every due update (flush);
    in update round ``u`` every policy with a ``u``-th due update updates, as if
@@ -219,6 +221,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
     cols = n_envs * k_adv
     iters = config.run.chunk_iterations
+    by_inserts = s2.update_counting == "inserts"
 
     def kl_weight(t):
         if not spec.divergent:
@@ -338,8 +341,9 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             group_end = (st.iteration + 1) % every == 0
             # the last iteration of the adversary phase runs every due update (flush)
             last_adv = adv_phase & ((st.iteration + 1) * n_envs >= st.t_switch)
+            counted = inserted if by_inserts else jnp.full_like(inserted, n_envs)
             n_a, a_credit = adversary_schedule(
-                st.adversary_credit, inserted, pa, qa, a_learn, group_end | last_adv
+                st.adversary_credit, counted, pa, qa, a_learn, group_end | last_adv
             )
             advs, a_sums, a_done = adversary_updates(advs, ab, k_ua, n_a, t, axis)
             # evader updates (from t_update)

@@ -50,7 +50,9 @@ class ObstacleAvoidanceParams(WorldParams):
 
     max_obstacles: int = 5  # static array size (o_max)
     num_obstacles: int = 5  # default count at reset, in [0, max_obstacles]
-    obstacle_region_fraction: float = 0.45  # ball radius = fraction × goal_distance [ref]
+    obstacle_region_fraction: float = 0.55  # region radius = fraction × goal_distance [ref]:
+    # 1.1 × d/2 (22 m for the 40 m goal), sim_prompters/control_prompter.py
+    obstacle_radial: str = "radius"  # offsets uniform in "radius" [ref] or in "volume"
     obstacle_clearance: float = 5.0  # m, minimum distance of obstacle centres to start and goal
 
     def validate(self) -> None:
@@ -59,6 +61,10 @@ class ObstacleAvoidanceParams(WorldParams):
         check_int("num_obstacles", self.num_obstacles, low=0, high=self.max_obstacles)
         check_float("obstacle_region_fraction", self.obstacle_region_fraction, low=0.0)
         check_float("obstacle_clearance", self.obstacle_clearance, low=0.0)
+        if self.obstacle_radial not in OBSTACLE_RADIAL:
+            raise ValueError(
+                f"obstacle_radial must be one of {OBSTACLE_RADIAL}, got {self.obstacle_radial!r}"
+            )
         region = self.obstacle_region_fraction * self.goal_distance
         if self.max_obstacles and self.obstacle_clearance >= region + 0.5 * self.goal_distance:
             raise ValueError(
@@ -66,6 +72,10 @@ class ObstacleAvoidanceParams(WorldParams):
                 f"= {region + 0.5 * self.goal_distance:g} m so that obstacles can be placed, "
                 f"got {self.obstacle_clearance!r}"
             )
+
+
+OBSTACLE_RADIAL = ("radius", "volume")
+"""Radial laws of Stage I obstacle offsets from the midpoint (:func:`_place_obstacle`)."""
 
 
 def curriculum_obstacles(
@@ -99,12 +109,19 @@ class Stage1State:
 
 
 def _place_obstacle(key, goal, params: ObstacleAvoidanceParams):
-    """Rejection sampling: uniform in the region ball, ≥ clearance from start (0) and goal."""
+    """Rejection sampling around the start-goal midpoint, ≥ clearance from start (0) and goal.
+
+    ``obstacle_radial="radius"`` [ref]: a uniform direction times ``U(0, 1) × region`` (the
+    reference's prompter: uniform in radius, so obstacles crowd towards the midpoint, density ∝
+    1/r²); ``"volume"``: uniform in the region ball."""
     region = params.obstacle_region_fraction * params.goal_distance
     mid = 0.5 * goal
 
     def draw(k):
-        return mid + uniform_in_ball(k, region)
+        if params.obstacle_radial == "volume":
+            return mid + uniform_in_ball(k, region)
+        k1, k2 = jax.random.split(k)
+        return mid + uniform_direction(k1) * (region * jax.random.uniform(k2))
 
     def bad(c):
         return (jnp.linalg.norm(c) < params.obstacle_clearance) | (
