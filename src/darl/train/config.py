@@ -15,8 +15,10 @@ section             contents
 ``stage2``          Stage II method, timeline and divergent loss (:class:`Stage2Config`, §8,
                     §9; defined in :mod:`darl.train.stage2_config`)
 ``env``             world fields applied to BOTH stages (:class:`darl.world.common.WorldParams`)
-``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`)
-``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`)
+``env1``            Stage I-only fields (:class:`darl.world.stage1.ObstacleAvoidanceParams`),
+                    and ``points_per_body`` for Stage I alone
+``env2``            Stage II-only fields (:class:`darl.world.stage2.CatMouseParams`), and
+                    ``points_per_body`` for Stage II (and its test world) alone
 ``controller``      the go-to-goal controller task's length and envs (:class:`ControllerConfig`,
                     docs/spec.md §5; its physics come from ``env``)
 ``controller_sac``  the controller's SAC learner (the reference's settings by default)
@@ -135,8 +137,15 @@ def controller_sac_default() -> SACConfig:
 
 
 _WORLD_FIELDS = {f.name for f in dataclasses.fields(WorldParams)}
-_ENV1_FIELDS = {f.name for f in dataclasses.fields(ObstacleAvoidanceParams)} - _WORLD_FIELDS
-_ENV2_FIELDS = {f.name for f in dataclasses.fields(CatMouseParams)} - _WORLD_FIELDS
+#: world fields a stage may set for itself too (the reference splits one point budget over the
+#: bodies of each stage: 10 per Stage I obstacle, 50 per adversary)
+_PER_STAGE_WORLD = {"points_per_body"}
+_ENV1_FIELDS = (
+    {f.name for f in dataclasses.fields(ObstacleAvoidanceParams)} - _WORLD_FIELDS
+) | _PER_STAGE_WORLD
+_ENV2_FIELDS = (
+    {f.name for f in dataclasses.fields(CatMouseParams)} - _WORLD_FIELDS
+) | _PER_STAGE_WORLD
 
 
 @dataclass(frozen=True)
