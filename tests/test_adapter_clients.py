@@ -151,7 +151,9 @@ def test_max_cycles():
 
 @pytest.mark.clients
 def test_start_beyond_the_leash_leaves_on_step_one():
-    penv = catmouse_v0.parallel_env(max_cycles=4)
+    # a 30 m leash that an adversary leaves alone (the default is 40 m and ends the episode,
+    # which no start reaches: starts lie within 30 + 6 m)
+    penv = catmouse_v0.parallel_env(max_cycles=4, leash_distance=30.0, leash_ends_episode=False)
     leash = penv.params.leash_distance
     for seed in range(200):
         _, info = penv.reset(seed=seed)
@@ -209,6 +211,7 @@ def test_pettingzoo_reset_options_and_step_before_reset():
 
 LEASH = dict(
     leash_distance=12.0,
+    leash_ends_episode=False,  # the adversary leaves alone (the default ends the episode)
     adversary_distance_min=10.0,
     adversary_distance_max=10.0,
     adversary_offset_max=1.0,

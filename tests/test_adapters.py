@@ -269,6 +269,7 @@ def test_adversary_leaves_then_episode_ends():
     # adversaries start 9-11 m from the evader; the leash is 12 m
     env = catmouse_v0.parallel_env(
         leash_distance=12.0,
+        leash_ends_episode=False,  # the adversary leaves alone (the default ends the episode)
         adversary_distance_min=10.0,
         adversary_distance_max=10.0,
         adversary_offset_max=1.0,

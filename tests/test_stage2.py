@@ -15,7 +15,7 @@ from darl.agents.policy import (
     zero_policy,
 )
 from darl.world import stage2
-from darl.world.common import COLLISION, GOAL, OUT_OF_BOUNDS, TIMEOUT
+from darl.world.common import COLLISION, GOAL, LEASH, OUT_OF_BOUNDS, TIMEOUT
 from darl.world.rollout import auto_reset, jit_rollout_catmouse
 
 P = stage2.CatMouseParams()
@@ -104,8 +104,10 @@ def test_out_of_bounds_training_only():
 
 
 def test_leash_removes_one_adversary():
-    s0 = make_state([0, 0, 0], adv=[[0, 31.0, 0], [0, -20.0, 0]])
-    s, obs, r, term, trunc, info = step(KEY, s0, act(a=((0, 1, 0), (0, 0, 0))), P)
+    """``leash_ends_episode=False``: the adversary beyond the leash (40 m) leaves alone."""
+    p_alone = P.replace(leash_ends_episode=False)
+    s0 = make_state([0, 0, 0], adv=[[0, 41.0, 0], [0, -20.0, 0]])
+    s, obs, r, term, trunc, info = step(KEY, s0, act(a=((0, 1, 0), (0, 0, 0))), p_alone)
     d = float(info["distance"])
     assert not term["evader"]
     assert list(np.asarray(term["adversary"])) == [True, False]
@@ -115,15 +117,41 @@ def test_leash_removes_one_adversary():
     # afterwards: no reward, no thrust, not sensed, cannot collide
     pos0 = np.asarray(s.adv_pos[0])
     s2, obs2, r2, term2, _, info2 = step(
-        KEY, s.replace(adv_pos=s.adv_pos.at[0].set([1.0, 0, 0])), act(a=((1, 1, 1), (0, 0, 0))), P
+        KEY,
+        s.replace(adv_pos=s.adv_pos.at[0].set([1.0, 0, 0])),
+        act(a=((1, 1, 1), (0, 0, 0))),
+        p_alone,
     )
     assert float(r2["adversary"][0]) == 0.0 and not term2["evader"]
     assert np.all(np.asarray(obs2["evader"][6:]) == 0)
     np.testing.assert_allclose(np.asarray(s2.adv_pos[0]), [1.0, 0, 0])
-    assert pos0[1] > 30
-    assert not step(KEY, make_state([0, 0, 0], adv=[[0, 31.0, 0], [0, -25.0, 0]]), act(), T)[3][
+    assert pos0[1] > 40
+    assert not step(KEY, make_state([0, 0, 0], adv=[[0, 41.0, 0], [0, -25.0, 0]]), act(), T)[3][
         "adversary"
     ][0]
+
+
+def test_leash_ends_the_episode_as_the_reference():
+    """The default [ref]: an adversary beyond 40 m gets -1000 and the whole episode ends (the
+    reference's multi-agent wrapper ends every agent once one terminates); the evader's last
+    step is terminal, with its step reward only; 39 m is inside the leash."""
+    assert P.leash_distance == 40.0 and P.leash_ends_episode
+    s0 = make_state([0, 0, 0], adv=[[0, 41.0, 0], [0, -20.0, 0]])
+    s, obs, r, term, trunc, info = step(KEY, s0, act(a=((0, 1, 0), (0, 0, 0))), P)
+    d = float(info["distance"])
+    assert term["evader"] and not trunc and int(info["cause"]) == LEASH
+    assert list(np.asarray(term["adversary"])) == [True, True]
+    assert float(r["evader"]) == pytest.approx(-d / 60, abs=1e-5)
+    assert float(r["adversary"][0]) == pytest.approx(d / 60 - 1000, abs=1e-3)
+    assert float(r["adversary"][1]) == pytest.approx(d / 60, abs=1e-5)
+    s0 = make_state([0, 0, 0], adv=[[0, 39.0, 0], [0, -20.0, 0]])
+    assert not step(KEY, s0, act(), P)[3]["evader"]
+    # on the last step the leash, not the clock, ends the episode
+    s0 = make_state([0, 0, 0], adv=[[0, 41.0, 0], [0, -20.0, 0]], t=1023)
+    _, _, _, term, trunc, info = step(KEY, s0, act(), P)
+    assert term["evader"] and not trunc and int(info["cause"]) == LEASH
+    with pytest.raises(ValueError, match="leash_ends_episode"):
+        P.replace(leash_ends_episode=1)
 
 
 def test_truncation():

@@ -15,8 +15,8 @@ from darl.config import check_float, check_int, replace_checked
 from darl.world.dynamics import GOVERNORS, mean_motion
 
 # End causes (``info["cause"]``)
-RUNNING, GOAL, COLLISION, OUT_OF_BOUNDS, TIMEOUT = 0, 1, 2, 3, 4
-CAUSE_NAMES = ("running", "goal", "collision", "out_of_bounds", "timeout")
+RUNNING, GOAL, COLLISION, OUT_OF_BOUNDS, TIMEOUT, LEASH = 0, 1, 2, 3, 4, 5
+CAUSE_NAMES = ("running", "goal", "collision", "out_of_bounds", "timeout", "leash")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,11 @@ Pure functional API::
 ``obs`` and ``rewards`` are dicts ``{"evader": ..., "adversary": ...}`` where the adversary
 entries stack the K adversaries on axis 0; ``actions`` likewise (``"evader"`` (3,),
 ``"adversary"`` (K, 3)). ``terminated`` is a dict of the evader flag (the episode's end) and the
-adversaries' (K,) flags; an adversary that leaves the game (leash) terminates alone.
+adversaries' (K,) flags. An adversary that leaves the game (the leash, 40 m [ref]) terminates,
+and with ``leash_ends_episode`` (default, [ref]: the reference's multi-agent wrapper ends every
+agent's episode once one terminates) the whole episode ends there, the evader's last step
+terminal with no reward of its own for it (cause ``leash``); without it the adversary leaves
+alone and the game goes on.
 
 Game: the evader must come within ``goal_radius`` of the goal, then of its start (the goal
 switches after the first hit), without colliding with an adversary. Rewards, training
@@ -20,11 +24,11 @@ event                            evader     each (active) adversary
 every step                       -d/60      +d/60
 evader reaches a goal            +1000      -1000
 collision or d > 60 m (ends)     -1000      +500
-adversary i beyond the leash     —          -1000 to i; i terminates and leaves
+adversary i beyond the leash     —          -1000 to i; i terminates (the episode ends)
 ===============================  =========  =========================================
 
 A departed adversary is no longer sensed, cannot collide, receives 0 reward and 0 thrust.
-Priority inside one step: collision > goal > out of bounds > timeout.
+Priority inside one step: collision > goal > out of bounds > leash > timeout.
 
 Adversary i observation (paper eq. 2, full state), positions / 60 m, velocities /
 velocity_scale: ``[p_e - p_i, v_e - v_i, g - p_i, v_i, (p_j - p_i, v_j - v_i) for j ≠ i]``,
@@ -48,6 +52,7 @@ from darl.world import dynamics, sensing
 from darl.world.common import (
     COLLISION,
     GOAL,
+    LEASH,
     OUT_OF_BOUNDS,
     RUNNING,
     TIMEOUT,
@@ -68,7 +73,8 @@ class CatMouseParams(WorldParams):
     adversary_distance_min: float = 10.0  # m from the start, along the start-goal line [ref]
     adversary_distance_max: float = 30.0  # m [ref]
     adversary_offset_max: float = 6.0  # m, length of each adversary's random offset [ref]
-    leash_distance: float | None = 30.0  # m, adversary leaves beyond this distance [ref]
+    leash_distance: float | None = 40.0  # m, adversary leaves beyond this distance [ref]
+    leash_ends_episode: bool = True  # [ref] the whole episode ends when an adversary leaves
     adversary_position_scale: float = 60.0  # m, adversary observation normalisation
     adversary_goal_penalty: float = 1000.0
     adversary_capture_reward: float = 500.0
@@ -76,6 +82,10 @@ class CatMouseParams(WorldParams):
 
     def validate(self) -> None:
         super().validate()
+        if not isinstance(self.leash_ends_episode, bool):
+            raise ValueError(
+                f"leash_ends_episode must be true or false, got {self.leash_ends_episode!r}"
+            )
         check_int("num_adversaries", self.num_adversaries, low=0, high=64)
         check_float("adversary_distance_min", self.adversary_distance_min, low=0.0)
         check_float(
@@ -297,6 +307,10 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
         leaves = active & (adv_dist > params.leash_distance) & ~done
     else:
         leaves = jnp.zeros_like(active)
+    # the reference's wrapper ends every agent's episode once one agent terminates: the
+    # evader's last step is then terminal with no reward of its own for it
+    leash_end = jnp.any(leaves) if params.leash_ends_episode else jnp.zeros((), bool)
+    truncated = truncated & ~leash_end
 
     crash = collision | oob
     r_e = (
@@ -325,11 +339,14 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
     )
     obs = observe(new, params)
     cause = jnp.select(
-        [collision, second, oob, truncated], [COLLISION, GOAL, OUT_OF_BOUNDS, TIMEOUT], RUNNING
+        [collision, second, oob, leash_end, truncated],
+        [COLLISION, GOAL, OUT_OF_BOUNDS, LEASH, TIMEOUT],
+        RUNNING,
     ).astype(jnp.int32)
     result = jnp.minimum(goal_index, 2).astype(jnp.int32)
     rewards = {"evader": r_e.astype(jnp.float32), "adversary": r_a.astype(jnp.float32)}
-    terminated = {"evader": done, "adversary": (done & active) | leaves}
+    ended = done | leash_end
+    terminated = {"evader": ended, "adversary": (ended & active) | leaves}
     info = {
         "evader_pos": ep,
         "evader_vel": ev,
