@@ -1,9 +1,11 @@
 """Checkpoints: msgpack + JSON sidecar, atomic writes, clear errors on mismatch/corruption."""
 
 import json
+import os
 from typing import Any
 
 import flax.struct
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -157,3 +159,145 @@ def test_checkpoint_with_a_removed_off_field_loads(tmp_path):
     ckpt.save_checkpoint(tmp_path, _After(a=np.arange(3.0)), kind="stage2", step=1)
     state, _ = ckpt.load_checkpoint(tmp_path, _Before(a=np.zeros(3)), kind="stage2")
     np.testing.assert_array_equal(state.a, np.arange(3.0))
+
+
+@flax.struct.dataclass
+class _Run:
+    params: Any
+    buffer: Any
+    step: Any
+
+
+def _run(fill=1.0, rows=64):
+    rng = np.random.default_rng(0)
+    hist = (rng.random((rows, 3, 36)) < 0.1) * rng.integers(0, 256, (rows, 3, 36))
+    buf = {
+        "obs_hist": hist.astype(np.uint8),
+        "obs_float": rng.normal(size=(rows, 3, 6)).astype(np.float32) * fill,
+        "terminal": rng.random((rows, 3)) < 0.1,
+        "ptr": np.arange(3, dtype=np.int32),
+    }
+    return _Run(params={"w": np.full((4, 3), fill, np.float32)}, buffer=buf, step=np.int32(7))
+
+
+def _same_tree(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(
+        np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True)
+    )
+
+
+def test_buffers_go_to_a_compressed_file_and_come_back(tmp_path):
+    s = _run()
+    ckpt.save_checkpoint(tmp_path, s, kind="k", step=5, buffers=("buffer",))
+    meta = ckpt.read_metadata(tmp_path)
+    assert set(meta["buffers"]["shapes"]) == {f"buffer/{k}" for k in s.buffer}
+    assert not any(k.startswith("buffer/") for k in meta["shapes"])  # not in the msgpack
+    raw = sum(a.nbytes for a in s.buffer.values())
+    assert meta["buffers"]["bytes"] < raw
+    assert ckpt.buffers_path(tmp_path).read_bytes()[:8] == b"DARLARR1"
+    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), s.buffer)
+    out, meta = ckpt.load_checkpoint(tmp_path, _run(0.0).replace(buffer=like), buffers=["buffer"])
+    assert meta["buffers_restored"] and _same_tree(out, s)
+    # a template of another buffer shape: a clear error
+    bad = _run(0.0, rows=32)
+    with pytest.raises(ValueError, match="buffer shapes.*buffer/obs_float"):
+        ckpt.load_checkpoint(tmp_path, bad, buffers=["buffer"])
+    with pytest.raises(ValueError, match=r"buffers \['nope'\] are not fields"):
+        ckpt.save_checkpoint(tmp_path, s, kind="k", step=6, buffers=("nope",))
+
+
+def test_corrupt_buffers_fall_back_and_dropped_ones_load_without(tmp_path):
+    ckpt.save_checkpoint(tmp_path, _run(1.0), kind="k", step=1, buffers=("buffer",))
+    ckpt.save_checkpoint(tmp_path, _run(2.0), kind="k", step=2, buffers=("buffer",))
+    prev = ckpt.buffers_path(tmp_path, "checkpoint.prev")
+    assert prev.is_file()
+    newest = ckpt.buffers_path(tmp_path)
+    newest.write_bytes(newest.read_bytes()[:-3])  # a torn buffer file: the .prev one loads
+    out, meta = ckpt.load_checkpoint(tmp_path, _run(0.0), kind="k", buffers=("buffer",))
+    assert meta["step"] == 1 and meta["buffers_restored"] and _same_tree(out, _run(1.0))
+    ckpt.drop_buffers(tmp_path)
+    assert not list(tmp_path.glob("*.buffers"))
+    template = _run(0.0)
+    out, meta = ckpt.load_checkpoint(tmp_path, template, kind="k", buffers=("buffer",))
+    assert meta["step"] == 2 and not meta["buffers_restored"]
+    assert float(out.params["w"][0, 0]) == 2.0 and out.buffer is template.buffer
+    # a save without buffers leaves no stale buffer file behind
+    ckpt.save_checkpoint(tmp_path, _run(3.0), kind="k", step=3, buffers=("buffer",))
+    ckpt.save_checkpoint(tmp_path, _run(3.0).replace(buffer=None), kind="k", step=4)
+    assert [p.name for p in tmp_path.glob("*.buffers")] == ["checkpoint.prev.buffers"]
+
+
+class _Killed(BaseException):
+    pass
+
+
+def test_a_kill_anywhere_in_a_save_leaves_a_loadable_checkpoint(tmp_path, monkeypatch):
+    """A kill before any file operation of a save (``os.replace`` / ``link`` / ``unlink``,
+    simulated by raising there) leaves a checkpoint that loads with its own buffers."""
+    real = {fn: getattr(os, fn) for fn in ("replace", "link", "unlink")}
+    kill_at, finished = 0, False
+    while not finished:
+        kill_at += 1
+        d = tmp_path / f"kill{kill_at}"
+        ckpt.save_checkpoint(d, _run(1.0), kind="k", step=1, buffers=("buffer",))
+        ckpt.save_checkpoint(d, _run(2.0), kind="k", step=2, buffers=("buffer",))
+        count = [0]
+
+        def counted(fn, count=count, kill_at=kill_at):
+            def op(*a, **kw):
+                count[0] += 1
+                if count[0] == kill_at:
+                    raise _Killed
+                return real[fn](*a, **kw)
+
+            return op
+
+        for fn in real:
+            monkeypatch.setattr(os, fn, counted(fn))
+        try:
+            ckpt.save_checkpoint(d, _run(3.0), kind="k", step=3, buffers=("buffer",))
+            finished = True
+        except _Killed:
+            pass
+        finally:
+            for fn, f in real.items():
+                monkeypatch.setattr(os, fn, f)
+        out, meta = ckpt.load_checkpoint(d, _run(0.0), kind="k", buffers=("buffer",))
+        assert meta["buffers_restored"] and meta["step"] in (2, 3), kill_at
+        assert _same_tree(out, _run(float(meta["step"]))), kill_at
+    assert kill_at > 6  # the save was killed at each of its file operations
+
+
+def test_array_file_roundtrip_and_bad_files():
+    import io
+
+    from darl.train import arrayfile
+
+    rng = np.random.default_rng(1)
+    arrays = {
+        "a/hist": (rng.random((50, 7)) < 0.2).astype(np.uint8) * 200,
+        "a/x": rng.normal(size=(3, 5, 2)).astype(np.float32),
+        "b": np.array([True, False]),
+        "empty": np.zeros((0, 4), np.int32),
+    }
+    expected = {k: (a.dtype, a.shape) for k, a in arrays.items()}
+    f = io.BytesIO()
+    arrayfile.write(f, arrays)
+    data = f.getvalue()
+    back = arrayfile.read(io.BytesIO(data), expected)
+    assert all(np.array_equal(back[k], a) and back[k].dtype == a.dtype for k, a in arrays.items())
+    cases = {
+        "bad magic": b"X" + data[1:],
+        "ends inside": data[:-20],
+        "trailing data": data + b"\0",
+    }
+    for what, bad in cases.items():
+        with pytest.raises(ValueError, match=what):
+            arrayfile.read(io.BytesIO(bad), expected)
+    with pytest.raises(ValueError, match=r"'a/x' is \['float32', \[3, 5, 2\]\], expected"):
+        arrayfile.read(io.BytesIO(data), {**expected, "a/x": (np.float32, (3, 5, 3))})
+    with pytest.raises(ValueError, match="holds 4 arrays, expected 3"):
+        arrayfile.read(io.BytesIO(data), {k: v for k, v in expected.items() if k != "b"})
+    with pytest.raises(ValueError, match="not a numeric array"):
+        arrayfile.write(io.BytesIO(), {"o": np.array([{}], dtype=object)})

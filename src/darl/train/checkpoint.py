@@ -1,19 +1,26 @@
 """Atomic, pickle-free checkpoints of a training state pytree.
 
-Format (one checkpoint = two files in a run directory):
+Format (one checkpoint = two or three files in a run directory):
 
 * ``<name>.msgpack``: ``flax.serialization.to_bytes`` of the state pytree (msgpack of its
-  state dict: arrays as raw bytes with dtype and shape; never pickle);
+  state dict: arrays as raw bytes with dtype and shape; never pickle), without the fields
+  saved in ``<name>.buffers``;
+* ``<name>.buffers`` (only when ``save_checkpoint(buffers=...)`` names state fields: the
+  replay buffers): those fields' arrays, zlib-compressed (:mod:`darl.train.arrayfile`);
 * ``<name>.json``: the metadata sidecar: ``format`` version, ``kind`` (e.g. ``"stage1"``),
   ``method``, ``step`` (env steps), the resolved ``config``, package ``versions``, the
-  ``shapes`` of every leaf (``"path/to/leaf": [dtype, [dims]]``), and the ``sha256`` and
-  ``bytes`` of the msgpack file.
+  ``shapes`` of every leaf of the msgpack (``"path/to/leaf": [dtype, [dims]]``), the
+  ``sha256`` and ``bytes`` of the msgpack file and, with buffers, ``buffers``: their
+  ``fields``, ``shapes``, ``sha256`` and ``bytes``.
 
 Writing is atomic and keeps the last good checkpoint: each file is written to a temporary
 file in the same directory, flushed and ``fsync``-ed, then moved over the old one with
-``os.replace`` (msgpack first, then the sidecar, whose hash must match the data); the previous
-pair is kept as ``<name>.prev.*``. A crash at any point leaves a loadable checkpoint
-(:func:`load_checkpoint` falls back to ``.prev`` when the newest pair is inconsistent).
+``os.replace`` (buffers first, then msgpack, then the sidecar, whose hashes must match the
+data). The previous checkpoint is first kept as ``<name>.prev.*`` (hard links, or copies
+where the file system has none; its sidecar last), so at every moment one of the two loads:
+:func:`load_checkpoint` falls back to ``.prev`` when the newest one is inconsistent. A
+finished run deletes its buffer files (:func:`drop_buffers`); a checkpoint whose buffer file
+is gone loads without them (``metadata["buffers_restored"]`` is then false).
 
 Loading validates before deserialising: missing files raise ``FileNotFoundError``; a corrupt
 file (hash or size mismatch, undecodable data), another ``kind`` / ``method``, or leaf shapes
@@ -25,14 +32,16 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
-import os
 import platform
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import flax.serialization
 import jax
 import numpy as np
+
+from darl.train import arrayfile, durable
 
 FORMAT_VERSION = 1
 RETIRED_LEAVES = ("env_state/obstacle_vel", "env_state/hists")
@@ -59,40 +68,27 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def tree_shapes(tree: Any) -> dict[str, list]:
-    """``{"a/b/c": [dtype, [dims]]}`` of every array leaf of a pytree (via its state dict)."""
-    sd = flax.serialization.to_state_dict(tree)
-    out: dict[str, list] = {}
+def _leaves(tree: Any) -> Iterator[tuple[str, Any]]:
+    """``("a/b/c", leaf)`` of every non-``None`` leaf of a pytree's state dict, sorted."""
 
     def walk(node, prefix):
         if isinstance(node, dict):
             for k in sorted(node, key=str):
-                walk(node[k], f"{prefix}/{k}" if prefix else str(k))
-        elif node is None:
-            return
-        else:
-            a = np.asarray(node)
-            out[prefix] = [str(a.dtype), list(a.shape)]
+                yield from walk(node[k], f"{prefix}/{k}" if prefix else str(k))
+        elif node is not None:
+            yield prefix, node
 
-    walk(sd, "")
+    yield from walk(flax.serialization.to_state_dict(tree), "")
+
+
+def tree_shapes(tree: Any) -> dict[str, list]:
+    """``{"a/b/c": [dtype, [dims]]}`` of every array leaf of a pytree (via its state dict);
+    a leaf may also be a ``jax.ShapeDtypeStruct``."""
+    out: dict[str, list] = {}
+    for path, node in _leaves(tree):
+        a = node if hasattr(node, "shape") and hasattr(node, "dtype") else np.asarray(node)
+        out[path] = [str(np.dtype(a.dtype)), [int(d) for d in a.shape]]
     return out
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    try:  # make the rename durable
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
 
 
 def paths(directory: str | Path, name: str = "checkpoint") -> tuple[Path, Path]:
@@ -101,9 +97,43 @@ def paths(directory: str | Path, name: str = "checkpoint") -> tuple[Path, Path]:
     return d / f"{name}.msgpack", d / f"{name}.json"
 
 
+def buffers_path(directory: str | Path, name: str = "checkpoint") -> Path:
+    """``<dir>/<name>.buffers``: the compressed replay buffers of a checkpoint."""
+    return Path(directory) / f"{name}.buffers"
+
+
 def exists(directory: str | Path, name: str = "checkpoint") -> bool:
     data, meta = paths(directory, name)
     return data.is_file() and meta.is_file()
+
+
+def drop_buffers(directory: str | Path, name: str = "checkpoint") -> None:
+    """Delete the buffer files of checkpoint ``name`` and of its ``.prev`` (a finished run
+    needs them no more); the checkpoints themselves stay and load without buffers."""
+    for n in (name, f"{name}.prev"):
+        buffers_path(directory, n).unlink(missing_ok=True)
+
+
+def _split(state: Any, fields: Sequence[str]) -> tuple[Any, dict[str, Any]]:
+    """``(state without fields (None), {field: value})`` of a dataclass or dict state."""
+    fields = tuple(fields)
+    if not fields:
+        return state, {}
+    have = state if isinstance(state, dict) else getattr(state, "__dataclass_fields__", {})
+    missing = [f for f in fields if f not in have]
+    if missing:
+        raise ValueError(f"checkpoint buffers {missing} are not fields of the state")
+    if isinstance(state, dict):
+        return {k: None if k in fields else v for k, v in state.items()}, {
+            f: state[f] for f in fields
+        }
+    return state.replace(**dict.fromkeys(fields)), {f: getattr(state, f) for f in fields}
+
+
+def _join(state: Any, values: dict[str, Any]) -> Any:
+    if isinstance(state, dict):
+        return {**state, **values}
+    return state.replace(**values) if values else state
 
 
 def save_checkpoint(
@@ -116,16 +146,19 @@ def save_checkpoint(
     method: str | None = None,
     extra: dict | None = None,
     name: str = "checkpoint",
+    buffers: Sequence[str] = (),
 ) -> Path:
     """Serialise ``state`` (any pytree of arrays) atomically; returns the msgpack path.
 
     ``kind`` / ``method`` are checked on load; ``step`` is the env step count; ``config`` the
-    resolved run config (JSON-able); ``extra`` any JSON-able additions (e.g. counters).
+    resolved run config (JSON-able); ``extra`` any JSON-able additions (e.g. counters);
+    ``buffers``: fields of ``state`` (a dataclass or dict) saved compressed in
+    ``<name>.buffers`` instead of the msgpack.
     """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    state = jax.device_get(state)
-    data = flax.serialization.to_bytes(state)
+    main, bufs = _split(jax.device_get(state), buffers)
+    data = flax.serialization.to_bytes(main)
     meta = {
         "format": FORMAT_VERSION,
         "kind": kind,
@@ -133,27 +166,58 @@ def save_checkpoint(
         "step": int(step),
         "config": config,
         "versions": package_versions(),
-        "shapes": tree_shapes(state),
+        "shapes": tree_shapes(main),
         "sha256": hashlib.sha256(data).hexdigest(),
         "bytes": len(data),
         "extra": extra or {},
     }
     data_path, meta_path = paths(d, name)
-    prev_data, prev_meta = paths(d, f"{name}.prev")
-    if exists(d, name) and _consistent(data_path, meta_path):
-        os.replace(data_path, prev_data)
-        os.replace(meta_path, prev_meta)
-    _write_atomic(data_path, data)
-    _write_atomic(meta_path, json.dumps(meta, indent=1, sort_keys=True).encode())
+    durable.remove_temporaries(d, name)
+    if exists(d, name) and _consistent(d, name):
+        _keep_previous(d, name)
+    buf_path = buffers_path(d, name)
+    if bufs:
+        arrays = {p: np.asarray(a) for p, a in _leaves(bufs)}
+        with durable.atomic_open(buf_path) as f:
+            arrayfile.write(f, arrays)
+        meta["buffers"] = {
+            "fields": list(buffers),
+            "shapes": tree_shapes(bufs),
+            "sha256": f.sha.hexdigest(),
+            "bytes": f.bytes,
+        }
+    durable.write_atomic(data_path, data)
+    durable.write_atomic(meta_path, json.dumps(meta, indent=1, sort_keys=True).encode())
+    if not bufs:
+        buf_path.unlink(missing_ok=True)
     return data_path
 
 
-def _consistent(data_path: Path, meta_path: Path) -> bool:
+def _keep_previous(d: Path, name: str) -> None:
+    """``<name>.prev.*`` become the files of ``<name>`` (which stay): the ``.prev`` sidecar
+    goes first and comes back last, so ``<name>.prev`` never loads as a mix of two."""
+    prev = f"{name}.prev"
+    (data, meta), (prev_data, prev_meta) = paths(d, name), paths(d, prev)
+    prev_meta.unlink(missing_ok=True)
+    durable.keep_copy(data, prev_data)
+    if buffers_path(d, name).is_file():
+        durable.keep_copy(buffers_path(d, name), buffers_path(d, prev))
+    else:
+        buffers_path(d, prev).unlink(missing_ok=True)
+    durable.keep_copy(meta, prev_meta)
+    durable.fsync_dir(d)
+
+
+def _consistent(d: Path, name: str) -> bool:
+    """Whether the sidecar of ``name`` matches its msgpack and, when present, its buffers."""
+    data_path, meta_path = paths(d, name)
     try:
         meta = json.loads(meta_path.read_text())
-        data = data_path.read_bytes()
-        return hashlib.sha256(data).hexdigest() == meta.get("sha256")
-    except (OSError, ValueError):
+        if durable.file_sha256(data_path)[0] != meta.get("sha256"):
+            return False
+        buf, b = buffers_path(d, name), meta.get("buffers")
+        return not b or not buf.is_file() or durable.file_sha256(buf) == (b["sha256"], b["bytes"])
+    except (OSError, ValueError, KeyError, TypeError):
         return False
 
 
@@ -193,13 +257,17 @@ def load_checkpoint(
     kind: str | None = None,
     method: str | None = None,
     name: str = "checkpoint",
+    buffers: Sequence[str] = (),
 ) -> tuple[Any, dict]:
     """Restore a state with the structure, shapes and dtypes of ``template``.
 
-    Returns ``(state, metadata)``. Tries ``<name>`` then ``<name>.prev`` if the newest pair is
-    corrupt (a crash between the two atomic writes). Raises ``FileNotFoundError`` if no
-    checkpoint exists, ``ValueError`` naming the mismatch for another kind, method or shape,
-    or for corrupt data.
+    Returns ``(state, metadata)``. Tries ``<name>`` then ``<name>.prev`` if the newest one is
+    corrupt (a crash between the atomic writes). ``buffers``: fields of ``template`` (their
+    leaves may be ``jax.ShapeDtypeStruct``) that the checkpoint may hold in its buffer file;
+    ``metadata["buffers_restored"]`` says whether it did (else the state keeps the template's
+    values there: a checkpoint saved without buffers, or one whose run finished). Raises
+    ``FileNotFoundError`` if no checkpoint exists, ``ValueError`` naming the mismatch for
+    another kind, method or shape, or for corrupt data.
     """
     d = Path(directory)
     if not d.exists():
@@ -210,7 +278,7 @@ def load_checkpoint(
             errors.append(f"{candidate}: missing")
             continue
         try:
-            return _load_one(d, candidate, template, kind, method)
+            return _load_one(d, candidate, template, kind, method, tuple(buffers))
         except _CorruptError as e:
             errors.append(str(e))
     if all(e.endswith("missing") for e in errors):
@@ -222,7 +290,7 @@ class _CorruptError(Exception):
     pass
 
 
-def _load_one(d: Path, name: str, template: Any, kind, method):
+def _load_one(d: Path, name: str, full: Any, kind, method, buffers: tuple[str, ...]):
     data_path, meta_path = paths(d, name)
     try:
         meta = read_metadata(d, name)
@@ -240,8 +308,11 @@ def _load_one(d: Path, name: str, template: Any, kind, method):
             f"checkpoint {data_path} was written by method {meta.get('method')!r}, "
             f"but this run uses {method!r}"
         )
-    expected = tree_shapes(template)
     saved = {k: v for k, v in meta.get("shapes", {}).items() if k not in RETIRED_LEAVES}
+    inline = "buffers" not in meta and any(k.startswith(f"{f}/") for k in saved for f in buffers)
+    # a checkpoint written before the buffer file existed holds them in the msgpack
+    template, buf_template = (full, {}) if inline else _split(full, buffers)
+    expected = tree_shapes(template)
     bad = _shape_mismatch(saved, expected)
     if bad:
         raise ValueError(f"checkpoint {data_path} does not match this run's shapes: {bad}")
@@ -271,4 +342,38 @@ def _load_one(d: Path, name: str, template: Any, kind, method):
     bad = _shape_mismatch(got, expected)
     if bad:
         raise _CorruptError(f"corrupt checkpoint {data_path}: {bad}")
-    return state, meta
+    restored = _load_buffers(d, name, meta, buf_template) if buffers and not inline else None
+    meta["buffers_restored"] = inline or restored is not None
+    return _join(state, restored if restored is not None else buf_template), meta
+
+
+def _load_buffers(d: Path, name: str, meta: dict, template: dict) -> dict | None:
+    """The buffer fields of checkpoint ``name`` like ``template``, or ``None`` where it has
+    none (saved without them, or deleted when its run finished)."""
+    info, path = meta.get("buffers"), buffers_path(d, name)
+    if not info or not path.is_file():
+        return None
+    if sorted(info.get("fields", [])) != sorted(template):
+        raise ValueError(
+            f"checkpoint {path} holds the buffers {info.get('fields')}, this run has "
+            f"{sorted(template)}"
+        )
+    expected = tree_shapes(template)
+    bad = _shape_mismatch(info.get("shapes", {}), expected)
+    if bad:
+        raise ValueError(f"checkpoint {path} does not match this run's buffer shapes: {bad}")
+    if durable.file_sha256(path) != (info.get("sha256"), info.get("bytes")):
+        raise _CorruptError(f"corrupt checkpoint {path}: size/sha256 differ from sidecar")
+    try:
+        with open(path, "rb") as f:
+            arrays = arrayfile.read(f, {k: (v[0], v[1]) for k, v in expected.items()})
+    except ValueError as e:
+        raise _CorruptError(f"corrupt checkpoint {path}: {e}") from None
+
+    def fill(node, prefix):
+        if isinstance(node, dict):
+            return {k: fill(v, f"{prefix}/{k}" if prefix else str(k)) for k, v in node.items()}
+        return None if node is None else arrays[prefix]
+
+    sd = fill(flax.serialization.to_state_dict(template), "")
+    return flax.serialization.from_state_dict(template, sd)

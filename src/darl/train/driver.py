@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -73,8 +74,9 @@ class RunView(NamedTuple):
     """How :func:`drive` reads a trainer's state; the defaults fit the single-agent
     :class:`~darl.train.single.AgentRunState`.
 
-    ``buffers``: the state fields a checkpoint leaves out unless ``run.checkpoint_buffers``
-    (a resumed run then starts them empty, from the fresh state); ``actor(state)``: the
+    ``buffers``: the replay buffer fields of the state, which a checkpoint saves compressed
+    in its buffer file when ``run.checkpoint_buffers`` and leaves out otherwise (a resumed
+    run then starts them empty, from the fresh state); ``actor(state)``: the
     parameters ``trainer.evaluate`` gets; ``updates(state)``: gradient updates done (for
     ``perf/updates_per_s``); ``summary(acc)``: the scalars of a chunk's sums;
     ``scalars(state, env_steps)``: more scalars logged after ``perf/*``;
@@ -171,7 +173,8 @@ def drive_seeds(
     ``chunk_arg(fraction)`` gives the chunk's traced argument (``None``: the chunk takes
     none), extra scalars to log and a progress status text. Checkpoints (``checkpoint.*``)
     are taken every ``run.checkpoint_interval`` env steps, on ``stop_after_chunks`` (a
-    simulated kill, for tests) and at the end; then ``final`` is saved. A non-finite value of
+    simulated kill, for tests) and at the end (without the buffers: a finished run needs
+    none); then ``final`` is saved and the buffer files are deleted. A non-finite value of
     a ``loss_tags`` scalar of any seed raises :class:`~darl.train.toolkit.TrainingDiverged`
     (naming the seed when batched) before the chunk is logged or saved. ``on_eval(state,
     evaluation, env_steps)`` is called after every evaluation of a member. Returns one
@@ -197,9 +200,6 @@ def drive_seeds(
         loggers.append(RunLogger(o))
         loggers[-1].write_config(m.config_json)
 
-    def strip(st):
-        return st if run.checkpoint_buffers else st.replace(**dict.fromkeys(view0.buffers))
-
     def no_buffers(st):
         return st.replace(**dict.fromkeys(view0.buffers))
 
@@ -210,30 +210,48 @@ def drive_seeds(
         host = jax.device_get(no_buffers(st))
         return [jax.tree.map(lambda x, i=i: x[i], host) for i in range(len(members))]
 
-    def seed_state(st, i: int):
-        """Member ``i``'s state as its checkpoint holds it."""
-        return strip(st) if not batched else jax.tree.map(lambda x: x[i], strip(st))
+    def seed_state(st, i: int, buffers: bool):
+        """Member ``i``'s state (with its replay buffers or without: ``None``)."""
+        st = st if buffers else no_buffers(st)
+        return st if not batched else jax.tree.map(lambda x: x[i], st)
+
+    def stack(trees):
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees) if batched else trees[0]
 
     if resume:
-        loaded = []
+        loaded, restored = [], []
         for i, o in enumerate(outs):
-            got, meta = ckpt.load_checkpoint(o, seed_state(state, i), kind=kind, method=method)
+            like = jax.tree.map(
+                lambda x: jax.ShapeDtypeStruct(x.shape[1:] if batched else x.shape, x.dtype),
+                {f: getattr(state, f) for f in view0.buffers},
+            )
+            template = seed_state(state, i, False).replace(**like)
+            got, meta = ckpt.load_checkpoint(
+                o, template, kind=kind, method=method, buffers=view0.buffers
+            )
             loaded.append((got, int(meta["step"])))
+            restored.append(meta["buffers_restored"])
         steps = {s for _, s in loaded}
         if len(steps) != 1:
             raise ValueError(
                 f"the seeds' checkpoints are at different steps {sorted(steps)}; resume them "
                 "as separate runs"
             )
-        if batched:
-            stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[g for g, _ in loaded])
-        else:
-            stacked = loaded[0][0]
-        if not run.checkpoint_buffers:
-            stacked = stacked.replace(**{f: getattr(state, f) for f in view0.buffers})
-        state = stacked
+        if all(restored):
+            bufs = {f: stack([getattr(g, f) for g, _ in loaded]) for f in view0.buffers}
+        else:  # saved without buffers: refill them from empty (not the uninterrupted run)
+            bufs = {f: getattr(state, f) for f in view0.buffers}
+            if run.checkpoint_buffers and loaded[0][1] < total_env_steps:
+                warnings.warn(
+                    f"the checkpoint in {outs[restored.index(False)]} holds no replay buffers "
+                    "(saved without them): the resumed run refills them, so it will not "
+                    "reproduce the uninterrupted run exactly",
+                    stacklevel=2,
+                )
+        state = stack([no_buffers(g) for g, _ in loaded]).replace(**bufs)
+        del loaded
         for lg in loggers:
-            lg.truncate(loaded[0][1])
+            lg.truncate(min(steps))
     start_chunk = int(np.max(np.asarray(state.iteration))) // run.chunk_iterations
 
     def evaluate(step: int, ps: list) -> list[dict[str, float]]:
@@ -307,15 +325,17 @@ def drive_seeds(
                 if due_eval:
                     scalars.update(last_eval[i])
                 loggers[i].log(env_steps, scalars)
-                if save:
+                if save:  # a finished run needs no buffers to resume
+                    keep = run.checkpoint_buffers and not final_chunk
                     ckpt.save_checkpoint(
                         outs[i],
-                        seed_state(state, i),
+                        seed_state(state, i, keep),
                         kind=kind,
                         method=method,
                         step=env_steps,
                         config=cfg_dicts[i],
                         extra=m.view.checkpoint_extra(ps[i]),
+                        buffers=view0.buffers if keep else (),
                     )
             succ = np.mean([ev.get("eval/success_rate", float("nan")) for ev in last_eval])
             sc = per_seed[0]
@@ -339,6 +359,7 @@ def drive_seeds(
                     name=final.name,
                     extra=final.extra(wall_done, total_env_steps),
                 )
+                ckpt.drop_buffers(outs[i])
     finally:
         progress.close()
         for lg in loggers:
