@@ -1,6 +1,7 @@
-"""The report across training seeds: per-seed rates, t intervals, differences paired by seed,
-from job outputs on disk (a synthetic reproduction root: three seeds, three methods, the
-experts and one slower variant; no training)."""
+"""The report across training seeds: per-seed rates, percentile bootstrap (and t) intervals,
+differences paired by seed with P(X > Y), the pair table and the per-seed figure, from job
+outputs on disk (a synthetic reproduction root: three seeds, three methods, the experts and
+one slower variant; no training) and from pooled synthetic results (ten seeds, six methods)."""
 
 import json
 
@@ -8,9 +9,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from darl.evaluate.protocol import PAPER_TABLE1
+from darl.evaluate.stats import bootstrap_interval, probability_of_improvement
+from darl.reproduce import pairs as P
 from darl.reproduce import report as R
 from darl.reproduce import tables as T
 from darl.viz import figures as F
+from darl.viz import plots as V
 
 SEEDS = (0, 1, 2)
 # success counts out of N episodes, per (adversaries, method, seed)
@@ -62,7 +67,7 @@ def root(tmp_path_factory):
     return root, plan
 
 
-def test_pool_per_seed_and_t_interval(root):
+def test_pool_per_seed_bootstrap_and_t_interval(root):
     c = T.collect(*root)
     darl = c["methods"]["DARL"]["success"]
     rates = [k / N for k in SUCCESS[("experts", "DARL")]]
@@ -70,7 +75,9 @@ def test_pool_per_seed_and_t_interval(root):
     assert darl["rate"] == pytest.approx(sum(SUCCESS[("experts", "DARL")]) / (3 * N))
     assert darl["seed_std"] == pytest.approx(np.std(rates, ddof=1))
     ref = stats.t.interval(0.95, 2, loc=np.mean(rates), scale=stats.sem(rates))
-    assert darl["seed_ci95"] == pytest.approx([max(0, ref[0]), min(1, ref[1])])
+    assert darl["seed_t_ci95"] == pytest.approx([max(0, ref[0]), min(1, ref[1])])
+    assert darl["seed_ci95"] == pytest.approx(list(bootstrap_interval(rates)))
+    assert min(rates) <= darl["seed_ci95"][0] <= darl["seed_mean"] <= darl["seed_ci95"][1]
     # the seed interval is wider than the pooled-episode Wilson interval here
     assert darl["seed_ci95"][1] - darl["seed_ci95"][0] > darl["ci95"][1] - darl["ci95"][0]
 
@@ -84,14 +91,21 @@ def test_paired_differences_vs_be(root):
             assert row["seeds"] == ["0", "1", "2"]
             assert row["vs_baseline"]["mean"] == pytest.approx(d.mean())
             ref = stats.t.interval(0.95, 2, loc=d.mean(), scale=stats.sem(d))
-            assert row["vs_baseline"]["ci95"] == pytest.approx(list(ref))
+            assert row["vs_baseline"]["t_ci95"] == pytest.approx(list(ref))
+            assert row["vs_baseline"]["ci95"] == pytest.approx(list(bootstrap_interval(d)))
+            x = np.array(SUCCESS[(spec, m)]) / N
+            y = np.array(SUCCESS[(spec, "BE")]) / N
+            assert row["vs_baseline"]["p_improvement"] == pytest.approx(
+                probability_of_improvement(x, y)
+            )
         assert c["seeds"][spec]["BE"]["vs_baseline"] is None
     # DARL beats BE by 15 +- 5 pp per seed against the experts: the paired interval excludes 0,
-    # although the unpaired per-method intervals overlap
+    # although the unpaired per-method t intervals overlap; every DARL seed beats every BE seed
     darl = c["seeds"]["experts"]["DARL"]
-    assert darl["vs_baseline"]["ci95"][0] > 0
+    assert darl["vs_baseline"]["ci95"][0] > 0 and darl["vs_baseline"]["t_ci95"][0] > 0
     be = c["seeds"]["experts"]["BE"]
-    assert be["ci95"][1] > darl["ci95"][0]
+    assert be["t_ci95"][1] > darl["t_ci95"][0]
+    assert darl["vs_baseline"]["p_improvement"] == 1.0
     # MA's paired interval contains 0
     ma = c["seeds"]["experts"]["MA"]["vs_baseline"]["ci95"]
     assert ma[0] < 0 < ma[1]
@@ -109,17 +123,25 @@ def test_report_files(root):
 
 
 def test_darl_against_each_other_method_paired_by_seed(root):
-    """The ordering question: DARL - MA per seed, its mean and t interval, in seeds.md and
-    report.md; methods that did not run (SA, NSA) are left out."""
+    """The ordering question: DARL - MA per seed, its mean with the bootstrap and t intervals
+    and P(DARL > MA), in seeds.md and report.md; methods that did not run (SA, NSA) are left
+    out."""
     c = T.collect(*root)
     md = T.method_pairs_markdown(c)
-    d = np.subtract(SUCCESS[("experts", "DARL")], SUCCESS[("experts", "MA")]) / N
+    x = np.array(SUCCESS[("experts", "DARL")]) / N
+    y = np.array(SUCCESS[("experts", "MA")]) / N
+    d = x - y
     ref = stats.t.interval(0.95, 2, loc=d.mean(), scale=stats.sem(d))
+    lo, hi = bootstrap_interval(d)
     row = next(r for r in md.splitlines() if r.startswith("| experts | DARL − MA |"))
-    per = ", ".join(f"{100 * x:+.1f}" for x in d)
-    assert f"| {per} | {100 * d.mean():+.1f} [{100 * ref[0]:+.1f}, {100 * ref[1]:+.1f}] |" in row
+    per = ", ".join(f"{100 * v:+.1f}" for v in d)
+    assert (
+        f"| 3 | {per} | {100 * d.mean():+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] "
+        f"| [{100 * ref[0]:+.1f}, {100 * ref[1]:+.1f}] | {probability_of_improvement(x, y):.2f}"
+    ) in row
     assert "DARL − SA" not in md and "DARL − NSA" not in md
     assert "| lqr-experts@0.3 | DARL − MA |" in md
+    assert "95% percentile bootstrap over seeds, B = 10000" in md.splitlines()[0]
     out = R.write_report(*root)
     assert row in (out / "seeds.md").read_text() and row in (out / "report.md").read_text()
     assert T.method_pairs_markdown(c, others=("SA",)) == ""
@@ -133,6 +155,9 @@ def test_table1_says_how_episodes_ended(root):
     cells = [x.strip() for x in row.split("|")]
     assert cells[6] == f"{100 * 3 / (3 * N):.1f}" and cells[7] == f"{100 * 447 / 600:.1f}"
     assert cells[8] == "3.00"  # mean over the seeds' 2, 3, 4 m
+    lo, hi = bootstrap_interval([0.2, 0.25, 0.3])
+    assert cells[9] == f"25.0 [{100 * lo:.1f}, {100 * hi:.1f}]"  # success over seeds
+    assert "percentile bootstrap over seeds, B = 10000" in T.table1_markdown(c).splitlines()[0]
 
 
 def test_per_policy_mean_skips_missing_and_non_finite():
@@ -148,7 +173,8 @@ def test_per_policy_mean_skips_missing_and_non_finite():
 
 def test_paired_interval_is_clipped_to_possible_differences():
     """Two seeds with differences -0.9 and +0.9: the raw t interval (+-11.4) is clipped to
-    [-1, 1], the range of a difference of two rates."""
+    [-1, 1], the range of a difference of two rates; the bootstrap interval stays inside the
+    range of the differences without clipping."""
 
     def res(seed, k):
         return _result("X", "experts", seed, k)
@@ -161,5 +187,133 @@ def test_paired_interval_is_clipped_to_possible_differences():
     }
     row = T.seed_comparison(collected)["experts"]["DARL"]
     assert row["vs_baseline"]["mean"] == pytest.approx(0.0)
-    assert row["vs_baseline"]["ci95"] == [-1.0, 1.0]
-    assert T.pool([res(0, 190), res(1, 0)])["success"]["seed_ci95"] == [0.0, 1.0]
+    assert row["vs_baseline"]["t_ci95"] == [-1.0, 1.0]
+    assert row["vs_baseline"]["ci95"] == pytest.approx([-0.9, 0.9])
+    assert T.pool([res(0, 190), res(1, 0)])["success"]["seed_t_ci95"] == [0.0, 1.0]
+    assert T.pool([res(0, 190), res(1, 0)])["success"]["seed_ci95"] == pytest.approx([0.0, 0.95])
+
+
+# ---------------------------------------------------------------------------------------
+# ten seeds, six methods (pooled synthetic results)
+
+TEN = tuple(range(10))
+METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
+
+
+def _ten_seeds(rng_seed=0, n=100):
+    """Pooled results of ten seeds per method: EVADE never succeeds; DARL is BE + 40 pp per
+    seed (always ahead); NSA is MA plus a noise of mean 0 (+-3 pp, half the seeds each
+    way); SA sits near 0 and 100."""
+    rng = np.random.default_rng(rng_seed)
+    be = rng.integers(0, 20, size=10)
+    ma = be + 10 + rng.integers(-5, 6, size=10)
+    ks = {
+        "EVADE": np.zeros(10, int),
+        "BE": be,
+        "SA": np.array([0, 100, 0, 100, 0, 100, 0, 100, 0, 3]),
+        "MA": ma,
+        "DARL": be + 40,
+        "NSA": ma + rng.permutation(np.array([3, -3] * 5)),
+    }
+    methods = {}
+    for m in METHODS:
+        res = [_result(m, "experts", s, 0) for s in TEN]
+        for r, k in zip(res, ks[m], strict=True):
+            r["episodes"] = n
+            fail = n - int(k)
+            for o, c in (("failure", fail), ("partial", 0), ("success", int(k))):
+                r[o] = {"count": c, "rate": c / n}
+        e = {"available": True, **T.pool(res)}
+        e["paper"] = {"failure_pct": PAPER_TABLE1[m][0], "success_pct": PAPER_TABLE1[m][1]}
+        methods[m] = e
+    return {"methods": methods, "sensitivity": {}}, {m: ks[m] / n for m in METHODS}
+
+
+def test_ten_seed_intervals_stay_inside_what_is_possible():
+    c, rates = _ten_seeds()
+    for m in METHODS:
+        s = c["methods"][m]["success"]
+        lo, hi = s["seed_ci95"]
+        assert 0.0 <= lo <= s["seed_mean"] <= hi <= 1.0
+        assert s["seed_mean"] == pytest.approx(rates[m].mean())
+    # SA (0 / 100 alternating): the t interval is clipped, the bootstrap one needs no clipping
+    sa = c["methods"]["SA"]["success"]
+    assert 0.0 < sa["seed_ci95"][0] and sa["seed_ci95"][1] < 1.0
+    comp = P.pair_comparison(c)["experts"]
+    assert list(comp) == [f"{x} − {y}" for x, y in P.PAIRS]
+    for name, r in comp.items():
+        assert r["keys"] == [str(s) for s in TEN]
+        d = rates[r["x"]] - rates[r["y"]]
+        assert [r["differences"][k] for k in r["keys"]] == pytest.approx(d)
+        assert -1.0 <= r["ci95"][0] <= r["mean"] <= r["ci95"][1] <= 1.0, name
+        assert r["p_improvement"] == pytest.approx(
+            stats.mannwhitneyu(rates[r["x"]], rates[r["y"]]).statistic / 100
+        )
+        assert 0.0 <= r["p_improvement_ci95"][0] <= r["p_improvement_ci95"][1] <= 1.0
+    assert comp["DARL − BE"]["p_improvement"] > 0.9 and comp["DARL − BE"]["ci95"][0] > 0
+    assert comp["DARL − MA"]["ci95"][0] > 0  # DARL is 30 +- 5 pp above MA on every seed
+    # deterministic: the same data give the same table
+    assert P.pairs_markdown(c) == P.pairs_markdown(_ten_seeds()[0])
+
+
+def test_pairs_markdown_rows_and_the_largest_possible_difference():
+    c, rates = _ten_seeds()
+    md = P.pairs_markdown(c)
+    head = md.splitlines()[0]
+    assert "mean (pp) [95% percentile bootstrap over seeds, B = 10000]" in head
+    assert "P(X > Y)" in head and "largest difference possible (pp)" in head
+    rows = {r.split("|")[2].strip(): r for r in md.splitlines()[2:]}
+    assert list(rows) == [f"{x} − {y}" for x, y in P.PAIRS]
+    comp = P.pair_comparison(c)["experts"]
+    for name, r in comp.items():
+        cells = [x.strip() for x in rows[name].split("|")]
+        lo, hi = r["ci95"]
+        assert cells[3] == "10"
+        assert cells[5] == f"{100 * r['mean']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+        assert cells[7].startswith(f"{r['p_improvement']:.2f} [")
+        if lo > 0 or hi < 0:
+            assert cells[8] == "—"
+        else:  # not separated: the end farthest from 0
+            far = hi if abs(hi) >= abs(lo) else lo
+            assert cells[8] == f"{100 * far:+.1f}"
+            assert f"{100 * far:+.1f} pp" in P.pair_statement(name, r)
+            assert "not separated" in P.pair_statement(name, r)
+    # NSA and MA differ by noise only: not separated
+    nsa = comp["NSA − MA"]
+    assert nsa["ci95"][0] < 0 < nsa["ci95"][1]
+    assert "separated from 0 (above" in P.pair_statement("DARL − BE", comp["DARL − BE"])
+    # the seeds table reports the bootstrap interval and P(method > BE)
+    seeds = T.seeds_markdown(c)
+    assert "mean % [95% percentile bootstrap over seeds, B = 10000]" in seeds.splitlines()[0]
+    darl = next(r for r in seeds.splitlines() if r.startswith("| experts | DARL | 10 |"))
+    assert darl.rstrip(" |").endswith("1.00")
+
+
+def test_seeds_png_writes_a_png(tmp_path):
+    c, _ = _ten_seeds()
+    path = tmp_path / "fig" / "seeds.png"
+    assert V.seeds_png(c, path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    assert not list(path.parent.glob(".*.tmp"))
+    # two seeds, the paper's values passed in, a method with no paper value
+    small = {"methods": {m: c["methods"][m] for m in ("BE", "DARL")}}
+    assert V.seeds_png(small, tmp_path / "small.png", paper={"DARL": (29.0, 48.5)})
+    assert (tmp_path / "small.png").stat().st_size > 0
+    assert not V.seeds_png({"methods": {"BE": {"available": False}}}, tmp_path / "none.png")
+    assert not (tmp_path / "none.png").exists()
+
+
+def test_report_writes_the_seed_figure_and_pair_table(root):
+    out = R.write_report(*root)
+    assert (out / "seeds.png").read_bytes()[:4] == b"\x89PNG"
+    seeds_md = (out / "seeds.md").read_text()
+    report_md = (out / "report.md").read_text()
+    for md in (seeds_md, report_md):
+        assert "(seeds.png)" in md
+        assert "| experts | DARL − BE | 3 |" in md and "| experts | MA − BE | 3 |" in md
+        assert "| experts | DARL − MA | 3 |" in md
+        assert "95% percentile bootstrap over seeds, B = 10000" in md
+    res = json.loads((out / "results.json").read_text())
+    vs = res["seeds"]["experts"]["DARL"]["vs_baseline"]
+    assert vs["ci95_kind"] == "95% percentile bootstrap over seeds, B = 10000"
+    assert vs["t_ci95"] is not None and vs["p_improvement"] == 1.0

@@ -10,9 +10,13 @@ docs/spec.md §5) for the methods of docs/spec.md §9. It writes
   closest approach to an adversary, beside the paper's Table 1 (``PAPER_TABLE1``);
 * ``sensitivity.md`` (when sensitivity jobs ran): success and failure against weaker experts;
 * ``seeds.md``: per method and adversary set (the experts, each sensitivity set: ``zero``,
-  ``lqr-experts@F``), success per training seed, the mean over seeds with a Student-t 95%
-  interval, and the difference from BE paired by seed
-  (:func:`darl.reproduce.tables.seed_comparison`);
+  ``lqr-experts@F``), success per training seed, the mean over seeds with a 95% percentile
+  bootstrap interval (B = 10000; the Student-t one beside it), and the difference from BE
+  paired by seed (:func:`darl.reproduce.tables.seed_comparison`); then the method pairs
+  (DARL − MA, DARL − NSA, DARL − SA, MA − SA, NSA − MA, each − BE) paired by seed with their
+  bootstrap intervals and P(X > Y) (:func:`darl.reproduce.pairs.pairs_markdown`), and
+  ``seeds.png``, every seed's success beside the paper's value
+  (:func:`darl.viz.plots.seeds_png`);
 * the figures ``fig4_training.png`` (Stage I and the Stage II evader's training curves),
   ``fig5_test_success.png`` (test success during Stage II), ``stage2_learning.png``,
   ``outcomes.png``, ``crossplay.png`` and ``trajectories/<method>/episode.png`` (+
@@ -29,10 +33,10 @@ from pathlib import Path
 
 from darl.files import atomic_write_text
 from darl.reproduce.diagnostics import collect_diagnostics, diagnostics_markdown
+from darl.reproduce.pairs import PAIRS_NOTE, pairs_markdown
 from darl.reproduce.tables import (
     collect,
     crossplay_markdown,
-    method_pairs_markdown,
     seeds_markdown,
     sensitivity_markdown,
     table1_markdown,
@@ -46,6 +50,7 @@ from darl.viz.figures import (
     outcomes_png,
     render_examples,
 )
+from darl.viz.plots import seeds_png
 
 
 def write_report(
@@ -73,16 +78,14 @@ def write_report(
         atomic_write_text(
             out / "sensitivity.md", "# Sensitivity to the experts' strength\n\n" + sens
         )
-    pairs = method_pairs_markdown(collected)
+    pairs = pairs_markdown(collected)
+    has_seeds_png = seeds_png(collected, out / "seeds.png")
     atomic_write_text(
         out / "seeds.md",
         "# Across training seeds\n\n"
+        + ("![success per seed](seeds.png)\n\n" if has_seeds_png else "")
         + seeds_markdown(collected)
-        + (
-            f"\n## DARL against the other Stage II methods, paired by seed\n\n{pairs}"
-            if pairs
-            else ""
-        ),
+        + (f"\n## Method pairs, paired by seed\n\n{PAIRS_NOTE}\n\n{pairs}" if pairs else ""),
     )
     notes += fig4(root, plan, out / "fig4_training.png")
     notes += fig5(root, plan, out / "fig5_test_success.png")
@@ -215,20 +218,26 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
     lines += [
         "## Across training seeds",
         "",
-        "Success per training seed, the mean over seeds with a Student-t 95% interval "
-        "(clipped to [0, 100] %), and the difference from BE paired by seed (percentage "
-        "points, its interval clipped to [-100, 100]): seed s of every "
+        "Success per training seed, the mean over seeds with a 95% percentile bootstrap "
+        "interval (B = 10000 resamples of the seeds, fixed RNG seed; inside [0, 100] %; the "
+        "Student-t interval, clipped, beside it for continuity), the difference from BE "
+        "paired by seed (percentage points, bootstrap interval, inside [-100, 100]) and "
+        "P(method > BE) over the seeds: seed s of every "
         "learned method starts from seed s's Stage I evader (BE) and meets the same "
         "evaluation episodes. With one seed there is no interval (run `--seeds K`, K ≥ 2); "
         "a paired interval that excludes 0 says the method differs from BE beyond seed noise.",
         "",
+    ]
+    if any(e.get("available") for e in collected["methods"].values()):  # seeds_png drew it
+        lines += ["![success per seed beside the paper's Table 1](seeds.png)", ""]
+    lines += [
         seeds_markdown(collected),
     ]
-    pairs = method_pairs_markdown(collected)
+    pairs = pairs_markdown(collected)
     if pairs:
         lines += [
-            "DARL against each other Stage II method, paired by seed (the paper's ordering: "
-            "DARL > NSA > MA > SA):",
+            "Method pairs (the paper's ordering: DARL > NSA > MA > SA, and each against BE). "
+            + PAIRS_NOTE,
             "",
             pairs,
         ]

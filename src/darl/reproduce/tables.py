@@ -2,10 +2,11 @@
 
 :func:`collect` reads the finished evaluation, cross-play and sensitivity jobs of a reproduction
 root (:mod:`darl.reproduce.runner`) and pools them per method across training seeds
-(:func:`pool`: 95% Wilson intervals on the pooled episodes, Student-t intervals across seeds);
-:func:`seed_comparison` pairs each method with BE seed by seed. The ``*_markdown`` functions
-turn the collected dict into the report's tables: Table 1 beside the paper's (docs/spec.md §5), the
-sensitivity to the experts' strength, the across-seed table and the cross-play table.
+(:func:`pool`: 95% Wilson intervals on the pooled episodes, percentile bootstrap intervals
+across seeds); :func:`seed_comparison` pairs each method with BE seed by seed. The
+``*_markdown`` functions turn the collected dict into the report's tables: Table 1 beside the
+paper's (docs/spec.md §5), the sensitivity to the experts' strength, the across-seed table and
+the cross-play table; the table of method pairs is :func:`darl.reproduce.pairs.pairs_markdown`.
 """
 
 from __future__ import annotations
@@ -17,8 +18,16 @@ from typing import Any
 import numpy as np
 
 from darl.evaluate.protocol import PAPER_TABLE1
-from darl.evaluate.stats import key_order, paired_differences, t_interval, wilson_interval
+from darl.evaluate.stats import (
+    BOOTSTRAP_LABEL,
+    bootstrap_interval,
+    key_order,
+    paired_differences,
+    t_interval,
+    wilson_interval,
+)
 from darl.files import read_json
+from darl.reproduce.pairs import adversary_sets, ci_pct, pairs_markdown, pp
 from darl.viz.figures import OUTCOMES, job_done, plan_jobs
 
 
@@ -29,11 +38,13 @@ def pool(results: list[dict]) -> dict:
     count}``, from the results' ``causes``; empty if they have none). Per outcome: the
     summed ``count``, the pooled ``rate`` and its 95% Wilson interval
     ``ci95`` over all episodes (episode noise only), and across the seeds: ``per_seed``
-    (``{seed: rate}``), ``seed_mean``, ``seed_std`` (sample standard deviation, ddof 1) and
-    ``seed_ci95``, the Student-t 95% interval of the mean over seeds
-    (:func:`~darl.evaluate.stats.t_interval`, clipped to [0, 1]), which also covers the
-    training variance between seeds; ``seed_std`` and ``seed_ci95`` are ``None`` below two
-    seeds.
+    (``{seed: rate}``), ``seed_mean``, ``seed_std`` (sample standard deviation, ddof 1),
+    ``seed_ci95``, the 95% percentile bootstrap interval of the mean over seeds
+    (:func:`~darl.evaluate.stats.bootstrap_interval`: B = 10000, fixed RNG seed, inside
+    [0, 1]), which also covers the training variance between seeds, and ``seed_t_ci95``, the
+    Student-t 95% interval (:func:`~darl.evaluate.stats.t_interval`, clipped to [0, 1]; the
+    earlier interval, kept for continuity); ``seed_std`` and both intervals are ``None`` below
+    two seeds.
     """
     n = sum(r["episodes"] for r in results)
     seeds = [r.get("training_seed") for r in results]
@@ -47,7 +58,8 @@ def pool(results: list[dict]) -> dict:
         k = sum(r[o]["count"] for r in results)
         lo, hi = wilson_interval(k, n) if n else (0.0, 1.0)
         per_seed = [float(r[o]["rate"]) for r in results]
-        ci = t_interval(per_seed)
+        ci = bootstrap_interval(per_seed) if per_seed else None
+        tci = t_interval(per_seed)
         out[o] = {
             "rate": k / n if n else float("nan"),
             "ci95": [lo, hi],
@@ -55,7 +67,8 @@ def pool(results: list[dict]) -> dict:
             "per_seed": {str(s): v for s, v in zip(seeds, per_seed, strict=True)},
             "seed_mean": float(np.mean(per_seed)) if per_seed else None,
             "seed_std": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else None,
-            "seed_ci95": [max(0.0, ci[0]), min(1.0, ci[1])] if ci is not None else None,
+            "seed_ci95": list(ci) if ci is not None else None,
+            "seed_t_ci95": [max(0.0, tci[0]), min(1.0, tci[1])] if tci is not None else None,
         }
     return out
 
@@ -66,16 +79,15 @@ def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
 
     Seed ``s`` of every learned method starts from the same Stage I evader (seed ``s``'s BE)
     and meets the same evaluation episodes, so the per-seed difference removes the Stage I
-    variance and the episode draw; its mean gets a Student-t 95% interval over the seeds
-    (:func:`~darl.evaluate.stats.paired_differences`, clipped to [-1, 1]; ``None`` below
-    two seeds). Returns
-    ``{adversaries: {method: {"seeds", "success_per_seed", "mean", "ci95",
-    "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each sensitivity spec; rates and
-    differences as fractions (not %)."""
-    sets = {"experts": {m: e for m, e in collected["methods"].items() if e.get("available")}}
-    sets |= collected.get("sensitivity", {})
+    variance and the episode draw (:func:`~darl.evaluate.stats.paired_differences`: its mean
+    with the 95% percentile bootstrap interval over the seeds ``ci95``, the Student-t
+    ``t_ci95`` clipped to [-1, 1], P(method > baseline) ``p_improvement``; intervals ``None``
+    below two seeds). Returns ``{adversaries: {method: {"seeds", "success_per_seed", "mean",
+    "ci95", "t_ci95", "vs_baseline"}}}`` with ``adversaries`` = ``"experts"`` and each
+    sensitivity spec, ``ci95`` / ``t_ci95`` the method's seed intervals of :func:`pool`; rates
+    and differences as fractions (not %)."""
     out: dict[str, dict] = {}
-    for spec, by_m in sets.items():
+    for spec, by_m in adversary_sets(collected).items():
         base = by_m.get(baseline)
         rows = {}
         for m, e in by_m.items():
@@ -83,13 +95,14 @@ def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
             vs = None
             if base is not None and m != baseline:
                 vs = paired_differences(per, base["success"]["per_seed"])
-                if vs["ci95"] is not None:  # a difference of two rates lies in [-1, 1]
-                    vs["ci95"] = [max(-1.0, vs["ci95"][0]), min(1.0, vs["ci95"][1])]
+                if vs["t_ci95"] is not None:  # a difference of two rates lies in [-1, 1]
+                    vs["t_ci95"] = [max(-1.0, vs["t_ci95"][0]), min(1.0, vs["t_ci95"][1])]
             rows[m] = {
                 "seeds": sorted(per, key=key_order),
                 "success_per_seed": per,
                 "mean": e["success"]["seed_mean"],
                 "ci95": e["success"]["seed_ci95"],
+                "t_ci95": e["success"].get("seed_t_ci95"),
                 "vs_baseline": vs,
             }
         out[spec] = rows
@@ -198,16 +211,24 @@ def _cause_pct(e: dict, cause: str) -> str:
     return f"{100 * causes.get(cause, 0) / n:.1f}" if causes and n else "—"
 
 
+def _seed_pct(v: dict | None) -> str:
+    if not v or v.get("seed_mean") is None:
+        return "—"
+    return f"{100 * v['seed_mean']:.1f} {ci_pct(v.get('seed_ci95'))}"
+
+
 def table1_markdown(collected: dict) -> str:
     """Table 1 (ours beside the paper's) as Markdown, with how the episodes ended (a failure
     or partial ends by collision or by the 1024-step timeout; a success by the goal) and the
     mean closest approach of the evader's centre to an adversary's body point (m; the mean
-    over seeds of each evaluation's episode mean)."""
+    over seeds of each evaluation's episode mean), and the success rate's mean over the seeds
+    with its 95% percentile bootstrap interval (B = 10000; inside [0, 100])."""
     head = (
         "| method | episodes (seeds) | failure % [95% CI] | partial % [95% CI] "
         "| success % [95% CI] | ended by collision % | ended by timeout % "
-        "| closest approach (m) | paper failure % | paper success % |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n"
+        f"| closest approach (m) | success % over seeds, mean [{BOOTSTRAP_LABEL}] "
+        "| paper failure % | paper success % |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for m, e in collected["methods"].items():
@@ -217,6 +238,7 @@ def table1_markdown(collected: dict) -> str:
             f"| {m} | {eps} | {_pct(e.get('failure'))} | {_pct(e.get('partial'))} | "
             f"{_pct(e.get('success'))} | {_cause_pct(e, 'collision')} | "
             f"{_cause_pct(e, 'timeout')} | {_metres(e.get('closest_approach_m'))} | "
+            f"{_seed_pct(e.get('success'))} | "
             f"{paper.get('failure_pct', '—')} | "
             f"{paper.get('success_pct', '—')} |"
         )
@@ -242,26 +264,17 @@ def sensitivity_markdown(collected: dict) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-def _pp(v: float | None) -> str:
-    return "—" if v is None else f"{100 * v:+.1f}"
-
-
-def _ci_pct(ci: list | None, signed: bool = False) -> str:
-    if ci is None:
-        return "—"
-    f = (lambda x: f"{100 * x:+.1f}") if signed else (lambda x: f"{100 * x:.1f}")
-    return f"[{f(ci[0])}, {f(ci[1])}]"
-
-
 def seeds_markdown(collected: dict, baseline: str = "BE") -> str:
     """The across-seed table of :func:`seed_comparison`: success % per training seed, the
-    mean over seeds with its Student-t 95% interval (clipped to [0, 100] %), and the
-    difference from ``baseline`` paired by seed (percentage points, t interval clipped to
-    [-100, 100])."""
+    mean over seeds with its 95% percentile bootstrap interval (B = 10000, fixed RNG seed;
+    inside [0, 100] %) and its Student-t interval (clipped to [0, 100] %, for continuity), and
+    the difference from ``baseline`` paired by seed (percentage points, bootstrap interval,
+    inside [-100, 100]) with P(method > ``baseline``) over the seeds."""
     comp = seed_comparison(collected, baseline)
     head = (
-        "| adversaries | method | seeds | success % per seed | mean % [95% t CI] "
-        f"| − {baseline} (pp), mean [95% t CI] |\n|---|---|---|---|---|---|\n"
+        f"| adversaries | method | seeds | success % per seed | mean % [{BOOTSTRAP_LABEL}] "
+        f"| [95% t CI] % | − {baseline} (pp), mean [{BOOTSTRAP_LABEL}] "
+        f"| P(method > {baseline}) |\n|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for spec, rows in comp.items():
@@ -269,33 +282,21 @@ def seeds_markdown(collected: dict, baseline: str = "BE") -> str:
             per = ", ".join(f"{100 * r['success_per_seed'][s]:.1f}" for s in r["seeds"])
             mean = "—" if r["mean"] is None else f"{100 * r['mean']:.1f}"
             vs = r["vs_baseline"]
-            diff = "—" if vs is None else f"{_pp(vs['mean'])} {_ci_pct(vs['ci95'], True)}"
+            diff = "—" if vs is None else f"{pp(vs['mean'])} {ci_pct(vs['ci95'], True)}"
+            p = "—" if vs is None or vs["p_improvement"] is None else f"{vs['p_improvement']:.2f}"
             lines.append(
-                f"| {spec} | {m} | {len(r['seeds'])} | {per} | {mean} {_ci_pct(r['ci95'])} "
-                f"| {diff} |"
+                f"| {spec} | {m} | {len(r['seeds'])} | {per} | {mean} {ci_pct(r['ci95'])} "
+                f"| {ci_pct(r['t_ci95'])} | {diff} | {p} |"
             )
     return head + "\n".join(lines) + "\n"
 
 
 def method_pairs_markdown(collected: dict, method: str = "DARL", others=("SA", "MA", "NSA")) -> str:
-    """``method`` minus each of ``others``, paired by training seed (percentage points, mean
-    over the seeds with a Student-t 95% interval), per adversary set: the paper's ordering
-    question (does DARL beat MA, NSA and SA?). Empty when fewer than two of them ran."""
-    lines = []
-    for other in others:
-        for spec, rows in seed_comparison(collected, other).items():
-            vs = rows.get(method, {}).get("vs_baseline")
-            if vs is None:
-                continue
-            per = ", ".join(_pp(vs["differences"][k]) for k in vs["keys"])
-            ci = _ci_pct(vs["ci95"], True)
-            lines.append(f"| {spec} | {method} − {other} | {per} | {_pp(vs['mean'])} {ci} |")
-    if not lines:
-        return ""
-    head = (
-        "| adversaries | difference | per seed (pp) | mean (pp) [95% t CI] |\n|---|---|---|---|\n"
-    )
-    return head + "\n".join(lines) + "\n"
+    """``method`` minus each of ``others``, paired by training seed, per adversary set: the
+    paper's ordering question (does DARL beat MA, NSA and SA?), as rows of
+    :func:`darl.reproduce.pairs.pairs_markdown` (per-seed differences, the mean with its
+    bootstrap and t intervals, P(X > Y)). Empty when fewer than two of them ran."""
+    return pairs_markdown(collected, [(method, o) for o in others])
 
 
 def crossplay_markdown(cp: dict) -> str:
