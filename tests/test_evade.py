@@ -243,22 +243,53 @@ def test_replans_when_the_goal_switches():
     assert float(switched.path[-1, 0]) < 30.0  # now heading back towards the start
 
 
-def test_runs_in_the_test_protocol_against_the_experts():
-    n = 8  # the report's rates come from 64 episodes (same call, n = 64)
-    out = jit_rollout_catmouse(KEY, T, evade_policy(T), expert_adversaries(T), n, False)
-    result = np.asarray(out.result)
-    cause = np.asarray(out.cause)
-    length = np.asarray(out.length)
+N_EXPERTS = 16
+"""Test-protocol episodes against the experts (evaluation key 0) of the two EVADE programs."""
+RECORDED = {"failure": 1.0, "collision": 0.25, "timeout": 0.75}
+"""EVADE's rates in those episodes, recorded 2026-12-25 on the 2-core development machine:
+EVADE never succeeds (the paper: 100% failure), and a quarter of its episodes end in a
+collision, the rest by time-out (over 64 episodes of key 3: 18 collisions, 46 time-outs)."""
+
+
+@pytest.fixture(scope="module")
+def evade_vs_experts():
+    """The same episodes played by the default program (plans only when due, with the
+    shortcuts of darl.agents.evade_fast) and by the plain one (a full plan every step)."""
+    adv = expert_adversaries(T)
+    return tuple(
+        jit_rollout_catmouse(KEY, T, evade_policy(T, plan_when_due=w), adv, N_EXPERTS, False)
+        for w in (True, False)
+    )
+
+
+def test_runs_in_the_test_protocol_against_the_experts(evade_vs_experts):
+    out = evade_vs_experts[0]
+    n = N_EXPERTS
+    result, cause, length = (np.asarray(x) for x in (out.result, out.cause, out.length))
     rates = np.bincount(result, minlength=3) / n
     print(f"EVADE vs experts, {n} episodes: failure/partial/success = {rates}")
-    assert result.shape == (n,) and set(result) <= {0, 1, 2}
-    assert set(cause) <= {GOAL, COLLISION, TIMEOUT}
+    assert result.shape == (n,) and set(cause) <= {GOAL, COLLISION, TIMEOUT}
     assert np.all((length >= 1) & (length <= T.max_steps))
     assert np.all(np.isfinite(np.asarray(out.evader_delta_v)))
     assert np.all(np.asarray(out.closest_approach) > 0.0)
     # an episode that did not collide ran to the limit or reached both goals
     ok = cause != COLLISION
     assert np.all((length[ok] == T.max_steps) | (result[ok] == 2))
+    # the recorded rates, within two episodes (another CPU may round a near-tie otherwise)
+    tol = 2 / n + 1e-9
+    assert rates[0] == pytest.approx(RECORDED["failure"], abs=tol)
+    assert np.mean(cause == COLLISION) == pytest.approx(RECORDED["collision"], abs=tol)
+    assert np.mean(cause == TIMEOUT) == pytest.approx(RECORDED["timeout"], abs=tol)
+
+
+def test_planning_when_due_keeps_every_outcome(evade_vs_experts):
+    """Episode by episode, the default program ends as the plain one: same result, cause
+    and length; the returns agree to float rounding (a near-tie of two bins may send one
+    episode along a slightly different path: one of 64 measured, its return 0.3% off)."""
+    fast, plain = evade_vs_experts
+    for f in ("result", "cause", "length"):
+        np.testing.assert_array_equal(getattr(fast, f), getattr(plain, f), err_msg=f)
+    np.testing.assert_allclose(fast.evader_return, plain.evader_return, rtol=0.01, atol=5.0)
 
 
 @pytest.mark.slow

@@ -82,8 +82,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from darl.agents import evade_fast
 from darl.agents.control import TrackerConfig, track, tracker_gains
 from darl.agents.policy import Policy
+from darl.sparse_cond import sparse_cond
 from darl.config import check_float, check_int
 from darl.world import sensing
 from darl.world.common import WorldParams
@@ -158,12 +160,7 @@ def _angle_bin(rel: jnp.ndarray, r: jnp.ndarray, m: int) -> jnp.ndarray:
     return ia * m + ie
 
 
-def _angle(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
-    """Angle (rad) between vectors a and b (broadcast over leading axes); π/2 if one is zero."""
-    na = jnp.linalg.norm(a, axis=-1)
-    nb = jnp.linalg.norm(b, axis=-1)
-    cos = jnp.sum(a * b, axis=-1) / jnp.maximum(na * nb, 1e-12)
-    return jnp.arccos(jnp.clip(cos, -1.0, 1.0))
+_angle = evade_fast.angle
 
 
 def _catmull_rom(ctrl: jnp.ndarray, n_ctrl: jnp.ndarray, num: int) -> jnp.ndarray:
@@ -189,12 +186,17 @@ def plan_path(
     mask: jnp.ndarray,
     config: EvadeConfig,
     sensor_range: float,
+    fast: bool = True,
 ):
     """One EVADE plan from ``origin`` (3,) m towards ``goal`` (3,) m.
 
     Args:
       points: (N, 3) body points, m (world frame); mask: (N,) bool, which exist.
       sensor_range: R (m), used when ``config.sensor_range`` is None.
+      fast: use the exact shortcuts of :mod:`darl.agents.evade_fast` (one point per occupied
+        bin; exact costs only for the bins that can be cheapest), falling back to the plain
+        computation (``fast=False``, the earlier code) where they cannot decide; the same
+        plan up to float rounding (see that module), from several times fewer operations.
 
     Returns ``(path, brake, waypoints, valid)``: the smoothed path (path_points, 3) m, whether it
     ends at a stop point (the goal, or a hold), the chain (shells, 3) m (unused rows repeat the
@@ -230,7 +232,10 @@ def plan_path(
         proj = dirs[:, 0] * q[0] + dirs[:, 1] * q[1] + dirs[:, 2] * q[2]  # (m²,)
         return jnp.minimum(acc, r2 + q2[n] - 2.0 * r_mid[:, None] * proj[None])
 
-    d2 = jax.lax.fori_loop(0, means.shape[0], nearest, jnp.full((n_sh, m2), jnp.inf, dtype))
+    if fast:
+        d2 = evade_fast.nearest_sq(means, q2, flat, inside, dirs, r_mid)
+    else:
+        d2 = jax.lax.fori_loop(0, means.shape[0], nearest, jnp.full((n_sh, m2), jnp.inf, dtype))
     free = ~occupied
     allowed = free & (d2 >= config.clearance**2)
 
@@ -241,14 +246,23 @@ def plan_path(
     prev_seg = g
     active = jnp.ones((), bool)
     at_goal = jnp.zeros((), bool)
+    overflow = jnp.zeros((), bool)
     waypoints, valid = [], []
     for s in range(n_sh):
         centres = r_mid[s] * dirs  # (m², 3)
         to_c = centres - prev
-        cost = _angle(g - prev, to_c)
-        if s > 0:
-            cost = cost + config.turn_weight * _angle(prev_seg, to_c)
-        best = jnp.argmin(jnp.where(allowed[s], cost, jnp.inf))
+        if fast:
+            seg_s = prev_seg if s > 0 else None
+            best, over = evade_fast.best_bin(
+                g - prev, seg_s, to_c, allowed[s], config.turn_weight, grid.m
+            )
+            # only a shell the chain takes needs its argmin (an idle shell's may be anything)
+            overflow = overflow | (over & active & jnp.any(allowed[s]))
+        else:
+            cost = _angle(g - prev, to_c)
+            if s > 0:
+                cost = cost + config.turn_weight * _angle(prev_seg, to_c)
+            best = jnp.argmin(jnp.where(allowed[s], cost, jnp.inf))
         ok = jnp.any(allowed[s])
         if s == 0:  # fallback: the free bin farthest from the occupied means
             escape = jnp.argmax(jnp.where(free[0], d2[0], -jnp.inf))
@@ -269,7 +283,14 @@ def plan_path(
     ctrl = jnp.concatenate([jnp.zeros((1, 3), dtype), waypoints])
     path = origin + _catmull_rom(ctrl, n_way + 1, config.path_points)
     brake = at_goal | (n_way == 0)
-    return path, brake, origin + waypoints, valid
+    out = (path, brake, origin + waypoints, valid)
+    if not fast:
+        return out
+    # where a shortcut could not decide, the plain plan (only for those plans under vmap)
+    plain = functools.partial(plan_path, config=config, sensor_range=sensor_range, fast=False)
+    return sparse_cond(
+        overflow, lambda op: plain(*op[0]), lambda op: op[1], ((origin, goal, points, mask), out)
+    )
 
 
 @functools.lru_cache(maxsize=32)
@@ -316,20 +337,33 @@ def _path_unsafe(path, index, pos, points, mask, clearance, sensor_range):
 
 
 @functools.lru_cache(maxsize=32)
-def evade_policy(params: WorldParams, config: EvadeConfig = EvadeConfig()) -> Policy:
+def evade_policy(
+    params: WorldParams, config: EvadeConfig = EvadeConfig(), plan_when_due: bool = True
+) -> Policy:
     """The EVADE planner as an evader :class:`~darl.agents.policy.Policy` for ``params``'s world
     (Stage I :class:`ObstacleAvoidanceParams` or Stage II :class:`CatMouseParams`).
 
     ``act`` returns the normalised thrust (3,) in [-1, 1] and the updated :class:`EvadeCarry`.
     Calls with equal arguments return the same (hashable) policy, so jit caches are shared.
+
+    ``plan_when_due`` (default): under ``vmap`` a step plans only for the episodes whose replan
+    is due (:func:`darl.sparse_cond.sparse_cond`) and still running (``act_live``), with the
+    shortcuts of ``plan_path(fast=True)``; False: the earlier program, where the replanning
+    ``lax.cond`` becomes a select and every episode computes a full plain plan every step.
+    Planning when due alone gives the plain program's episodes bit for bit; the shortcuts
+    agree up to float rounding (same results, causes and lengths episode by episode, tested;
+    docs/benchmarks.md has the speeds).
     """
     gains = tracker_gains(params, config.tracker)
     rng = config.sensor_range if config.sensor_range is not None else params.sensor_range
     replan_clear = config.clearance if config.replan_clearance is None else config.replan_clearance
     num = config.path_points
+    cond = sparse_cond if plan_when_due else jax.lax.cond
 
     def plan(pos, goal, points, mask):
-        path, brake, _, _ = plan_path(pos, goal, points, mask, config, params.sensor_range)
+        path, brake, _, _ = plan_path(
+            pos, goal, points, mask, config, params.sensor_range, fast=plan_when_due
+        )
         return path, brake
 
     def init(key, env_state):
@@ -343,7 +377,23 @@ def evade_policy(params: WorldParams, config: EvadeConfig = EvadeConfig()) -> Po
             replans=jnp.ones((), jnp.int32),
         )
 
-    def act(key, obs, env_state, carry: EvadeCarry):
+    # the branches take every input as the operand (no closures), as sparse_cond's vmap needs
+    def replan(op):
+        pos, goal, points, mask, carry, _ = op
+        new_path, brake = plan(pos, goal, points, mask)
+        return EvadeCarry(
+            path=new_path,
+            index=jnp.zeros((), jnp.int32),
+            goal=goal,
+            brake=brake,
+            replans=carry.replans + 1,
+        )
+
+    def keep(op):
+        carry, index = op[4], op[5]
+        return carry.replace(index=index)
+
+    def act_live(key, obs, env_state, carry: EvadeCarry, live):
         pos, vel, goal, points, mask = scene(env_state, params)
         path = carry.path
         j = jnp.arange(num)
@@ -361,22 +411,8 @@ def evade_policy(params: WorldParams, config: EvadeConfig = EvadeConfig()) -> Po
 
         moved = jnp.linalg.norm(goal - carry.goal) > config.goal_change_tol
         unsafe = _path_unsafe(path, index, pos, points, mask, replan_clear, rng)
-        need = (index >= num) | unsafe | moved
-
-        def replan(_):
-            new_path, brake = plan(pos, goal, points, mask)
-            return EvadeCarry(
-                path=new_path,
-                index=jnp.zeros((), jnp.int32),
-                goal=goal,
-                brake=brake,
-                replans=carry.replans + 1,
-            )
-
-        def keep(_):
-            return carry.replace(index=index)
-
-        carry = jax.lax.cond(need, replan, keep, None)
+        need = ((index >= num) | unsafe | moved) & live  # a finished episode plans no more
+        carry = cond(need, replan, keep, (pos, goal, points, mask, carry, index))
         i = jnp.minimum(carry.index, num - 1)
         target = carry.path[i]
         if config.pass_through:
@@ -389,4 +425,7 @@ def evade_policy(params: WorldParams, config: EvadeConfig = EvadeConfig()) -> Po
             target = pos + d * scale
         return track(pos, vel, target, gains), carry
 
-    return Policy(init, act, "evade")
+    def act(key, obs, env_state, carry: EvadeCarry):
+        return act_live(key, obs, env_state, carry, jnp.ones((), bool))
+
+    return Policy(init, act, "evade", act_live=act_live if plan_when_due else None)

@@ -26,9 +26,18 @@ from darl.world.stage2 import CatMouseParams
 
 
 class Policy(NamedTuple):
+    """``init(key, env_state) -> carry``, ``act(key, obs, env_state, carry) -> (action,
+    carry)`` and a display ``name``. Optionally ``act_live(key, obs, env_state, carry, live)``:
+    ``act`` told whether the episode is still running (``live``, a bool); the episode rollouts
+    of :mod:`darl.world.rollout` call it where given, since a finished episode's action and
+    carry are discarded. EVADE uses it to skip its planning there (it would replan every step
+    inside a body it collided with); for a running episode it must return what ``act``
+    returns."""
+
     init: Callable[[jax.Array, Any], Any]
     act: Callable[[jax.Array, jnp.ndarray, Any, Any], tuple[jnp.ndarray, Any]]
     name: str = "policy"
+    act_live: Callable[..., tuple[jnp.ndarray, Any]] | None = None
 
 
 def _no_carry(key, state):

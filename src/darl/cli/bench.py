@@ -87,7 +87,7 @@ def register(sub) -> None:
         help="benchmarks: env steps/s, SAC updates/s, end-to-end training (JSON on stdout)",
         description="Measure speed, not learning: the vectorised envs and adapters (envs), "
         "the SAC learner against the matmul peak and a PyTorch reference (learner), and "
-        "end-to-end Stage II training (train). Each prints JSON; docs/benchmarks.md has "
+        "end-to-end Stage II training (train), EVADE's cost per episode (evade). Each prints JSON; docs/benchmarks.md has "
         "measured numbers.",
         examples="  darl bench envs --out runs/bench_envs.json\n"
         "  darl bench learner --no-torch\n"
@@ -97,6 +97,36 @@ def register(sub) -> None:
     _add_envs(bsub)
     _add_learner(bsub)
     _add_train(bsub)
+    _add_evade(bsub)
+
+
+def _evade(args) -> None:
+    from darl.bench.evade import bench_evade
+
+    bench_evade(args.episodes, args.repeats, args.seed, args.out)
+
+
+def _add_evade(bsub) -> None:
+    be = command(
+        bsub,
+        "evade",
+        help="EVADE's cost per episode: when-due planning vs a plan every step (JSON)",
+        description="Play test-protocol episodes against the experts with EVADE (plans only "
+        "when due), the plain EVADE program (a full plan every step) and a rule evader, time "
+        "them, and check that both EVADE programs end every episode alike; print the JSON.",
+        examples="  darl bench evade\n  darl bench evade --episodes 256 --out runs/evade.json",
+    )
+    be.add_argument(
+        "--episodes", type=positive_int("--episodes"), default=64, help="episodes per call"
+    )
+    be.add_argument(
+        "--repeats", type=positive_int("--repeats"), default=2, help="timed calls (best of)"
+    )
+    be.add_argument("--seed", type=int, default=3, help="evaluation seed of the first call")
+    be.add_argument(
+        "--out", type=Path, default=None, metavar="FILE", help="also write the JSON here"
+    )
+    be.set_defaults(func=_evade)
 
 
 def _ints(name: str):

@@ -20,6 +20,16 @@ from darl.world import stage1, stage2
 from darl.world.dynamics import sanitize_action
 
 
+def act_while_running(policy, live, key, obs, state, carry):
+    """``policy.act(key, obs, state, carry)``, or ``policy.act_live(..., live)`` where the
+    policy has it (told whether the episode is still running, so it may skip work whose
+    result the rollout discards)."""
+    act_live = getattr(policy, "act_live", None)
+    if act_live is None:
+        return policy.act(key, obs, state, carry)
+    return act_live(key, obs, state, carry, live)
+
+
 def auto_reset(reset_fn: Callable, step_fn: Callable, observe_fn: Callable | None = None):
     """Wrap ``step_fn`` so a finished episode restarts at once (gymnax / JaxMARL style).
 
@@ -110,11 +120,11 @@ def rollout_catmouse(
 
         def body(c, k_t):
             k1, k2 = jax.random.split(k_t)
-            a_e, ce = evader.act(k1, c["obs"]["evader"], c["state"], c["ce"])
+            alive = ~c["done"]
+            a_e, ce = act_while_running(evader, alive, k1, c["obs"]["evader"], c["state"], c["ce"])
             a_a, ca = adversary.act(k2, c["obs"]["adversary"], c["state"], c["ca"])
             acts = {"evader": a_e, "adversary": a_a}
             st, obs, rew, term, trunc, info = stage2.step(k_t, c["state"], acts, params)
-            alive = ~c["done"]
             live_a = c["state"].adv_active & alive
             thrust_e = jnp.linalg.norm(sanitize_action(a_e)) * accel_unit * dt
             thrust_a = jnp.linalg.norm(sanitize_action(a_a), axis=-1) * accel_unit * dt
@@ -208,9 +218,9 @@ def rollout_stage1(
 
         def body(c, k_t):
             state, obs, carry, done, cause, length, ret = c
-            a, carry2 = evader.act(k_t, obs, state, carry)
-            st, ob, r, term, trunc, info = stage1.step(k_t, state, a, params)
             alive = ~done
+            a, carry2 = act_while_running(evader, alive, k_t, obs, state, carry)
+            st, ob, r, term, trunc, info = stage1.step(k_t, state, a, params)
             sel = lambda x, y: jax.tree.map(lambda p, q: jnp.where(alive, p, q), x, y)
             ended = term | trunc
             return (
