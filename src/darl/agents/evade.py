@@ -85,8 +85,8 @@ from flax import struct
 from darl.agents import evade_fast
 from darl.agents.control import TrackerConfig, track, tracker_gains
 from darl.agents.policy import Policy
-from darl.sparse_cond import sparse_cond
 from darl.config import check_float, check_int
+from darl.sparse_cond import sparse_cond
 from darl.world import sensing
 from darl.world.common import WorldParams
 from darl.world.stage1 import Stage1State
