@@ -1,6 +1,7 @@
 """The documentation keeps working: the README's Python examples run, and every internal link
 in README.md and docs/*.md points at something in the repository (docs/test-suite.md)."""
 
+import json
 import re
 import unicodedata
 from pathlib import Path
@@ -144,3 +145,23 @@ def test_citation_version_matches_package():
     cff = (ROOT / "CITATION.cff").read_text(encoding="utf-8")
     assert re.search(rf"^version:\s*{re.escape(version)}\s*$", cff, re.MULTILINE)
     assert "2409.17443" in cff
+
+
+def test_readme_table1_is_written_from_the_data_file(tmp_path):
+    """The README's Table 1 block is exactly what darl.reproduce.pages renders from
+    docs/data/results.json (rewrite it with `python -m darl.reproduce.pages`); one changed
+    digit in either fails."""
+    from darl.reproduce import pages
+
+    results = ROOT / "docs" / "data" / "results.json"
+    text = README.read_text(encoding="utf-8")
+    assert pages.readme_block(text) == pages.readme_table1(json.loads(results.read_text()))
+    # the check is live: a changed digit is caught, and update_readme restores the block
+    bad = text.replace("| 48.5 |", "| 48.6 |", 1)
+    assert bad != text
+    (tmp_path / "docs" / "data").mkdir(parents=True)
+    (tmp_path / "README.md").write_text(bad, encoding="utf-8")
+    (tmp_path / "docs" / "data" / "results.json").write_text(results.read_text())
+    assert pages.readme_block(bad) != pages.readme_table1(json.loads(results.read_text()))
+    assert pages.update_readme(tmp_path / "README.md", tmp_path / "docs/data/results.json")
+    assert (tmp_path / "README.md").read_text(encoding="utf-8") == text
