@@ -1,15 +1,14 @@
 """The training games of Stage II runs, per seed: a selection signal that is not the test set.
 
-    python scripts/training_games.py 'A10=runs/lever_anchor10/seed{s}' \\
-        'A3=runs/lever_anchor3/seed{s}' [--seeds 0-4] [--last 10]
+    python scripts/training_games.py 'DARL=runs/s2_darl/seed{s}' \\
+        'MA=runs/s2_ma/seed{s}' [--seeds 0-4] [--last 10]
 
 Each ``NAME=PATTERN`` names a `darl train stage2 --out` directory of seed ``{s}``. From its
 ``metrics.jsonl`` prints, per seed: the handover step and the evader's (BE's) win rate there
 (``handover/*``), the evader's training success % over the first 5 and the last ``--last``
 evader-phase chunks (``train/success_rate``, every training episode that ended in the chunk,
 the unopposed ones of ``stage2.unopposed_fraction`` included) with the time-out % of the
-last, and the mean ``evader/anchor_kl`` (nats per action dimension) of the last chunks. A
-seed whose run has no final ``evader.msgpack`` is skipped. Reads nothing of the test
+last. A seed whose run has no final ``evader.msgpack`` is skipped. Reads nothing of the test
 protocol, so it may choose between levers (the selection rule: never choose on the test experts).
 """
 
@@ -38,7 +37,6 @@ def summary(run: Path, last: int) -> dict | None:
         "first": 100 * mean(evader[:5], "train/success_rate"),
         "last": 100 * mean(evader[-last:], "train/success_rate"),
         "timeout": 100 * mean(evader[-last:], "train/timeout_rate"),
-        "anchor_kl": mean(evader[-last:], "evader/anchor_kl"),
     }
 
 
@@ -57,9 +55,9 @@ def main() -> None:
         ap.error(f"--last must be >= 1, got {args.last}")
     print(
         "| run | seed | handover step | BE's win % at the handover | training success % "
-        f"(first 5 evader chunks) | (last {args.last}) | time-out % (last) | anchor KL (last) |"
+        f"(first 5 evader chunks) | (last {args.last}) | time-out % (last) |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for spec in args.runs:
         name, sep, pattern = spec.partition("=")
         if not sep or "{s}" not in pattern:
@@ -72,14 +70,13 @@ def main() -> None:
             got.append(row)
             print(
                 f"| {name} | {s} | {row['t_switch']:.0f} | {row['handover_win']:.0f} | "
-                f"{row['first']:.1f} | {row['last']:.1f} | {row['timeout']:.1f} | "
-                f"{row['anchor_kl']:.3f} |"
+                f"{row['first']:.1f} | {row['last']:.1f} | {row['timeout']:.1f} |"
             )
         if got:
             m = {k: sum(r[k] for r in got) / len(got) for k in got[0]}
             print(
                 f"| {name} | mean of {len(got)} | | {m['handover_win']:.0f} | {m['first']:.1f} | "
-                f"{m['last']:.1f} | {m['timeout']:.1f} | {m['anchor_kl']:.3f} |"
+                f"{m['last']:.1f} | {m['timeout']:.1f} |"
             )
 
 

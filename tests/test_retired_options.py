@@ -1,5 +1,6 @@
-"""Removed options (:data:`darl.train.sections.RETIRED_KEYS`): studies that measured no gain or a
-loss left the code, their records stay in docs/notebook.md. A saved config that holds one at its
+"""Removed options (:data:`darl.train.sections.RETIRED_KEYS`): options beyond the paper whose
+studies measured no gain, a loss, or too little to keep, left the code; their records stay in
+docs/notebook.md. A saved config that holds one at its
 off value still loads; any other value is an error naming the option, the value and the last
 commit that has it, and a run trained with one is not called corrupt."""
 
@@ -24,6 +25,11 @@ ON = {
     ("stage2", "scripted_fraction"): 0.5,
     ("stage2", "scripted_cruise"): 0.3,
     ("stage2", "evader_noise_correlation"): 0.95,
+    ("stage2", "handover_win_rate"): 0.5,
+    ("stage2", "anchor_kl"): 10.0,
+    ("stage2", "anchor_kl_decay"): 512,
+    ("stage2", "teacher_bc"): 50.0,
+    ("stage2", "teacher_bc_decay"): 128,
 }
 
 

@@ -320,8 +320,22 @@ def _applied_grad_norm(opt_state):
     return float(optax.tree.norm(mu)) / (1.0 - 0.9)
 
 
+@pytest.fixture(scope="module")
+def squared_update():
+    """A learner with the squared TD loss (``critic_loss="squared"``), whose critic gradient
+    grows with the reward scale (the default Huber loss bounds each TD error's pull at 1)."""
+    sq = S.make_sac(
+        S.SACConfig(hidden=HIDDEN, batch_size=B, critic_loss="squared"), OBS_DIM, ACT_DIM
+    )
+    return sq, jax.jit(sq.init)(jax.random.PRNGKey(0)), jax.jit(sq.update)
+
+
 @pytest.mark.parametrize("reward_scale", [1.0, 1e6])
-def test_gradient_clipping_bounds_applied_gradient(sac, state, update_fn, reward_scale):
+def test_gradient_clipping_bounds_applied_gradient(
+    sac, state, update_fn, squared_update, reward_scale
+):
+    if reward_scale > 1.0:  # only a squared loss drives the critic gradient past the clip
+        sac, state, update_fn = squared_update
     clip = sac.config.grad_clip
     batch = _batch(jax.random.PRNGKey(13), reward_scale=reward_scale)
     new, m = update_fn(state, batch, jax.random.PRNGKey(14))
@@ -467,85 +481,3 @@ def test_update_vmap_two_learners_reduces_critic_loss():
     a0, a1 = (jax.tree_util.tree_map(lambda x, i=i: x[i], final.actor_params) for i in (0, 1))
     d = jax.tree_util.tree_map(lambda a, b: a - b, a0, a1)
     assert float(optax.tree.norm(d)) > 0.0
-
-
-# ---------------------------------------------------------------- anchor (trust region)
-def test_anchor_kl_loss_formula():
-    key = jax.random.PRNGKey(31)
-    k1, k2, k3 = jax.random.split(key, 3)
-    mean = jax.random.normal(k1, (8, ACT_DIM))
-    log_std = 0.3 * jax.random.normal(k2, (8, ACT_DIM))
-    mean_0 = mean + jax.random.normal(k3, (8, ACT_DIM))
-    loss, kl = S.anchor_kl_loss(mean, log_std, mean_0, log_std - 0.2, 2.5)
-    want = np.mean(np.asarray(S.gaussian_kl(mean, log_std, mean_0, log_std - 0.2)))
-    assert float(kl) == pytest.approx(want, rel=1e-6) and float(kl) > 0.0
-    assert float(loss) == pytest.approx(2.5 * want, rel=1e-6)
-    same_loss, same_kl = S.anchor_kl_loss(mean, log_std, mean, log_std, 2.5)
-    assert float(same_kl) == pytest.approx(0.0, abs=1e-6) and float(same_loss) == pytest.approx(
-        0.0, abs=1e-5
-    )
-
-
-def test_anchor_pulls_the_actor_towards_the_anchor(sac, state):
-    """Updates with a heavy anchor weight keep the actor closer to the anchor than updates
-    without it; with weight 0 the update equals the plain update (to float rounding: XLA fuses
-    the extra zero-weighted term differently)."""
-    anchor = jax.jit(sac.init)(jax.random.PRNGKey(5)).actor_params
-    obs = jax.random.normal(jax.random.PRNGKey(6), (64, OBS_DIM))
-
-    def kl_to_anchor(p):
-        m, ls = sac.actor.apply(p, obs)
-        m0, ls0 = sac.actor.apply(anchor, obs)
-        return float(jnp.mean(S.gaussian_kl(m, ls, m0, ls0)))
-
-    @jax.jit
-    def run(s, w):
-        def body(i, s):
-            b = _batch(jax.random.fold_in(jax.random.PRNGKey(7), i))
-            return sac.update(s, b, jax.random.PRNGKey(i), 0.0, None, anchor, w)[0]
-
-        return jax.lax.fori_loop(0, 40, body, s)
-
-    start = kl_to_anchor(state.actor_params)
-    free, pulled = run(state, 0.0), run(state, 50.0)
-    assert kl_to_anchor(pulled.actor_params) < 0.5 * start
-    assert kl_to_anchor(pulled.actor_params) < kl_to_anchor(free.actor_params)
-    b = _batch(jax.random.PRNGKey(8))
-    s0, m0 = jax.jit(sac.update)(state, b, jax.random.PRNGKey(9))
-    s1, m1 = jax.jit(lambda s, b, k: sac.update(s, b, k, 0.0, None, anchor, 0.0))(
-        state, b, jax.random.PRNGKey(9)
-    )
-    for x, y in zip(jax.tree.leaves(s0), jax.tree.leaves(s1), strict=True):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-7)
-    assert "anchor_kl" in m1 and "anchor_kl" not in m0
-    assert float(m1["anchor_kl"]) > 0.0
-
-
-# ---------------------------------------------------------------- imitation (teacher_bc)
-def test_imitation_loss_formula_and_pull(sac, state):
-    """``w * mean (tanh(mu) - a_T)^2``; updates with a heavy weight bring the actor's
-    deterministic action to a fixed teacher action, updates without it do not."""
-    mean = jnp.array([[0.0, 1.0, -2.0]])
-    target = jnp.array([[0.5, 0.0, -1.0]])
-    loss, mse = S.imitation_loss(mean, target, 3.0)
-    want = np.mean((np.tanh(np.asarray(mean)) - np.asarray(target)) ** 2)
-    assert float(mse) == pytest.approx(want, rel=1e-6) and float(loss) == pytest.approx(3 * want)
-    teacher = jnp.broadcast_to(jnp.array([0.6, -0.4], jnp.float32), (B, ACT_DIM))
-
-    @jax.jit
-    def run(s, w):
-        def body(i, s):
-            b = _batch(jax.random.fold_in(jax.random.PRNGKey(17), i))
-            return sac.update(s, b, jax.random.PRNGKey(i), 0.0, None, None, 0.0, teacher, w)[0]
-
-        return jax.lax.fori_loop(0, 150, body, s)
-
-    def error(p):
-        m, _ = sac.actor.apply(p, _batch(jax.random.PRNGKey(18))["obs"])
-        return float(jnp.mean(jnp.square(jnp.tanh(m) - teacher)))
-
-    free, pulled = run(state, 0.0), run(state, 100.0)
-    assert error(pulled.actor_params) < 0.5 * error(state.actor_params)
-    assert error(pulled.actor_params) < 0.5 * error(free.actor_params)
-    _, m = jax.jit(sac.update)(state, _batch(jax.random.PRNGKey(8)), jax.random.PRNGKey(9))
-    assert "teacher_mse" not in m

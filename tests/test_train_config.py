@@ -33,7 +33,9 @@ def test_paper_preset_is_the_spec():
     for sac in (cfg.sac, cfg.adversary_sac):
         assert sac.hidden == (512, 512)
         assert sac.batch_size == 256
-        assert sac.training_intensity == 3.0
+        # the reference's RLlib native rate, not the paper table's 3 (docs/spec.md §7, §12)
+        assert sac.training_intensity == 0.64
+        assert sac.critic_loss == "huber"
         assert sac.buffer_capacity == 10_000_000
         assert sac.target_entropy == 0.3
         assert sac.gamma == 0.99 and sac.grad_clip == 10.0

@@ -7,7 +7,7 @@ Three rooms: the hyperparameters (:class:`SACConfig`, :func:`updates_per_insert`
 divergent KL loss ``L_KL_i = w / (n - 1) * sum_{j != i} (c_KL - KL_ij)^2`` and its schedule)
 are :mod:`darl.agents.sac_losses`; this module holds the learner state (:class:`SACState`),
 the optimiser (:func:`make_optimizer`) and :func:`make_sac`, which builds the networks, the
-critic loss (eq. 5), the actor loss (eq. 7 [+ L_KL] [+ anchor]) and the update step. It
+critic loss (eq. 5), the actor loss (eq. 7 [+ L_KL]) and the update step. It
 re-exports every name of the other two, so ``from darl.agents.sac import ...`` keeps working.
 
 All three gradient steps of :meth:`SAC.update` are computed from the same parameter
@@ -50,10 +50,8 @@ from darl.agents.sac_losses import (
     LOG_SQRT_2PI,
     Params,
     alpha_loss,
-    anchor_kl_loss,
     divergent_kl_loss,
     gaussian_kl,
-    imitation_loss,
     kl_schedule,
     log1m_tanh_sq,
     stack_others,
@@ -80,8 +78,6 @@ __all__ = [
     "SACConfig",
     "SACState",
     "alpha_loss",
-    "anchor_kl_loss",
-    "imitation_loss",
     "cast_hidden_kernels",
     "divergent_kl_loss",
     "gaussian_kl",
@@ -281,14 +277,8 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         key: jax.Array,
         kl_weight: jax.Array | float = 0.0,
         other_actor_params: Params | None = None,
-        anchor_actor_params: Params | None = None,
-        anchor_weight: jax.Array | float = 0.0,
-        teacher_action: jax.Array | None = None,
-        teacher_weight: jax.Array | float = 0.0,
     ) -> tuple[jax.Array, dict]:
-        """``J_pi = mean_B[alpha log pi(a~|s) - min_k Q_k(s, a~)]`` (eq. 7) + ``L_KL`` if given
-        + the anchor term :func:`anchor_kl_loss` if ``anchor_actor_params`` is given
-        + the imitation term :func:`imitation_loss` if ``teacher_action`` ``[B, act_dim]`` is.
+        """``J_pi = mean_B[alpha log pi(a~|s) - min_k Q_k(s, a~)]`` (eq. 7) + ``L_KL`` if given.
 
         ``alpha`` and the critic are held fixed (only ``actor_params`` is differentiated by
         :meth:`update`). ``other_actor_params``: the n-1 other policies stacked on axis 0
@@ -310,15 +300,6 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             loss = loss + kl_loss
             aux["kl_loss"] = kl_loss
             aux["kl_pairs"] = kl_pairs
-        if anchor_actor_params is not None:
-            mean_0, log_std_0 = actor.apply(anchor_actor_params, obs)
-            a_loss, a_kl = anchor_kl_loss(mean, log_std, mean_0, log_std_0, anchor_weight)
-            loss = loss + a_loss
-            aux["anchor_kl"] = a_kl
-        if teacher_action is not None:
-            t_loss, t_mse = imitation_loss(mean, teacher_action, teacher_weight)
-            loss = loss + t_loss
-            aux["teacher_mse"] = t_mse
         return loss, aux
 
     def bound_alpha_loss(log_alpha: jax.Array, log_prob: jax.Array) -> jax.Array:
@@ -331,10 +312,6 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         key: jax.Array,
         kl_weight: jax.Array | float = 0.0,
         other_actor_params: Params | None = None,
-        anchor_actor_params: Params | None = None,
-        anchor_weight: jax.Array | float = 0.0,
-        teacher_action: jax.Array | None = None,
-        teacher_weight: jax.Array | float = 0.0,
     ) -> tuple[SACState, dict]:
         """One simultaneous gradient step on critic (eq. 5), actor (eq. 7 [+ L_KL]) and
         temperature (eq. 18), each through ``clip_by_global_norm(grad_clip) -> adam``, then the
@@ -345,10 +322,7 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         Metrics (jnp scalars): critic_loss, actor_loss (total), sac_actor_loss, alpha_loss,
         temperature (alpha before the step), entropy (-mean log pi), q_mean, td_target_mean,
         {critic,actor,alpha}_grad_norm (global norms BEFORE clipping); with other policies:
-        kl_loss, kl_weight, kl_mean and kl_{k} for k < n-1; with an anchor policy
-        (``anchor_actor_params``, a fixed actor such as the Stage I evader): anchor_kl (nats
-        per action dimension) and anchor_weight; with ``teacher_action``: teacher_mse and
-        teacher_weight.
+        kl_loss, kl_weight, kl_mean and kl_{k} for k < n-1.
         """
         k_critic, k_actor = jax.random.split(key)
         (c_loss, c_aux), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
@@ -367,10 +341,6 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             k_actor,
             kl_weight,
             other_actor_params,
-            anchor_actor_params,
-            anchor_weight,
-            teacher_action,
-            teacher_weight,
         )
         t_loss, t_grad = jax.value_and_grad(bound_alpha_loss)(state.log_alpha, a_aux["log_prob"])
 
@@ -414,12 +384,6 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             metrics["kl_mean"] = jnp.mean(kl_pairs)
             for k in range(kl_pairs.shape[0]):
                 metrics[f"kl_{k}"] = kl_pairs[k]
-        if anchor_actor_params is not None:
-            metrics["anchor_kl"] = a_aux["anchor_kl"]
-            metrics["anchor_weight"] = jnp.asarray(anchor_weight, jnp.float32)
-        if teacher_action is not None:
-            metrics["teacher_mse"] = a_aux["teacher_mse"]
-            metrics["teacher_weight"] = jnp.asarray(teacher_weight, jnp.float32)
         return new_state, metrics
 
     return SAC(

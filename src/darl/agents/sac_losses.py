@@ -34,8 +34,7 @@ buffer ``i``; the other policies ``pi_j`` are evaluated on the same ``s`` and he
 (KL between the PRE-squash diagonal Gaussians, in nats per action dimension,
 :func:`gaussian_kl`), added to ``J_pi`` of policy ``i`` (:func:`divergent_kl_loss`);
 ``w(t) = alpha_KL * schedule(t)`` (:func:`kl_schedule`); :func:`stack_others` gives each of
-n vmapped learners its n-1 others. :func:`anchor_kl_loss`: the Stage II trust region to a
-fixed policy (not in the paper).
+n vmapped learners its n-1 others.
 """
 
 from __future__ import annotations
@@ -176,38 +175,6 @@ def divergent_kl_loss(
     kl_pairs = jnp.mean(kl, axis=tuple(range(1, kl.ndim)))
     loss = weight * jnp.mean(jnp.square(c_kl - kl_pairs))
     return loss, kl_pairs
-
-
-def anchor_kl_loss(
-    mean: jax.Array,
-    log_std: jax.Array,
-    mean_0: jax.Array,
-    log_std_0: jax.Array,
-    weight: jax.Array | float,
-) -> tuple[jax.Array, jax.Array]:
-    """Trust-region loss to a fixed anchor policy: ``w * KL(pi || pi_0)`` and the KL.
-
-    ``KL`` is the mean over batch and action dimensions of :func:`gaussian_kl` of the
-    pre-squash Gaussians (tanh is a bijection, so it equals the KL of the squashed policies).
-    The anchor's outputs are stop-gradiented. Not in the paper: a Stage II option (darl's
-    ``stage2.anchor_kl``) that keeps the evader near its Stage I policy.
-    """
-    mean_0 = jax.lax.stop_gradient(mean_0)
-    log_std_0 = jax.lax.stop_gradient(log_std_0)
-    kl = jnp.mean(gaussian_kl(mean, log_std, mean_0, log_std_0))
-    return weight * kl, kl
-
-
-def imitation_loss(
-    mean: jax.Array, target_action: jax.Array, weight: jax.Array | float
-) -> tuple[jax.Array, jax.Array]:
-    """Behaviour-cloning term to a teacher's actions: ``w * mean_B,d (tanh(mu) - a_T)^2`` and
-    the mean squared error, ``mu`` the actor's pre-squash mean (so the policy's deterministic
-    action is pulled to the teacher's). ``target_action`` is stop-gradiented. Not in the
-    paper: a Stage II option (darl's ``stage2.teacher_bc``)."""
-    target_action = jax.lax.stop_gradient(target_action)
-    mse = jnp.mean(jnp.square(jnp.tanh(mean) - target_action))
-    return weight * mse, mse
 
 
 def kl_schedule(

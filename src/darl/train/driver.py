@@ -66,10 +66,6 @@ def _updates_counted(state) -> dict:
     return {"updates": _num_updates(state)}
 
 
-def _unchanged(state, scalars: dict, env_steps: int):
-    return state
-
-
 class RunView(NamedTuple):
     """How :func:`drive` reads a trainer's state; the defaults fit the single-agent
     :class:`~darl.train.single.AgentRunState`.
@@ -82,9 +78,7 @@ class RunView(NamedTuple):
     ``scalars(state, env_steps)``: more scalars logged after ``perf/*``;
     ``checkpoint_extra(state)``: the checkpoint sidecar's ``extra``; ``counters(state)``: the
     counters of the returned summary (after ``env_steps``); ``steps_per_s``: whether the
-    summary has ``env_steps_per_s``; ``advance(state, scalars, env_steps)``: the state the
-    next chunk starts from, given this chunk's scalars (Stage II's adaptive handover sets its
-    switch step there; default: unchanged).
+    summary has ``env_steps_per_s``.
     """
 
     buffers: tuple[str, ...] = ("buffer",)
@@ -95,7 +89,6 @@ class RunView(NamedTuple):
     checkpoint_extra: Callable[[Any], dict | None] = _updates_counted
     counters: Callable[[Any], dict] = _updates_counted
     steps_per_s: bool = True
-    advance: Callable[[Any, dict, int], Any] = _unchanged
 
 
 class Member(NamedTuple):
@@ -135,16 +128,6 @@ def drive(
             return trainer.init(jax.random.PRNGKey(run.seed))
 
     return drive_seeds([Member(trainer, run, config_json, out, view)], resume, init, **kw)[0]
-
-
-def _put(state, i: int, old, new):
-    """``state`` (seed axis first) with seed ``i``'s fields that ``new`` replaced (fields
-    that are not the very objects of ``old``) set from ``new``."""
-    for f in state.__dataclass_fields__:
-        if getattr(new, f) is not getattr(old, f):
-            value = jax.tree.map(lambda b, x: b.at[i].set(x), getattr(state, f), getattr(new, f))
-            state = state.replace(**{f: value})
-    return state
 
 
 def drive_seeds(
@@ -301,11 +284,6 @@ def drive_seeds(
                 per_seed.append(scalars)
             env_steps = (c + 1) * chunk_steps
             ps = parts(state)
-            for i, m in enumerate(members):
-                new = m.view.advance(ps[i], per_seed[i], env_steps)
-                if new is not ps[i]:
-                    state = new if not batched else _put(state, i, ps[i], new)
-                    ps[i] = new
             final_chunk = c == n_chunks - 1
             due_eval = final_chunk or crossed(env_steps, run.eval_interval)
             if due_eval:

@@ -158,9 +158,17 @@ RETIRED_KEYS = {
     ("stage2", "scripted_fraction"): (0.0, "09f708f"),
     ("stage2", "scripted_cruise"): (0.6, "09f708f"),
     ("stage2", "evader_noise_correlation"): (0.0, "31af04d"),
+    ("stage2", "handover_win_rate"): (0.0, "74e58d7"),
+    ("stage2", "anchor_kl"): (0.0, "74e58d7"),
+    ("stage2", "anchor_kl_decay"): (0, "74e58d7"),
+    ("stage2", "teacher_bc"): (0.0, "74e58d7"),
+    ("stage2", "teacher_bc_decay"): (0, "74e58d7"),
 }
-"""Options that were studied, measured no gain or a loss and removed: ``(off value, commit)``,
-the value that ran the code as it is now and the last commit (short hash) that has the option.
+"""Options beyond the paper that were removed: ``(off value, commit)``, the value that ran the
+code as it is now and the last commit (short hash) that has the option. Most were studied and
+measured no gain or a loss; the last five (the adaptive handover, the anchor to the Stage I
+evader and the cloning term, with their decays) went so that the learner keeps to the paper
+(the handover ran only with the anchor, the cloning decay never ran).
 A saved run config (``config.json``) that holds them at the off value still loads; any other
 value is a :class:`RetiredOptionError` naming the option, the study's record (docs/notebook.md)
 and that commit."""
@@ -180,7 +188,7 @@ class RetiredOptionError(ValueError):
 
     @staticmethod
     def _why() -> str:
-        return "its study measured no gain or a loss; the record is in docs/notebook.md"
+        return "it was beyond the paper; the record of its study is in docs/notebook.md"
 
     def _there(self, run: str) -> str:
         c = self.commit

@@ -74,28 +74,13 @@ def chunk_summary(acc: dict, n_pol: int) -> dict[str, float]:
 
 def stage2_view(trainer: Stage2Trainer) -> RunView:
     """How the driver reads a Stage II state of ``trainer``'s run (its config and evaluation
-    key): the evader's actor, the update counters, the adaptive handover and the handover
-    diagnostics of the chunk that ends the adversary phase."""
-    s2 = trainer.config.stage2
+    key): the evader's actor, the update counters and the handover diagnostics of the chunk
+    that ends the adversary phase."""
     n_pol = trainer.n_policies
     chunk_steps = trainer.config.run.num_envs * trainer.config.run.chunk_iterations
 
     def updates(state: Stage2TrainState) -> int:
         return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
-
-    def advance(state: Stage2TrainState, scalars: dict, env_steps: int) -> Stage2TrainState:
-        """The adaptive handover (``stage2.handover_win_rate``): the adversary phase ends at
-        the first chunk end, after the adversaries' warm-up, where the evader's training
-        success rate is at or below the target (at least 20 episodes ended in the chunk)."""
-        if s2.handover_win_rate <= 0 or env_steps >= int(state.t_switch):
-            return state
-        if env_steps <= trainer.adversary_sac.config.warmup_steps:
-            return state
-        if scalars.get("train/episodes", 0) < 20:
-            return state
-        if scalars.get("train/success_rate", 1.0) > s2.handover_win_rate:
-            return state
-        return state.replace(t_switch=jnp.asarray(env_steps, jnp.int32))
 
     def scalars(state: Stage2TrainState, env_steps: int) -> dict:
         t_switch = int(state.t_switch)
@@ -124,7 +109,6 @@ def stage2_view(trainer: Stage2Trainer) -> RunView:
             "adversary_updates": [int(x) for x in state.adversary_updates],
         },
         steps_per_s=False,
-        advance=advance,
     )
 
 

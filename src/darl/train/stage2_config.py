@@ -66,26 +66,10 @@ class Stage2Config:
         kl_alpha: alpha of the divergent-loss weight w(t) = alpha * schedule(t) (paper 100).
         kl_c: c_KL, target KL in nats per action dimension (1.0).
         kl_t_start, kl_t_stop: linear decay window of schedule(t), env steps (0, 10M).
-        handover_win_rate: not in the paper (0 = off, the paper's fixed
-            ``t_update``). In (0, 1): the adversary phase ends at the first chunk end where
-            the evader's training success rate over the chunk is at or below this value, or
-            at ``t_update`` at the latest; the evader phase then runs to ``total_steps``.
-        anchor_kl: not in the paper (0 = off). Weight of a trust-region term ``w *
-            KL(pi || pi_BE)`` in the evader's actor loss, ``pi_BE`` the Stage I evader
-            (:func:`darl.agents.sac.anchor_kl_loss`).
-        anchor_kl_decay: env steps after the handover over which the anchor weight falls
-            linearly from ``anchor_kl`` to 0 (0 = it stays ``anchor_kl``).
         unopposed_fraction: not in the paper (0 = off). In the evader phase each training
             episode is, with this probability, played against adversaries that do not thrust
             (as the ``zero`` adversaries of the test), so that the evader keeps flying to its
             goal around bodies that stand still.
-        teacher_bc: not in the paper (0 = off). Weight w of a behaviour-cloning term
-            ``w * mean (tanh(mu(s)) - a_rule(s))^2`` in the evader's actor loss on every
-            sampled batch, ``a_rule`` the ``sensed-reactive`` rule's action for the batch's
-            observations (:func:`darl.agents.sac.imitation_loss`); evader phase only.
-        teacher_bc_decay: env steps after the handover over which the cloning weight falls
-            linearly from ``teacher_bc`` to 0 (0 = it stays ``teacher_bc``), so that the
-            evader's own SAC objective alone shapes the rest of its training.
         evader_n_step: not in the paper (0 = ``sac.n_step``, which also sets Stage I). Steps
             of the evader's multi-step TD target in Stage II alone, integer in [0, 64]
             (``sac.n_step``'s meaning); the ``quick`` preset's 10 was measured on a Stage I
@@ -107,12 +91,7 @@ class Stage2Config:
     kl_c: float = 1.0
     kl_t_start: float = 0.0
     kl_t_stop: float = 10_000_000.0
-    handover_win_rate: float = 0.0
-    anchor_kl: float = 0.0
-    anchor_kl_decay: int = 0
     unopposed_fraction: float = 0.0
-    teacher_bc: float = 0.0
-    teacher_bc_decay: int = 0
     evader_n_step: int = 0
     update_counting: str = "steps"
 
@@ -128,15 +107,8 @@ class Stage2Config:
         check_float("stage2.kl_t_start", self.kl_t_start, low=0.0)
         check_float("stage2.kl_t_stop", self.kl_t_stop, low=self.kl_t_start)
         check_float(
-            "stage2.handover_win_rate", self.handover_win_rate, low=0.0, high=1.0, high_open=True
-        )
-        check_float("stage2.anchor_kl", self.anchor_kl, low=0.0)
-        check_int("stage2.anchor_kl_decay", self.anchor_kl_decay, low=0)
-        check_float(
             "stage2.unopposed_fraction", self.unopposed_fraction, low=0.0, high=1.0, high_open=True
         )
-        check_float("stage2.teacher_bc", self.teacher_bc, low=0.0)
-        check_int("stage2.teacher_bc_decay", self.teacher_bc_decay, low=0)
         check_int("stage2.evader_n_step", self.evader_n_step, low=0, high=64)
         if self.update_counting not in UPDATE_COUNTING:
             raise ValueError(

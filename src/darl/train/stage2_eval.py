@@ -7,8 +7,7 @@
   trained adversary policies in the training world, as in training (sampled actions, one
   policy per episode), at the moment the evader starts learning.
 
-The evader-phase aids beyond the paper (anchor, cloning, unopposed episodes, the adversary
-curriculum) are :mod:`darl.train.stage2_aids`.
+The evader-phase aid beyond the paper (unopposed episodes) is in :mod:`darl.train.stage2_aids`.
 """
 
 from __future__ import annotations

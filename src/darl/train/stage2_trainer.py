@@ -57,13 +57,7 @@ from darl.agents import replay
 from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
 from darl.train.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
-from darl.train.stage2_aids import (
-    ANCHOR_METRICS,
-    TEACHER_METRICS,
-    adversary_actions,
-    draw_unopposed,
-    evader_update,
-)
+from darl.train.stage2_aids import adversary_actions, draw_unopposed
 from darl.train.stage2_eval import make_evaluate, make_handover
 from darl.train.stage2_policies import (  # noqa: F401  (re-exported)
     policy_updates,
@@ -109,9 +103,8 @@ class Stage2TrainState:
     adversary_updates: jax.Array
     ep_return_e: jax.Array
     ep_return_a: jax.Array
-    t_switch: jax.Array  # env step at which the evader phase starts (stage2.t_update or earlier)
+    t_switch: jax.Array  # env step at which the evader phase starts (stage2.t_update)
     unopposed: jax.Array  # [num_envs] this episode's adversaries do not thrust
-    anchor: Any = None  # the Stage I evader's actor (stage2.anchor_kl > 0), else None
 
 
 class Stage2Trainer(NamedTuple):
@@ -213,10 +206,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     # due updates per group <= (credit + inserted * p) // q with credit <= q - 1
     max_a = max(1, (qa - 1 + n_envs * k_adv * every * pa) // qa)
     zeros_e = metric_template(sac_e, obs_e, act_dim)
-    if s2.anchor_kl > 0:
-        zeros_e = {**zeros_e, **{k: jnp.zeros((), jnp.float32) for k in ANCHOR_METRICS}}
-    if s2.teacher_bc > 0:
-        zeros_e = {**zeros_e, **{k: jnp.zeros((), jnp.float32) for k in TEACHER_METRICS}}
     with_others = n_pol - 1 if n_pol >= 2 else 0
     zeros_a = metric_template(sac_a, obs_a, act_dim, with_others)
     cols = n_envs * k_adv
@@ -255,7 +244,6 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             ep_return_a=jnp.zeros((n_envs, k_adv), jnp.float32),
             t_switch=jnp.asarray(s2.t_update, jnp.int32),
             unopposed=jnp.zeros((n_envs,), bool),
-            anchor=evader.actor_params if s2.anchor_kl > 0 else None,
         )
 
     def adversary_updates(learners, buffers, key, n_k, t, axis):
@@ -350,7 +338,7 @@ def _stage2_trainer(config: TrainConfig) -> Stage2Trainer:
             e_gain = jnp.where(adv_phase, 0, n_envs * pe)
             n_e, e_credit = evader_schedule(st.evader_credit, e_gain, qe, group_end)
             evader, e_sums, e_done = run_updates(
-                evader_update(sac_e, s2, env, st.anchor, st.t_switch, t),
+                sac_e.update,
                 st.evader,
                 eb,
                 k_ue,
