@@ -392,7 +392,9 @@ def test_fields_at_hash_neutral_defaults_leave_config_sha_unchanged():
     for section in ("sac", "adversary_sac"):
         assert d[section].pop("matmul_dtype") == "float32"
     for (section, key), neutral in rj.HASH_NEUTRAL_DEFAULTS.items():
-        if key != "matmul_dtype":  # every other neutral field: the preset's default, unhashed
+        if (section, key) in rj.CHANGED_DEFAULTS:  # hashed at its default: stale on purpose
+            assert d[section][key] != neutral, (section, key)
+        elif key != "matmul_dtype":  # every other neutral field: the preset's default, unhashed
             assert d[section].pop(key) == neutral, (section, key)
     for section in ("controller", "controller_sac", "eval"):  # added later; not read by Stage II
         d.pop(section)
@@ -689,4 +691,8 @@ def test_stage2_options_added_later_are_hash_neutral():
     neutral = {key for section, key in rj.HASH_NEUTRAL_DEFAULTS if section == "stage2"}
     assert names - first == neutral
     for key in neutral:
-        assert getattr(Stage2Config(), key) == rj.HASH_NEUTRAL_DEFAULTS[("stage2", key)], key
+        value = rj.HASH_NEUTRAL_DEFAULTS[("stage2", key)]
+        if ("stage2", key) in rj.CHANGED_DEFAULTS:  # a changed default: stale on purpose
+            assert getattr(Stage2Config(), key) != value, key
+        else:
+            assert getattr(Stage2Config(), key) == value, key

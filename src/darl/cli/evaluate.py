@@ -100,6 +100,11 @@ def run(args) -> int:
     from darl.evaluate.protocol import evaluate, markdown_table, write_report
 
     evaders = args.evader or ["scripted"]
+    if "zoo:" in [e.strip() for e in evaders]:  # list the shipped evaders
+        from darl.evaluate.zoo import listing_markdown
+
+        print(listing_markdown(), end="")
+        return 0
     adversaries = args.adversaries or ["experts"]
     params = world_params(evaders, "test", args.preset, args.overrides)
     # resolve everything first, so a bad spec fails before any long run

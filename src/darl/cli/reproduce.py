@@ -208,6 +208,15 @@ def register(subparsers) -> argparse.ArgumentParser:
         metavar="ID",
         help="run only this job id (repeatable; its dependencies must be done); no report",
     )
+    r.add_argument(
+        "--records",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="job records (small, meant to be committed: actor weights, metrics, results, "
+        "config, sha256): a job whose record is in DIR with the same inputs counts as done, "
+        "and every finished job writes its record there (docs/index.md, 'Records')",
+    )
     r.add_argument("--no-report", action="store_true", help="do not write the report")
     r.add_argument("--progress", action="store_true", help="keep the trainers' progress bars")
     ray = r.add_argument_group(
@@ -379,6 +388,7 @@ def run(args) -> int:
         report=not (args.no_report or args.job),
         progress=args.progress,
         batch_seeds={"auto": None, "on": True, "off": False}[args.batch_seeds],
+        records=args.records,
         **executor,
     )
     print(rp.summary_text(result.status))

@@ -251,6 +251,10 @@ def load_evader_actor(
     ``FileNotFoundError`` when the directory or checkpoint is missing.
     """
     det = check_evader_actions(actions)
+    from darl.evaluate import actor_files
+
+    if actor_files.is_actor_record(_run_dir(run_dir)):  # a job record: the actor only
+        return actor_files.load_evader(_run_dir(run_dir), params, det)
     config, sac, learner, stage = _load_evader(run_dir, params)
     label = _method_label(config, stage)
     actor = LearnedActor(config.sac, sac.obs_dim, "evader", f"{label} evader", det)
@@ -326,6 +330,10 @@ def load_adversary_actors(
     observation shape than ``params`` implies; ``FileNotFoundError`` when files are missing.
     """
     d = _run_dir(run_dir)
+    from darl.evaluate import actor_files
+
+    if actor_files.is_actor_record(d):  # a job record: the actors only
+        return actor_files.load_adversaries(d, params)
     meta_e = _finished_evader_meta(d)
     if EVADER_KINDS[meta_e["kind"]] != "stage2":
         raise ValueError(

@@ -112,9 +112,13 @@ def _allowed(role: str) -> str:
 
 
 def _check_spec(spec: Any, role: str) -> str:
+    """``spec`` stripped, a ``zoo:`` spec turned into its record directory
+    (:func:`darl.evaluate.zoo.expand`)."""
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"the {role} spec must be a non-empty string; allowed: {_allowed(role)}")
-    return spec.strip()
+    from darl.evaluate import zoo
+
+    return zoo.expand(spec) if zoo.is_zoo(spec) else spec.strip()
 
 
 def world_params(
@@ -145,7 +149,7 @@ def world_params(
         raise ValueError("--set needs --preset (the config the overrides apply to)")
     found: tuple[str, CatMouseParams] | None = None
     for spec in evader_specs:
-        spec = spec.strip() if isinstance(spec, str) else spec
+        spec = _check_spec(spec, "evader") if isinstance(spec, str) and spec.strip() else spec
         if isinstance(spec, str) and _is_onnx(spec) and Path(spec).expanduser().is_file():
             from darl.evaluate.onnx_evader import model_config
 

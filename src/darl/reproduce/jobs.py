@@ -198,18 +198,19 @@ HASH_NEUTRAL_DEFAULTS = {
     ("adversary_sac", "activation"): "relu",
     ("sac", "n_step"): 1,
     ("adversary_sac", "n_step"): 1,
-    # Stage II options off: the paper's fixed hand-over, no anchor, no unopposed play, no
-    # cloning term
-    ("stage2", "handover_win_rate"): 0.0,
-    ("stage2", "anchor_kl"): 0.0,
-    ("stage2", "anchor_kl_decay"): 0,
+    # Stage II options off: no unopposed play, the evader's n-step target from sac.n_step
     ("stage2", "unopposed_fraction"): 0.0,
-    ("stage2", "teacher_bc"): 0.0,
-    ("stage2", "teacher_bc_decay"): 0,
     ("stage2", "evader_n_step"): 0,
+    # the adversary updates counted per inserted transition, as before the reference audit
+    ("stage2", "update_counting"): "inserts",
 }
 """Config fields added after reproductions were first run, left out of ``config_sha`` while
 they hold the value that runs exactly the older code (so finished jobs stay valid)."""
+
+CHANGED_DEFAULTS = {("stage2", "update_counting")}
+"""Fields of :data:`HASH_NEUTRAL_DEFAULTS` whose default is not the older code's value (the
+audit against the reference, docs/spec.md §12): at the default they enter ``config_sha``, so
+roots finished before the change are stale on purpose."""
 
 
 NOT_HASHED = ("preset", "eval")

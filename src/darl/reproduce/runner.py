@@ -54,8 +54,11 @@ def run_jobs(
     log: Callable[[str], None] = print,
     status_file: bool = True,
     batch_seeds: bool = False,
+    on_finished: Callable[[Job], None] | None = None,
 ) -> dict[str, dict]:
     """Run ``jobs`` (in order; dependencies first) into ``root``; return their status.
+    ``on_finished(job)`` is called after each job that ran here finished (not for the seed
+    batches); :func:`reproduce` writes the job's record with it.
 
     ``batch_seeds``: a training job's siblings of the other seeds that are ready train with
     it as one batched run (:mod:`darl.reproduce.batch`).
@@ -128,6 +131,8 @@ def run_jobs(
         else:
             status[j.id] = {"state": "ran", "kind": j.kind, "out": j.out, "wall_s": done["wall_s"]}
             log(f"[done] {j.id} in {done['wall_s']:.1f} s")
+            if on_finished is not None:
+                on_finished(j)
         if status_file:
             write_status(root, status)
     if status_file:
@@ -201,6 +206,7 @@ def reproduce(
     gpus_per_job: float = 0,
     batch_seeds: bool | None = None,
     max_retries: int | None = None,
+    records: str | Path | None = None,
 ) -> Reproduction:
     """Plan, run (skipping finished jobs) and report a reproduction into ``out``.
 
@@ -212,6 +218,10 @@ def reproduce(
     ``seed<s>/...`` and, with ``report``, the report in ``out/report``
     (:func:`darl.reproduce.report.write_report`; written even when jobs failed, from the
     results that exist). ``only``: run just these job ids (their dependencies must be done).
+    ``records``: a records directory (:mod:`darl.reproduce.records`): a job whose record is
+    there with the same inputs is copied into ``out`` and counts as done (a fresh clone writes
+    the report from the committed records without training), and every job that finishes
+    leaves its record there.
     Raises ``ValueError`` for an unknown preset or method or a bad override before any job runs.
     ``batch_seeds`` (local executor): the seeds of each training job train together in one
     program (:mod:`darl.reproduce.batch`); ``False``: one seed after the other; ``None``
@@ -264,6 +274,17 @@ def reproduce(
     }
     if only is None or not (root / "plan.json").exists():
         atomic_write_text(root / "plan.json", json.dumps(plan, indent=1))
+    on_finished = None
+    if records is not None:
+        from darl.reproduce import records as rec
+
+        got = rec.restore(jobs, records, root)
+        if got:
+            log(f"[rec ] {len(got)} job(s) done from the records in {records}")
+
+        def on_finished(job):
+            rec.write(job, root, records)
+
     if executor == "ray":
         status = ray_executor.run_jobs_ray(
             jobs,
@@ -285,7 +306,12 @@ def reproduce(
             log=log,
             status_file=only is None,
             batch_seeds=_batch(batch_seeds),
+            on_finished=on_finished,
         )
+    if records is not None:  # the jobs that finished in seed batches, on Ray, or earlier
+        made = rec.write_all(jobs, root, records)
+        if made:
+            log(f"[rec ] wrote {len(made)} record(s) into {records}")
     report_dir, report_error = None, None
     if report:
         from darl.reproduce.report import write_report
