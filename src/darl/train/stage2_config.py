@@ -73,7 +73,7 @@ class Stage2Config:
         evader_n_step: not in the paper (0 = ``sac.n_step``, which also sets Stage I). Steps
             of the evader's multi-step TD target in Stage II alone, integer in [0, 64]
             (``sac.n_step``'s meaning); the ``quick`` preset's 10 was measured on a Stage I
-            trained with one-step targets (docs/results.md, "Multi-step returns").
+            trained with one-step targets (docs/results.md, "Settings beyond the paper").
         update_counting: what an adversary policy's update credit counts. ``"steps"``
             (default, the reference): environment steps, as the evader's, so that every
             trained policy makes the same number of updates whatever its share of the data
