@@ -40,7 +40,7 @@ from darl.agents.sac import make_optimizer, make_sac
 from darl.evaluate.engine import FixedPolicy, Player, evaluate_players
 from darl.evaluate.loaders import ACT_DIM, LearnedActor
 from darl.evaluate.players import resolve_adversaries, resolve_evader, world_params
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.world import stage2
 
 TRAIN_ADV = ("zero", "lqr-experts@0.6")  # never the test experts or the held-out trackers

@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from darl.evaluate.players import resolve_adversaries, resolve_evader, world_params
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
 from darl.world.rollout import jit_rollout_catmouse

@@ -22,7 +22,7 @@ from darl.agents.networks import Actor
 from darl.evaluate import calibrate as cal
 from darl.evaluate.expert_specs import parse_expert_variant
 from darl.evaluate.players import _allowed, resolve_adversaries
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.world import stage2
 
 T = stage2.TEST_PROTOCOL

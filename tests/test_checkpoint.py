@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from darl.train import checkpoint as ckpt
+from darl.runfmt import checkpoint as ckpt
 from darl.train.logger import RunLogger, read_jsonl
 
 
@@ -272,7 +272,7 @@ def test_a_kill_anywhere_in_a_save_leaves_a_loadable_checkpoint(tmp_path, monkey
 def test_array_file_roundtrip_and_bad_files():
     import io
 
-    from darl.train import arrayfile
+    from darl.runfmt import arrayfile
 
     rng = np.random.default_rng(1)
     arrays = {

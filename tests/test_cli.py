@@ -255,8 +255,8 @@ def test_names_kept_here_match_the_modules():
     from darl.agents.networks import MATMUL_DTYPES
     from darl.bench.learner import TORCH_DEVICES
     from darl.bench.train import DEFAULT_CAPACITY
-    from darl.train.config import METHODS
-    from darl.train.sections import PRESETS
+    from darl.runfmt.config import METHODS
+    from darl.runfmt.sections import PRESETS
 
     assert cli_args.CONTROLLER_NAMES == tuple(NAMED_CONTROLLERS)
     assert set(cli_args.PRESETS) == set(PRESETS)

@@ -112,7 +112,7 @@ def test_shipped_sidecar_records_how_it_was_trained():
 def test_train_controller_command_smoke_resume_and_table(tmp_path, capsys):
     out = tmp_path / "ctl"
     argv = ["train", "controller", "--preset", "smoke", "--out", str(out), "--no-progress"]
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
     from darl.train.controller import train_controller
 
     config = load_config("smoke")
@@ -156,7 +156,7 @@ def test_train_controller_command_smoke_resume_and_table(tmp_path, capsys):
 
 
 def test_bad_controller_config_names_the_field():
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     with pytest.raises(ValueError, match=r"controller\.total_steps"):
         load_config("smoke", ["controller.total_steps=0"])

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from darl.evaluate.players import resolve_adversaries, resolve_evader
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.world import stage2
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -28,7 +28,7 @@ from darl.evaluate.players import resolve_adversaries, resolve_evader  # noqa: E
 from darl.evaluate.protocol import evaluate  # noqa: E402
 from darl.export.graph import actor_model  # noqa: E402
 from darl.export.policy import jax_outputs, tolerance  # noqa: E402
-from darl.train.config import load_config  # noqa: E402
+from darl.runfmt.config import load_config  # noqa: E402
 from darl.train.stage1 import train_stage1  # noqa: E402
 from darl.train.stage2 import train_stage2  # noqa: E402
 from darl.world import stage2  # noqa: E402

@@ -1,9 +1,11 @@
 """The layer rule of the package, read from the source with ``ast``.
 
-``world`` <- ``agents`` <- ``train`` / ``evaluate`` <- ``reproduce`` / ``bench`` / ``viz`` <- ``cli``:
-a module may import only from its own layer or the layers below. Within a layer the order
-below fixes the direction (``evaluate`` reads training configs and checkpoints of ``train``,
-``reproduce`` draws with ``viz``), so there are no import cycles between packages either.
+``world`` <- ``agents`` <- ``runfmt`` <- ``train`` / ``evaluate`` <- ``reproduce`` / ``bench`` /
+``viz`` <- ``cli``: a module may import only from its own layer or the layers below. ``runfmt``
+is the on-disk run format (configs, presets, checkpoints) that ``train`` writes and
+``evaluate``, ``export`` and ``reproduce`` read. Within a layer the order below fixes the
+direction (``reproduce`` draws with ``viz``), so there are no import cycles between packages
+either.
 Inside ``darl.reproduce`` the modules' own import graph is checked for cycles as well.
 """
 
@@ -23,6 +25,7 @@ RANKS = {
     "darl.files": 0,
     "darl.world": 1,
     "darl.agents": 2,
+    "darl.runfmt": 2.5,  # the run format: configs, presets, sections, checkpoints
     "darl.train": 3.0,
     "darl.evaluate": 3.1,
     "darl.envs": 3.2,  # Gymnasium / PettingZoo adapters
@@ -121,6 +124,46 @@ def test_the_rule_catches_an_upward_import(tmp_path):
     own = _rank("darl.agents.probe")
     upward = [n for n in found if not n.startswith("importlib:") and _rank(n) > own]
     assert upward == ["darl.cli", "darl.train.config"]
+
+
+#: the darl.train modules that evaluate, export and reproduce may import: reproduce runs the
+#: trainers; calibrate lists a controller run's candidates (its one helper still in train)
+READERS_OF_TRAIN = {
+    ("darl.evaluate.calibrate", "darl.train.controller"),
+    ("darl.reproduce.batch", "darl.train.stage1"),
+    ("darl.reproduce.batch", "darl.train.stage2"),
+    ("darl.reproduce.onejob", "darl.train.stage1"),
+    ("darl.reproduce.onejob", "darl.train.stage2"),
+}
+
+
+def test_readers_of_runs_import_the_run_format_not_train():
+    """``evaluate``, ``export`` and ``reproduce`` read configs, presets and checkpoints from
+    ``darl.runfmt``; of ``darl.train`` they import only the trainers (:data:`READERS_OF_TRAIN`)."""
+    found = set()
+    for path in FILES:
+        module = _module_name(path)
+        if module.split(".")[1:2] not in (["evaluate"], ["export"], ["reproduce"]):
+            continue
+        for name in _module_edges(path, module):
+            if name == "darl.train" or name.startswith("darl.train."):
+                found.add((module, name))
+    assert found <= READERS_OF_TRAIN, sorted(found - READERS_OF_TRAIN)
+
+
+@pytest.mark.parametrize(
+    "name", ["config", "sections", "stage2_config", "checkpoint", "arrayfile", "durable"]
+)
+def test_the_old_train_paths_still_import(name):
+    """``darl.train.<name>`` (before the run format had its own package) re-exports
+    ``darl.runfmt.<name>``: the same objects, not copies."""
+    import importlib
+
+    old = importlib.import_module(f"darl.train.{name}")
+    new = importlib.import_module(f"darl.runfmt.{name}")
+    public = {k for k in vars(new) if not k.startswith("_")}
+    assert public <= set(vars(old))
+    assert all(getattr(old, k) is getattr(new, k) for k in public)
 
 
 # --------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage1 import train_stage1
 

@@ -15,8 +15,8 @@ import pytest
 from darl.evaluate import loaders, players
 from darl.evaluate.engine import FixedPolicy, Player, evaluate_players
 from darl.evaluate.protocol import evaluate
-from darl.train import checkpoint as ckpt
-from darl.train.config import load_config
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import load_config
 from darl.train.stage1 import train_stage1
 from darl.train.stage2 import train_stage2
 

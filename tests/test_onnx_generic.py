@@ -23,7 +23,7 @@ from darl.evaluate.onnx_evader import load_onnx_evader, onnx_actor  # noqa: E402
 from darl.evaluate.onnx_policy import OnnxActor, sidecar_path  # noqa: E402
 from darl.evaluate.players import resolve_adversaries, resolve_evader  # noqa: E402
 from darl.evaluate.protocol import evaluate  # noqa: E402
-from darl.train.config import load_config  # noqa: E402
+from darl.runfmt.config import load_config  # noqa: E402
 
 pytestmark = pytest.mark.export
 
@@ -186,7 +186,7 @@ def test_removed_histogram_stack_is_ignored_at_1_and_refused_otherwise(tmp_path)
     (``histogram_stack`` 1, what every darl export wrote) loads, any other count is refused."""
     import onnx
 
-    from darl.train.sections import RETIRED_KEYS
+    from darl.runfmt.sections import RETIRED_KEYS
 
     commit = RETIRED_KEYS[("env", "histogram_stack")][1]
     path = _model(tmp_path / "one.onnx", _goal_seeking(42))

@@ -37,7 +37,7 @@ import pytest
 from darl.reproduce import jobs as rj
 from darl.reproduce import ray_executor as rx
 from darl.reproduce import runner as rp
-from darl.train import checkpoint as ckpt
+from darl.runfmt import checkpoint as ckpt
 from darl.train.logger import read_jsonl
 
 pytestmark = pytest.mark.cluster

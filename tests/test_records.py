@@ -16,8 +16,8 @@ from darl.evaluate import loaders, players, zoo
 from darl.reproduce import jobs as rj
 from darl.reproduce import records
 from darl.reproduce.jobdirs import is_done, open_job_dir, write_done
-from darl.train import checkpoint as ckpt
-from darl.train.config import load_config
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import load_config
 
 
 def _run_dir(job, root, stage: str, key: int):

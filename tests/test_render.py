@@ -236,7 +236,7 @@ def test_cli_passes_options(tmp_path, capsys, monkeypatch):
 
 def test_preset_world(tmp_path, monkeypatch):
     """``preset`` picks that config's world (smoke: 6 x 6 histogram) for either protocol."""
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     seen = []
 

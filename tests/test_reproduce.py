@@ -288,7 +288,7 @@ def test_single_job_mode(passes):
 @pytest.mark.slow  # a whole training or bench run: the slow CI step (docs/test-suite.md)
 def test_killed_training_job_resumes(tmp_path):
     """A Stage I job killed after 2 of 8 chunks resumes from its checkpoint."""
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
     from darl.train.stage1 import train_stage1
 
     jobs = rj.plan_jobs("smoke", 1, methods="BE", sizes=rj.eval_sizes("smoke", 4, batch=4))
@@ -345,7 +345,7 @@ def test_cli(tmp_path, capsys):
 def test_editing_a_preset_file_makes_only_affected_jobs_stale(tmp_path):
     """``config_sha`` + ``upstream``: a Stage II edit leaves Stage I (and its BE/EVADE
     evaluations) valid; a Stage I edit changes every job that depends on it."""
-    from darl.train.config import preset_path
+    from darl.runfmt.config import preset_path
 
     src = preset_path("smoke").read_text()
     preset = tmp_path / "mine.toml"
@@ -384,7 +384,7 @@ def test_fields_at_hash_neutral_defaults_leave_config_sha_unchanged():
     import hashlib
     import json
 
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     base = load_config("smoke")
     d = base.to_dict()
@@ -584,7 +584,7 @@ def test_evader_actions_and_controller_are_job_inputs(capsys, tmp_path):
 def test_preset_file_gets_its_own_eval_sizes(tmp_path):
     """A preset given as a TOML path gets the sizes of its own ``[eval]`` section; one
     without the section gets the defaults (the quick sizes, as before the section existed)."""
-    from darl.train.config import preset_path
+    from darl.runfmt.config import preset_path
 
     src = preset_path("smoke").read_text()
     mine = tmp_path / "mine.toml"
@@ -610,7 +610,7 @@ def test_preset_file_gets_its_own_eval_sizes(tmp_path):
 def test_eval_section_leaves_training_jobs_done(tmp_path):
     """``[eval]`` is never part of ``config_sha``: editing the section (in the file or with
     ``--set eval.*``) changes the evaluation jobs' episode counts, not the training jobs."""
-    from darl.train.config import load_config, preset_path
+    from darl.runfmt.config import load_config, preset_path
 
     base = load_config("smoke")
     other = load_config("smoke", ["eval.episodes=3", "eval.expert_speeds=[]"])
@@ -655,7 +655,7 @@ def test_cli_help_quotes_the_presets_eval_sections(capsys):
     """The defaults in ``darl reproduce --help`` are read from the presets' ``[eval]``."""
     from darl import cli
     from darl.cli import reproduce as cli_reproduce
-    from darl.train.sections import preset_eval
+    from darl.runfmt.sections import preset_eval
 
     smoke, quick, paper = (preset_eval(p) for p in ("smoke", "quick", "paper"))
     assert preset_eval("paper-nstep") == paper  # the variant keeps its base's [eval]
@@ -683,7 +683,7 @@ def test_stage2_options_added_later_are_hash_neutral():
     turn every finished root's Stage II jobs stale."""
     import dataclasses
 
-    from darl.train.config import Stage2Config
+    from darl.runfmt.config import Stage2Config
 
     first = {"method", "n_policies", "total_steps", "t_update", "kl_alpha", "kl_c"}
     first |= {"kl_t_start", "kl_t_stop"}

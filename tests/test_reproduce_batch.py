@@ -12,7 +12,7 @@ import pytest
 
 from darl.reproduce import jobs as rj
 from darl.reproduce import runner as rp
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.train.stage1 import train_stage1
 
 SIZES = dict(episodes=2, evade_episodes=2, crossplay_episodes=2, batch=2, expert_speeds=())

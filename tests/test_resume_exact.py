@@ -14,8 +14,8 @@ import jax
 import numpy as np
 import pytest
 
-from darl.train import checkpoint as ckpt
-from darl.train.config import load_config
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import load_config
 from darl.train.stage1 import make_stage1_trainer, train_stage1
 from darl.train.stage2 import make_stage2_trainer, train_stage2
 

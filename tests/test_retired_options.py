@@ -1,4 +1,4 @@
-"""Removed options (:data:`darl.train.sections.RETIRED_KEYS`): options beyond the paper whose
+"""Removed options (:data:`darl.runfmt.sections.RETIRED_KEYS`): options beyond the paper whose
 studies measured no gain, a loss, or too little to keep, left the code; their records stay in
 docs/notebook.md. A saved config that holds one at its
 off value still loads; any other value is an error naming the option, the value and the last
@@ -9,8 +9,8 @@ import json
 import pytest
 
 from darl.evaluate.loaders import read_run_config
-from darl.train.config import load_config
-from darl.train.sections import RETIRED_KEYS, RetiredOptionError
+from darl.runfmt.config import load_config
+from darl.runfmt.sections import RETIRED_KEYS, RetiredOptionError
 from darl.world import stage1, stage2
 from darl.world.common import WorldParams
 

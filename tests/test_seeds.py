@@ -20,8 +20,8 @@ import pytest
 from darl.cli import main
 from darl.errors import InsufficientMemory
 from darl.evaluate import loaders
-from darl.train import checkpoint as ckpt
-from darl.train.config import load_config
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import load_config
 from darl.train.driver import _put
 from darl.train.stage1 import train_stage1
 

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
 from darl.train.stage1 import train_stage1
 from darl.train.stage2 import train_stage2
 

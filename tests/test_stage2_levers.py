@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from darl.train.config import load_config
+from darl.runfmt.config import load_config
+from darl.runfmt.sections import RetiredOptionError
 from darl.train.logger import read_jsonl
-from darl.train.sections import RetiredOptionError
 from darl.train.stage2 import make_stage2_trainer, train_stage2
 from darl.train.stage2_aids import adversary_actions
 

@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from darl.train.config import (
+from darl.runfmt.config import (
     METHODS,
     PRESETS,
     config_from_json,
@@ -161,8 +161,8 @@ def test_methods_spec9():
 
 def test_eval_section_of_the_presets_and_of_a_file(tmp_path):
     """``[eval]``: the evaluation sizes of ``darl reproduce``, read from the preset file."""
-    from darl.train.config import EvalConfig
-    from darl.train.sections import preset_eval
+    from darl.runfmt.config import EvalConfig
+    from darl.runfmt.sections import preset_eval
 
     smoke = load_config("smoke").eval
     assert (smoke.episodes, smoke.evade_episodes, smoke.crossplay_episodes, smoke.batch) == (
@@ -223,7 +223,7 @@ def test_bad_eval_section_in_a_file(tmp_path):
 def test_a_preset_file_can_vary_a_base_preset(tmp_path):
     """``base = NAME|FILE``: the file's keys replace the base's one by one, the rest is the
     base's; chains resolve relative to the file; bad bases and cycles are errors."""
-    from darl.train.sections import preset_eval
+    from darl.runfmt.sections import preset_eval
 
     paper, variant = load_config("paper"), load_config("paper-nstep")
     assert variant.sac.target_entropy == -3.0 and variant.stage2.evader_n_step == 10

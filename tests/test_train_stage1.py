@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from darl import cli
-from darl.train import checkpoint as ckpt
-from darl.train.config import load_config
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage1 import make_stage1_trainer, train_stage1
 from darl.train.toolkit import (

@@ -6,8 +6,8 @@ import pytest
 
 from darl import cli
 from darl.agents.sac import kl_schedule
-from darl.train import checkpoint as ckpt
-from darl.train.config import load_config
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import load_config
 from darl.train.logger import read_jsonl
 from darl.train.stage2 import make_stage2_trainer, train_stage2
 

@@ -36,6 +36,6 @@ def test_wheel_carries_both_controllers(wheel):
             meta = json.loads(z.read(f"darl/data/{folder}/controller.json"))
             assert hashlib.sha256(data).hexdigest() == meta["sha256"]
             assert meta["sha256"] == shipped_controller(name).sha256
-        assert "darl/train/presets/quick.toml" in names
+        assert "darl/runfmt/presets/quick.toml" in names
         calibrated = json.loads(z.read("darl/data/controller/controller.json"))
         assert calibrated["extra"]["network"]["activation"] == "tanh"

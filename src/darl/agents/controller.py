@@ -7,7 +7,7 @@ the actor of a SAC run on the controller task (:mod:`darl.world.controller`,
 reference's RLlib experts did); ``True`` gives ``tanh(mean)``.
 
 Files: ``controller.msgpack`` (the actor parameters, flax msgpack, never pickle) and
-``controller.json`` (the checkpoint sidecar of :mod:`darl.train.checkpoint`: kind
+``controller.json`` (the checkpoint sidecar of :mod:`darl.runfmt.checkpoint`: kind
 ``"controller"``, shapes, sha256 and size of the msgpack, and under ``extra`` the network
 settings and how it was trained). The package ships the calibrated pair in
 ``darl/data/controller/`` (:func:`shipped_controller`, the default experts) and the strong one

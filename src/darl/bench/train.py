@@ -50,7 +50,7 @@ import jax.numpy as jnp
 from darl.agents import replay
 from darl.bench.envs import machine_info
 from darl.files import atomic_write_text
-from darl.train.config import TrainConfig, load_config
+from darl.runfmt.config import TrainConfig, load_config
 from darl.train.stage1 import N_FLOAT_OBS, update_ratio
 from darl.train.stage2 import make_stage2_trainer
 

@@ -14,7 +14,7 @@ STAGE2_METHODS = ("SA", "MA", "DARL", "NSA")
 #: Shipped controllers by name (kept in sync with darl.agents.controller.NAMED_CONTROLLERS;
 #: tested), not imported here so that building the parser stays cheap.
 CONTROLLER_NAMES = ("calibrated", "strong")
-#: Packaged presets, smallest first (kept in sync with darl.train.sections.PRESETS; tested).
+#: Packaged presets, smallest first (kept in sync with darl.runfmt.sections.PRESETS; tested).
 PRESETS = ("smoke", "quick", "paper", "paper-nstep")
 
 PRESET_COSTS = (

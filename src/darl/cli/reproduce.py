@@ -59,7 +59,7 @@ def _fmt(value) -> str:
 def preset_defaults(key: str) -> str:
     """``"smoke 8, quick/paper 1000"``: the packaged presets' ``[eval]`` value of ``key``
     (presets with equal values joined by ``/``), read from the preset files."""
-    from darl.train.sections import preset_eval
+    from darl.runfmt.sections import preset_eval
 
     groups: dict[str, list[str]] = {}
     for name in PRESETS:  # smallest first (darl.cli.args)

@@ -49,7 +49,7 @@ def _summary(result: dict) -> str:
 
 
 def _config(args, extra=()):
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     overrides = list(args.set or []) + list(extra)
     if args.seeds is not None:
@@ -127,7 +127,7 @@ def _calibrate(args) -> int:
 _SET_HELP = (
     "override one config value: SECTION.KEY=VALUE, VALUE a TOML literal (e.g. "
     "sac.batch_size=512, 'run.seeds=[0,3]'); repeatable; the keys are those of the preset "
-    "files (src/darl/train/presets/*.toml)"
+    "files (src/darl/runfmt/presets/*.toml)"
 )
 _PRESET_HELP = "size of the run: smoke, quick, paper, or a preset TOML file (docs/spec.md §10)"
 

@@ -15,7 +15,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from darl.train import checkpoint as ckpt
+from darl.runfmt import checkpoint as ckpt
 
 ACTOR_KIND = "evader_actor"
 """Checkpoint kind of ``evader_actor.*``: the actor parameters of a run's final evader."""

@@ -2,7 +2,7 @@
 
 A run directory written by :func:`darl.train.stage1.train_stage1` or
 :func:`darl.train.stage2.train_stage2` holds ``config.json`` (the resolved
-:class:`~darl.train.config.TrainConfig`), ``checkpoint.*`` (the full training state)
+:class:`~darl.runfmt.config.TrainConfig`), ``checkpoint.*`` (the full training state)
 and, once the run has finished, ``evader.*`` (the final evader SAC learner). This module turns
 them into :class:`darl.agents.policy.Policy` objects bound to a
 :class:`~darl.world.stage2.CatMouseParams`:
@@ -38,7 +38,7 @@ import numpy as np
 
 from darl.agents.policy import Policy
 from darl.agents.sac import SAC, SACConfig, make_sac
-from darl.train import checkpoint as ckpt
+from darl.runfmt import checkpoint as ckpt
 from darl.world.stage2 import CatMouseParams
 
 ACT_DIM = 3
@@ -121,15 +121,15 @@ def _run_dir(run_dir: str | Path) -> Path:
 
 
 def read_run_config(run_dir: str | Path):
-    """The :class:`~darl.train.config.TrainConfig` of a run directory, from its
+    """The :class:`~darl.runfmt.config.TrainConfig` of a run directory, from its
     ``config.json`` (falling back to the config stored in the evader or checkpoint sidecar).
 
     Raises ``FileNotFoundError`` / ``ValueError`` for a directory that is not a training run,
     and a ``ValueError`` naming the option and its last commit for a run trained with a removed
-    option (:data:`darl.train.sections.RETIRED_KEYS`).
+    option (:data:`darl.runfmt.sections.RETIRED_KEYS`).
     """
-    from darl.train.config import config_from_dict, config_from_json
-    from darl.train.sections import RetiredOptionError
+    from darl.runfmt.config import config_from_dict, config_from_json
+    from darl.runfmt.sections import RetiredOptionError
 
     d = _run_dir(run_dir)
     path = d / "config.json"
@@ -263,7 +263,7 @@ def load_evader_actor(
 
 def load_evader_learner(run_dir: str | Path, params: CatMouseParams):
     """``(config, sac, learner)`` of the final evader of a finished Stage I or II run: its
-    :class:`~darl.train.config.TrainConfig`, the :class:`~darl.agents.sac.SAC` functions and
+    :class:`~darl.runfmt.config.TrainConfig`, the :class:`~darl.agents.sac.SAC` functions and
     the whole :class:`~darl.agents.sac.SACState` (actor, twin critics, temperature), for
     diagnostics that read the critic (``scripts/critic_view.py``). Checks and errors as
     :func:`load_evader_actor`."""

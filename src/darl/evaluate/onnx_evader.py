@@ -31,8 +31,8 @@ def _hint(actor: OnnxActor, params: CatMouseParams) -> str:
 def _presets_with(bins: int) -> list[str]:
     """The packaged presets whose test world has a ``bins`` × ``bins`` histogram, the first of
     each distinct world only (``paper-nstep`` plays in ``paper``'s world: ``paper`` is named)."""
-    from darl.train.config import load_config
-    from darl.train.sections import PRESETS
+    from darl.runfmt.config import load_config
+    from darl.runfmt.sections import PRESETS
 
     out, seen = [], []
     for name in PRESETS:
@@ -68,11 +68,11 @@ def _generic_mismatch(actor: OnnxActor, params: CatMouseParams) -> str | None:
 
 
 def model_config(path: str | os.PathLike):
-    """The :class:`~darl.train.config.TrainConfig` embedded in a darl ONNX model
+    """The :class:`~darl.runfmt.config.TrainConfig` embedded in a darl ONNX model
     (``darl.config_json``), so ``darl evaluate`` plays it in its training run's world; None for
     a generic model (no darl metadata: it carries no world, the caller picks one)."""
-    from darl.train.config import config_from_json
-    from darl.train.sections import RetiredOptionError
+    from darl.runfmt.config import config_from_json
+    from darl.runfmt.sections import RetiredOptionError
 
     actor = OnnxActor(path)
     if actor.generic:

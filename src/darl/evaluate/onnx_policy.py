@@ -151,7 +151,7 @@ class GenericLayout:
 def _no_stack(value: str, what: str) -> None:
     """``histogram_stack`` k > 1 (stacked histograms) was removed; k = 1 reads as unsaid."""
     if value != "1":
-        from darl.train.sections import RETIRED_KEYS
+        from darl.runfmt.sections import RETIRED_KEYS
 
         c = RETIRED_KEYS[("env", "histogram_stack")][1]
         raise ValueError(

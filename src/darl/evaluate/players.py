@@ -127,7 +127,7 @@ def world_params(
     """The Stage II world an evaluation or a rendering plays in.
 
     * ``preset`` (a preset name or TOML path, with ``overrides``): that config's test world
-      (:meth:`~darl.train.config.TrainConfig.stage2_test_env`) for
+      (:meth:`~darl.runfmt.config.TrainConfig.stage2_test_env`) for
       ``protocol="test"``, its training world for ``"train"``;
     * otherwise, when an evader spec is a training run directory, the world of that run (so a
       ``quick`` evader with a 16 x 16 histogram plays in its own world); every run directory
@@ -135,7 +135,7 @@ def world_params(
     * otherwise :data:`~darl.world.stage2.TEST_PROTOCOL` / ``CatMouseParams()``.
     """
     from darl.evaluate import loaders
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     if protocol not in ("test", "train"):
         raise ValueError(f"unknown protocol {protocol!r}; allowed: test, train")

@@ -57,7 +57,7 @@ def siblings(jobs: list[Job]) -> dict[str, list[Job]]:
 
 def _checkpoint_step(out: Path) -> int | None | str:
     """The step of ``out``'s training checkpoint, ``None`` without one, ``"?"`` unreadable."""
-    from darl.train import checkpoint as ckpt
+    from darl.runfmt import checkpoint as ckpt
 
     for name in ("checkpoint", "checkpoint.prev"):
         if ckpt.exists(out, name):

@@ -28,7 +28,7 @@ from darl.reproduce.jobs import Job
 
 def job_config(inputs: dict):
     """The run config of a job's ``inputs`` (its preset and overrides)."""
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     return load_config(inputs["preset"], inputs["overrides"])
 
@@ -36,7 +36,7 @@ def job_config(inputs: dict):
 def training_resumes(out: Path) -> bool:
     """Whether the training job directory ``out`` holds a checkpoint to resume; without one
     (killed before its first checkpoint) everything but ``job.json`` is removed."""
-    from darl.train import checkpoint as ckpt
+    from darl.runfmt import checkpoint as ckpt
 
     if ckpt.exists(out) or ckpt.exists(out, "checkpoint.prev"):
         return True

@@ -31,13 +31,13 @@ experts,c=<NAME>/seed<s>``                    controller NAME (``strong``: far s
 =========================  =================  ==============================================
 
 The episode counts (:class:`EvalSizes`) come from the preset's ``[eval]`` section
-(:class:`darl.train.sections.EvalConfig`; a preset file gets its own) with the command's
+(:class:`darl.runfmt.sections.EvalConfig`; a preset file gets its own) with the command's
 values replacing them. Learned evaders act with ``EvalSizes.evader_actions`` (``sample``, the
 paper's test, or ``mean``); the experts' controller is the shipped one unless
 ``EvalSizes.controller`` names a directory (its sha256 is part of every evaluation's inputs).
 
 Every evaluation uses the test protocol (docs/spec.md §5) on the run's world
-(:meth:`~darl.train.config.TrainConfig.stage2_test_env`) and the fixed evaluation
+(:meth:`~darl.runfmt.config.TrainConfig.stage2_test_env`) and the fixed evaluation
 seed ``EVAL_SEED_BASE + s``: every method of seed ``s`` meets the same episode starts (the key
 scheme of :func:`darl.evaluate.engine.play_batches`, so numbers agree with ``darl evaluate``).
 
@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from darl.train.sections import EvalConfig
+from darl.runfmt.sections import EvalConfig
 
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
 """The six methods of docs/spec.md §9 / paper Table 1, in table order."""
@@ -71,7 +71,7 @@ EVAL_SEED_BASE = 10_000
 @dataclass(frozen=True)
 class EvalSizes(EvalConfig):
     """Episode counts of the evaluations: the preset's ``[eval]`` section
-    (:class:`~darl.train.sections.EvalConfig`: ``episodes``, ``evade_episodes``,
+    (:class:`~darl.runfmt.sections.EvalConfig`: ``episodes``, ``evade_episodes``,
     ``crossplay_episodes``, ``batch``, ``expert_speeds``, ``expert_trackers``,
     ``expert_controllers``, ``evader_actions``, validated the same way) and ``controller``: a controller directory for
     the experts, or None (the shipped one). Built by :func:`eval_sizes`."""
@@ -153,7 +153,7 @@ def eval_sizes(
     ``episodes`` alone also caps the EVADE and cross-play counts (a small ``--episodes`` makes
     the whole evaluation small). ``expert_speeds``: cruise fractions in (0, 1] (``()``: no
     such sensitivity jobs). ``expert_trackers``: LQR thrust weights > 0 (``()``: none)."""
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     base = load_config(preset, list(overrides)).eval
     given = {
@@ -234,7 +234,7 @@ def config_sha(config, kind: str) -> str:
 
 def _seal(jobs: list[Job]) -> list[Job]:
     """Add ``config_sha`` and ``upstream`` to every job's inputs (jobs in dependency order)."""
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     done: dict[str, Job] = {}
     configs: dict[str, Any] = {}
@@ -253,7 +253,7 @@ def _seal(jobs: list[Job]) -> list[Job]:
 
 def _job_overrides(overrides: Sequence[str]) -> list[str]:
     """``overrides`` without those of ``[eval]`` (already in the sizes; not job inputs)."""
-    from darl.train.config import parse_override
+    from darl.runfmt.config import parse_override
 
     return [str(o) for o in overrides if parse_override(str(o))[0] != "eval"]
 
@@ -279,7 +279,7 @@ def plan_jobs(
     Every config is built and validated here, so a bad preset, override or method fails before
     any job runs (``ValueError`` / ``FileNotFoundError``).
     """
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")

@@ -157,7 +157,7 @@ def _checkpoint_step(job: Job, root: Path) -> int | None:
     training job): where the job resumes from."""
     if job.kind not in ("stage1", "stage2"):
         return None
-    from darl.train import checkpoint as ckpt
+    from darl.runfmt import checkpoint as ckpt
 
     for name in ("checkpoint", "checkpoint.prev"):
         try:

@@ -10,7 +10,7 @@ A record is the directory ``<records>/<job.out>`` (the job's own path under the 
 * ``eval`` / ``sensitivity`` / ``crossplay``: ``result.json``;
 * ``stage1`` / ``stage2``: ``config.json``, ``versions.json``, ``metrics.jsonl`` (the curves of
   the report's figures), ``evader_actor.{msgpack,json}`` (the final evader's actor
-  parameters only, checkpoint format of :mod:`darl.train.checkpoint`, kind
+  parameters only, checkpoint format of :mod:`darl.runfmt.checkpoint`, kind
   :data:`ACTOR_KIND`) and, for Stage II, ``adversary_actors.{msgpack,json}`` (the learned
   adversary policies' actors, kind :data:`ADVERSARY_KIND`); no critic, optimiser or buffer;
 * ``record.json``: the job id, the git commit of the code that wrote it (when known), and the
@@ -66,7 +66,7 @@ def _commit() -> str | None:
 def _actor_files(run: Path, rec: Path, stage: str) -> list[str]:
     """Write the actor-only checkpoints of the finished run ``run`` into ``rec``."""
     from darl.evaluate import loaders
-    from darl.train import checkpoint as ckpt
+    from darl.runfmt import checkpoint as ckpt
 
     config = loaders.read_run_config(run)
     test_env = config.stage2_test_env()
@@ -95,7 +95,7 @@ def _actor_files(run: Path, rec: Path, stage: str) -> list[str]:
 
 
 def _sha(path: Path) -> tuple[str, int]:
-    from darl.train.durable import file_sha256
+    from darl.runfmt.durable import file_sha256
 
     return file_sha256(path)
 

@@ -34,8 +34,8 @@ import jax.numpy as jnp
 
 from darl.agents.controller import controller_meta
 from darl.agents.sac import make_sac
-from darl.train import checkpoint as ckpt
-from darl.train.config import TrainConfig
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import TrainConfig
 from darl.train.driver import FinalSave, drive
 from darl.train.single import Trainer, jit_trainer, make_chunk, make_init
 from darl.train.toolkit import (

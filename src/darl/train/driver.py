@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from darl.train import checkpoint as ckpt
+from darl.runfmt import checkpoint as ckpt
 from darl.train.logger import RunLogger
 from darl.train.toolkit import (
     Progress,
@@ -119,7 +119,7 @@ def drive(
     **kw,
 ) -> dict[str, Any]:
     """Run (or resume) a training of ``trainer`` (``init``, ``chunk``, ``evaluate``,
-    ``eval_key``) into ``out`` (``run``: a :class:`~darl.train.config.RunConfig`): the one
+    ``eval_key``) into ``out`` (``run``: a :class:`~darl.runfmt.config.RunConfig`): the one
     run of :func:`drive_seeds` (its keyword arguments), without a seed axis. ``init()`` gives
     the fresh state (default ``trainer.init(PRNGKey(run.seed))``). Returns its summary."""
     if init is None:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from darl.train.checkpoint import package_versions
+from darl.runfmt.checkpoint import package_versions
 
 
 class RunLogger:

@@ -4,7 +4,7 @@
 leaves the hardware idle (a GPU); on the 2-core development CPU the learners are already
 compute-bound and K seeds take nearly K times as long (``docs/benchmarks.md``, "Seeds as a
 batch axis"). A batched run is the K separate runs of ``config.for_seed(s)``, one per seed
-``s`` of :meth:`~darl.train.sections.RunConfig.seed_list`, trained together:
+``s`` of :meth:`~darl.runfmt.sections.RunConfig.seed_list`, trained together:
 
 * the state is the separate runs' states stacked on a leading seed axis: each seed has its
   own env states, replay buffers, learners and keys (``trainer.init_seeds``); the chunk is

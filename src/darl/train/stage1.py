@@ -45,8 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from darl.agents.sac import SAC, SACState, make_sac
-from darl.train import checkpoint as ckpt
-from darl.train.config import TrainConfig, config_from_json
+from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.config import TrainConfig, config_from_json
 from darl.train.driver import FinalSave, drive
 from darl.train.single import (  # noqa: F401  (re-exported: the Stage I names of the run state)
     AgentRunState,

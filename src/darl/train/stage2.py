@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from darl.agents.sac import SACState
-from darl.train.config import TrainConfig
+from darl.runfmt.config import TrainConfig
 from darl.train.driver import FinalSave, RunView, drive
 from darl.train.stage1 import load_stage1_evader
 from darl.train.stage2_eval import END_CAUSES

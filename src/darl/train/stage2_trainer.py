@@ -55,7 +55,7 @@ import jax.numpy as jnp
 
 from darl.agents import replay
 from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
-from darl.train.config import TrainConfig
+from darl.runfmt.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
 from darl.train.stage2_aids import adversary_actions, draw_unopposed
 from darl.train.stage2_eval import make_evaluate, make_handover

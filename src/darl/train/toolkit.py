@@ -24,7 +24,7 @@ from darl.agents import replay
 from darl.agents.sac import SAC, SACConfig, SACState
 from darl.agents.seed_axis import SEED_AXIS, any_seed  # noqa: F401  (re-exported)
 from darl.errors import TrainingDiverged
-from darl.train import checkpoint as ckpt
+from darl.runfmt import checkpoint as ckpt
 from darl.world.common import CAUSE_NAMES
 
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss")

@@ -368,7 +368,7 @@ def crossplay_png(cp: dict, path: Path) -> None:
 
 def render_examples(root: Path, plan: dict, out: Path) -> tuple[list[dict], list[str]]:
     """One test episode (seed = the evaluation seed) of each of :data:`RENDER_METHODS`."""
-    from darl.train.config import load_config
+    from darl.runfmt.config import load_config
     from darl.viz.render import render_episode
 
     made, notes = [], []
