@@ -96,3 +96,35 @@ def test_batched_histogram_matches_loop():
             np.asarray(hb[b]), np.asarray(hist(ev[b], pts[b], mask[b], M, R)), atol=1e-6
         )
     assert float(hb.min()) >= 0 and float(hb.max()) <= 1
+
+
+def test_the_reference_octant_layout():
+    """``point_layout="octant"``: the reference's cloud, every point u/|u| with u uniform in
+    [0, 1)^3, so a body is seen only from its positive-octant side; the default stays the
+    lattice over the whole sphere."""
+    from darl.world import stage2
+
+    u = sensing.octant_points(50)
+    assert u.shape == (50, 3) and np.all(u >= 0.0)
+    np.testing.assert_allclose(np.linalg.norm(u, axis=-1), 1.0, rtol=1e-12)
+    np.testing.assert_array_equal(u, sensing.octant_points(50))  # one fixed draw
+    centre = jnp.array([[3.5, 0.0, 0.0]])
+    pts = sensing.body_points(centre, 1.0, 50, "octant")
+    assert bool(jnp.all(pts >= centre[:, None] - 1e-6))
+    np.testing.assert_array_equal(
+        sensing.body_points(centre, 1.0, 50), sensing.body_points(centre, 1.0, 50, "sphere")
+    )
+    # from the origin, the octant cloud of a body at +x shows only its far (x >= 3.5) side
+    d_sphere = float(
+        sensing.min_distance(jnp.zeros(3), sensing.body_points(centre, 1.0, 50), jnp.array([True]))
+    )
+    d_octant = float(sensing.min_distance(jnp.zeros(3), pts, jnp.array([True])))
+    assert d_sphere < 2.8 and d_octant > 3.4
+    with pytest.raises(ValueError, match="point_layout must be one of"):
+        sensing.body_points(centre, 1.0, 50, "cube")
+    with pytest.raises(ValueError, match="point_layout must be one of"):
+        stage2.CatMouseParams(point_layout="cube")
+    p = stage2.CatMouseParams(point_layout="octant")
+    state, obs = stage2.reset(jax.random.key(0), p)
+    _, ref = stage2.reset(jax.random.key(0), stage2.CatMouseParams())
+    assert obs["evader"].shape == ref["evader"].shape

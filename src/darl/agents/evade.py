@@ -320,7 +320,9 @@ def scene(env_state, params: WorldParams):
         )
     else:
         raise TypeError(f"EVADE needs a Stage1State or Stage2State, got {type(env_state).__name__}")
-    pts = sensing.body_points(centres, params.body_radius, params.points_per_body)
+    pts = sensing.body_points(
+        centres, params.body_radius, params.points_per_body, params.point_layout
+    )
     mask = jnp.broadcast_to(active[:, None], pts.shape[:2]).reshape(-1)
     return pos, vel, env_state.goal, pts.reshape(-1, 3), mask
 

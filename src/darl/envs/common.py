@@ -77,7 +77,9 @@ def episode_key(np_random: np.random.Generator) -> jax.Array:
 
 def stage1_info(state: stage1.Stage1State, params: ObstacleAvoidanceParams) -> dict:
     """The step-info keys computed from a state (used at reset, cause "running")."""
-    pts = sensing.body_points(state.obstacles, params.body_radius, params.points_per_body)
+    pts = sensing.body_points(
+        state.obstacles, params.body_radius, params.points_per_body, params.point_layout
+    )
     return {
         "evader_pos": state.pos,
         "evader_vel": state.vel,
@@ -102,7 +104,9 @@ def stage1_names(info: dict) -> dict:
 
 def stage2_info(state: stage2.Stage2State, params: CatMouseParams) -> dict:
     """The step-info keys computed from a state (used at reset: cause running, result 0)."""
-    pts = sensing.body_points(state.adv_pos, params.body_radius, params.points_per_body)
+    pts = sensing.body_points(
+        state.adv_pos, params.body_radius, params.points_per_body, params.point_layout
+    )
     return {
         "evader_pos": state.evader_pos,
         "evader_vel": state.evader_vel,

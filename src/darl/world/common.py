@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from darl.config import check_float, check_int, replace_checked
 from darl.world.dynamics import GOVERNORS, mean_motion
+from darl.world.sensing import POINT_LAYOUTS
 
 # End causes (``info["cause"]``)
 RUNNING, GOAL, COLLISION, OUT_OF_BOUNDS, TIMEOUT, LEASH = 0, 1, 2, 3, 4, 5
@@ -47,6 +48,7 @@ class WorldParams:
     crash_penalty: float = 1000.0
     body_radius: float = 1.0  # m, obstacles and adversaries
     points_per_body: int = 50  # Fibonacci lattice over the whole sphere [decision]
+    point_layout: str = "sphere"  # "octant": the reference's one-octant cloud [ref], a defect
     sensor_range: float = 10.0  # m
     histogram_bins: int = 30  # m × m bins [ref]
 
@@ -73,6 +75,10 @@ class WorldParams:
         check_float("crash_penalty", self.crash_penalty)
         check_float("body_radius", self.body_radius, low=0.0)
         check_int("points_per_body", self.points_per_body, low=1, high=100_000)
+        if self.point_layout not in POINT_LAYOUTS:
+            raise ValueError(
+                f"point_layout must be one of {POINT_LAYOUTS}, got {self.point_layout!r}"
+            )
         check_float("sensor_range", self.sensor_range, low=0.0, low_open=True)
         check_int("histogram_bins", self.histogram_bins, low=1, high=1024)
 

@@ -41,10 +41,43 @@ def sphere_lattice(num_points: int) -> np.ndarray:
     return out
 
 
-def body_points(centres: jnp.ndarray, radius: float, num_points: int) -> jnp.ndarray:
-    """Point clouds of balls: centres (K, 3) m → points (K, P, 3) m on each ball's surface."""
-    lattice = jnp.asarray(sphere_lattice(num_points), centres.dtype)
-    return centres[..., :, None, :] + radius * lattice
+POINT_LAYOUTS = ("sphere", "octant")
+"""How a body's points lie on its surface: ``sphere``, darl's Fibonacci lattice over the
+whole sphere (:func:`sphere_lattice`, the default); ``octant``, the reference's cloud
+(:func:`octant_points`), every point in the positive octant (docs/spec.md §12: a defect of
+the reference, offered to measure what it changes)."""
+OCTANT_SEED = 0
+"""Seed of :func:`octant_points`' draw (the same points for every body and run)."""
+
+
+def octant_points(num_points: int) -> np.ndarray:
+    """The reference's point layout: ``num_points`` unit vectors ``u / |u|`` with ``u`` uniform
+    in [0, 1)³ (``np.random.random((3,))`` normalised in the reference's make_env), so every
+    point lies in the positive octant. The reference draws them once per body when its
+    environment is built; darl draws them once, with :data:`OCTANT_SEED`, for every body.
+
+    Returns a read-only float64 array of shape (num_points, 3).
+    """
+    if int(num_points) < 1:
+        raise ValueError(f"points_per_body must be >= 1, got {num_points!r}")
+    u = np.random.default_rng(OCTANT_SEED).random((int(num_points), 3))
+    out = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    out.setflags(write=False)
+    return out
+
+
+def body_points(
+    centres: jnp.ndarray, radius: float, num_points: int, layout: str = "sphere"
+) -> jnp.ndarray:
+    """Point clouds of balls: centres (K, 3) m → points (K, P, 3) m on each ball's surface,
+    laid out as ``layout`` (:data:`POINT_LAYOUTS`)."""
+    if layout == "sphere":
+        unit = sphere_lattice(num_points)
+    elif layout == "octant":
+        unit = octant_points(num_points)
+    else:
+        raise ValueError(f"point_layout must be one of {POINT_LAYOUTS}, got {layout!r}")
+    return centres[..., :, None, :] + radius * jnp.asarray(unit, centres.dtype)
 
 
 def min_distance(evader_pos: jnp.ndarray, points: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:

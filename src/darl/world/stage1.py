@@ -169,7 +169,9 @@ def reset(key: jax.Array, params: ObstacleAvoidanceParams, num_obstacles=None):
 
 
 def _histogram(state: Stage1State, params: ObstacleAvoidanceParams) -> jnp.ndarray:
-    pts = sensing.body_points(state.obstacles, params.body_radius, params.points_per_body)
+    pts = sensing.body_points(
+        state.obstacles, params.body_radius, params.points_per_body, params.point_layout
+    )
     return sensing.proximity_histogram(
         state.pos, pts, state.active, params.histogram_bins, params.sensor_range
     )
@@ -194,7 +196,9 @@ def step(key: jax.Array, state: Stage1State, action: jnp.ndarray, params: Obstac
         params.governor,
     )
     new = state.replace(pos=pos, vel=vel, t=state.t + 1)
-    pts = sensing.body_points(new.obstacles, params.body_radius, params.points_per_body)
+    pts = sensing.body_points(
+        new.obstacles, params.body_radius, params.points_per_body, params.point_layout
+    )
     hist = sensing.proximity_histogram(
         pos, pts, new.active, params.histogram_bins, params.sensor_range
     )

@@ -162,7 +162,9 @@ def _adversary_obs(state: Stage2State, params: CatMouseParams) -> jnp.ndarray:
 
 
 def _points(state: Stage2State, params: CatMouseParams) -> jnp.ndarray:
-    return sensing.body_points(state.adv_pos, params.body_radius, params.points_per_body)
+    return sensing.body_points(
+        state.adv_pos, params.body_radius, params.points_per_body, params.point_layout
+    )
 
 
 def _histogram(state: Stage2State, params: CatMouseParams) -> jnp.ndarray:
@@ -206,7 +208,9 @@ def reset(key: jax.Array, params: CatMouseParams):
     zero = jnp.zeros(3, jnp.float32)
 
     def in_collision(adv):
-        pts = sensing.body_points(adv, params.body_radius, params.points_per_body)
+        pts = sensing.body_points(
+            adv, params.body_radius, params.points_per_body, params.point_layout
+        )
         mask = jnp.ones(params.num_adversaries, bool)
         return sensing.collides(zero, pts, mask, params.collision_radius)
 
@@ -285,7 +289,7 @@ def step(key: jax.Array, state: Stage2State, actions: dict, params: CatMousePara
     ep, ev, ap, av = pos[0], vel[0], pos[1:], vel[1:]
 
     active = state.adv_active
-    pts = sensing.body_points(ap, params.body_radius, params.points_per_body)
+    pts = sensing.body_points(ap, params.body_radius, params.points_per_body, params.point_layout)
     min_dist = sensing.min_distance(ep, pts, active)
     collision = min_dist < params.collision_radius
     goal = state.goal
