@@ -40,7 +40,7 @@ def test_outcome_and_files(rendered):
     assert rendered["png"].name == "episode.png" and rendered["html"].name == "episode.html"
     assert rendered["result"] in ("failure", "partial", "success")
     assert 0 < rendered["length"] <= 1024
-    assert rendered["duration_s"] == pytest.approx(15.0 * rendered["length"])
+    assert rendered["duration_s"] == pytest.approx(12.0 * rendered["length"])  # 12 s per step
     assert rendered["frames"] <= render.MAX_FRAMES
     assert rendered["stride"] == 1 and rendered["frames"] == rendered["length"] + 1
     assert not list(rendered["html"].parent.glob("*.tmp")), "temporary files left behind"

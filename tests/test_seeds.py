@@ -22,7 +22,6 @@ from darl.errors import InsufficientMemory
 from darl.evaluate import loaders
 from darl.runfmt import checkpoint as ckpt
 from darl.runfmt.config import load_config
-from darl.train.driver import _put
 from darl.train.stage1 import train_stage1
 
 ATOL, RTOL = 1e-5, 1e-4
@@ -191,27 +190,3 @@ def test_seed_list_and_for_seed():
     one = cfg.for_seed(6)
     assert one.run.seed == 6 and one.run.seeds is None
     assert one.sac == cfg.sac
-
-
-def test_put_writes_only_the_replaced_fields_of_one_seed():
-    import jax.numpy as jnp
-
-    from darl.train.stage1 import AgentRunState
-
-    state = AgentRunState(
-        learner=None,
-        buffer=None,
-        env_state=jnp.zeros((3, 2)),
-        obs=jnp.ones((3, 4)),
-        key=jnp.zeros((3, 2), jnp.uint32),
-        iteration=jnp.arange(3),
-        credit=jnp.zeros(3, jnp.int32),
-        num_updates=jnp.zeros(3, jnp.int32),
-        ep_return=jnp.zeros((3, 1)),
-        ep_length=jnp.zeros((3, 1), jnp.int32),
-    )
-    old = jax.tree.map(lambda x: np.asarray(x[1]), state)
-    new = old.replace(credit=np.int32(7))
-    out = _put(state, 1, old, new)
-    assert out.credit.tolist() == [0, 7, 0]
-    assert out.obs is state.obs and out.iteration is state.iteration

@@ -44,8 +44,9 @@ def _leaves_equal(a, b):
 
 
 def test_update_ratio_is_exact():
-    cfg = load_config("paper")
-    assert update_ratio(cfg.sac) == (3, 256)
+    cfg = load_config("paper")  # the reference's RLlib rate: 0.64 / 256 = 1 update per 400
+    assert update_ratio(cfg.sac) == (1, 400)
+    assert update_ratio(load_config("paper", ["sac.training_intensity=3.0"]).sac) == (3, 256)
     assert max_updates_per_iteration(64, 3, 256) == 1
     cfg = load_config("smoke", ["sac.training_intensity=0.5", "sac.batch_size=3"])
     assert update_ratio(cfg.sac) == (1, 6)
