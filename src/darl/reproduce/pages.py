@@ -58,7 +58,7 @@ def readme_table1(data: dict) -> str:
     )
     rule = "|---|---|---|---|"
     if old is not None:
-        head += " ours at the paper's evader learner (entropy 0.3, one-step; earlier) |"
+        head += " ours at the paper's evader learner (entropy 0.3, one-step targets) |"
         rule += "---|"
     lines = [head, rule]
     be = t["methods"]["BE"]["experts"]["success"]
