@@ -1,14 +1,17 @@
 r"""Soft actor-critic (Haarnoja et al. 2018, "SAC: algorithms and applications") with an
 optional divergent-policy KL loss for populations of adversary policies.
 
-Three rooms: the hyperparameters (:class:`SACConfig`, :func:`updates_per_insert`) are
+Four rooms: the hyperparameters (:class:`SACConfig`, :func:`updates_per_insert`) are
 :mod:`darl.agents.sac_config`; the pure loss functions with their notation and equations
 (soft TD target eq. 3 / 5, temperature loss eq. 18, tanh-Gaussian log-density eq. 26, the
 divergent KL loss ``L_KL_i = w / (n - 1) * sum_{j != i} (c_KL - KL_ij)^2`` and its schedule)
-are :mod:`darl.agents.sac_losses`; this module holds the learner state (:class:`SACState`),
-the optimiser (:func:`make_optimizer`) and :func:`make_sac`, which builds the networks, the
-critic loss (eq. 5), the actor loss (eq. 7 [+ L_KL]) and the update step. It
-re-exports every name of the other two, so ``from darl.agents.sac import ...`` keeps working.
+are :mod:`darl.agents.sac_losses`; the learner's policy functions and its critic loss
+(eq. 5), actor loss (eq. 7 [+ L_KL]) and temperature loss, closed over its networks, are
+:mod:`darl.agents.sac_fns`; this module holds the learner state (:class:`SACState`), the
+optimiser (:func:`make_optimizer`) and :func:`make_sac`, which builds the networks, the
+initialisation, those functions and the update step. It re-exports every name of
+:mod:`~darl.agents.sac_config` and :mod:`~darl.agents.sac_losses`, so
+``from darl.agents.sac import ...`` keeps working.
 
 All three gradient steps of :meth:`SAC.update` are computed from the same parameter
 snapshot (a simultaneous update, as in the original implementation, where the three losses
@@ -45,6 +48,7 @@ from darl.agents.sac_config import (
     actor_hidden,
     updates_per_insert,
 )
+from darl.agents.sac_fns import Batch, make_loss_fns, make_policy_fns
 from darl.agents.sac_losses import (
     LOG_2,
     LOG_SQRT_2PI,
@@ -92,8 +96,6 @@ __all__ = [
     "td_loss",
     "actor_hidden",
 ]
-
-Batch = dict[str, jax.Array]
 
 
 # --------------------------------------------------------------------------------------
@@ -151,6 +153,14 @@ class SAC(NamedTuple):
     acting_params: Callable[[Params], Params]
 
 
+class _Optimizers(NamedTuple):
+    """The three optimisers of a learner (:func:`make_optimizer` of each learning rate)."""
+
+    actor: optax.GradientTransformation
+    critic: optax.GradientTransformation
+    alpha: optax.GradientTransformation
+
+
 def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAULT_KL_C) -> SAC:
     """Build the pure SAC functions for observations ``[.., obs_dim]`` and actions ``[.., act_dim]``.
 
@@ -158,6 +168,48 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
     Every returned function is jit-able; :meth:`SAC.update` is also vmap-able over a leading
     learner axis of ``state``, ``batch``, ``key``, ``kl_weight`` and ``other_actor_params``.
     """
+    _check_sac_args(config, obs_dim, act_dim, c_kl)
+    cfg = config
+    actor = Actor(
+        hidden=actor_hidden(cfg),
+        act_dim=act_dim,
+        output=cfg.output,
+        matmul_dtype=cfg.matmul_dtype,
+        activation=cfg.activation,
+    )
+    critic = Critic(hidden=cfg.hidden, matmul_dtype=cfg.matmul_dtype, activation=cfg.activation)
+    txs = _Optimizers(
+        actor=make_optimizer(cfg.actor_lr, cfg.grad_clip),
+        critic=make_optimizer(cfg.critic_lr, cfg.grad_clip),
+        alpha=make_optimizer(cfg.alpha_lr, cfg.grad_clip),
+    )
+    init = _make_init(cfg, obs_dim, act_dim, actor, critic, txs)
+    sample, sample_and_log_prob, act, acting_params = make_policy_fns(cfg, actor)
+    critic_loss, actor_loss, bound_alpha_loss = make_loss_fns(
+        cfg, actor, critic, sample, sample_and_log_prob, c_kl
+    )
+    update = _make_update(cfg, txs, critic_loss, actor_loss, bound_alpha_loss)
+    return SAC(
+        config=cfg,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        actor=actor,
+        critic=critic,
+        init=init,
+        act=act,
+        sample_and_log_prob=sample_and_log_prob,
+        td_target=td_target,
+        critic_loss=critic_loss,
+        actor_loss=actor_loss,
+        alpha_loss=bound_alpha_loss,
+        update=update,
+        acting_params=acting_params,
+    )
+
+
+def _check_sac_args(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float) -> None:
+    """Raise ``ValueError`` unless the sizes are integers >= 1, ``config.target_entropy`` is
+    below the maximum entropy ``act_dim * log 2`` on ``[-1, 1]^act_dim`` and ``c_kl`` is finite."""
     if not _is_int(obs_dim) or obs_dim < 1:
         raise ValueError(f"obs_dim must be an integer >= 1, got {obs_dim!r}")
     if not _is_int(act_dim) or act_dim < 1:
@@ -171,18 +223,11 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
     if not _is_real(c_kl) or not math.isfinite(c_kl):
         raise ValueError(f"c_kl must be a finite real number, got {c_kl!r}")
 
-    cfg = config
-    actor = Actor(
-        hidden=actor_hidden(cfg),
-        act_dim=act_dim,
-        output=cfg.output,
-        matmul_dtype=cfg.matmul_dtype,
-        activation=cfg.activation,
-    )
-    critic = Critic(hidden=cfg.hidden, matmul_dtype=cfg.matmul_dtype, activation=cfg.activation)
-    actor_tx = make_optimizer(cfg.actor_lr, cfg.grad_clip)
-    critic_tx = make_optimizer(cfg.critic_lr, cfg.grad_clip)
-    alpha_tx = make_optimizer(cfg.alpha_lr, cfg.grad_clip)
+
+def _make_init(
+    cfg: SACConfig, obs_dim: int, act_dim: int, actor: Actor, critic: Critic, txs: _Optimizers
+) -> Callable[[jax.Array], SACState]:
+    """:meth:`SAC.init` of these networks and optimisers."""
 
     def init(key: jax.Array) -> SACState:
         """Initialise networks (``target = critic``), ``log_alpha = log(init_temperature)``,
@@ -198,113 +243,23 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
             critic_params=critic_params,
             target_critic_params=jax.tree_util.tree_map(jnp.copy, critic_params),
             log_alpha=log_alpha,
-            actor_opt_state=actor_tx.init(actor_params),
-            critic_opt_state=critic_tx.init(critic_params),
-            alpha_opt_state=alpha_tx.init(log_alpha),
+            actor_opt_state=txs.actor.init(actor_params),
+            critic_opt_state=txs.critic.init(critic_params),
+            alpha_opt_state=txs.alpha.init(log_alpha),
             step=jnp.zeros((), jnp.int32),
         )
 
-    def _sample(actor_params: Params, obs: jax.Array, key: jax.Array):
-        mean, log_std = actor.apply(actor_params, obs)
-        eps = jax.random.normal(key, mean.shape, mean.dtype)
-        u = mean + jnp.exp(log_std) * eps
-        # Gaussian part via eps directly (z = eps exactly), tanh part via the stable identity.
-        gauss = -0.5 * jnp.square(eps) - log_std - LOG_SQRT_2PI
-        log_prob = jnp.sum(gauss - log1m_tanh_sq(u), axis=-1)
-        return jnp.tanh(u), log_prob, mean, log_std
+    return init
 
-    def sample_and_log_prob(
-        actor_params: Params, obs: jax.Array, key: jax.Array
-    ) -> tuple[jax.Array, jax.Array]:
-        """Reparameterised sample ``a = tanh(mu + sigma eps)`` and ``log pi(a|s)`` (eq. 26).
 
-        ``obs`` ``[..., obs_dim]`` -> ``action`` ``[..., act_dim]``, ``log_prob`` ``[...]``;
-        differentiable w.r.t. ``actor_params``.
-        """
-        action, log_prob, _, _ = _sample(actor_params, obs, key)
-        return action, log_prob
-
-    def acting_params(actor_params: Params) -> Params:
-        """``actor_params`` prepared for many :meth:`act` calls: the identity in float32; with
-        ``matmul_dtype="bfloat16"`` the hidden kernels cast once (same actions, see
-        :func:`darl.agents.networks.cast_hidden_kernels`). Works on stacked parameters too."""
-        if cfg.matmul_dtype == "float32":
-            return actor_params
-        return cast_hidden_kernels(actor_params, len(actor_hidden(cfg)), cfg.matmul_dtype)
-
-    def act(
-        actor_params: Params, obs: jax.Array, key: jax.Array, deterministic: bool | jax.Array
-    ) -> jax.Array:
-        """Action in ``[-1, 1]^act_dim`` for a (batch of) observation(s).
-
-        ``deterministic``: ``tanh(mu(s))``; otherwise a sample ``tanh(mu + sigma eps)``. It may
-        be a Python bool or a traced boolean (selected with ``jnp.where``).
-        """
-        mean, log_std = actor.apply(actor_params, obs)
-        eps = jax.random.normal(key, mean.shape, mean.dtype)
-        u = jnp.where(deterministic, mean, mean + jnp.exp(log_std) * eps)
-        return jnp.tanh(u)
-
-    def critic_loss(
-        critic_params: Params,
-        target_critic_params: Params,
-        actor_params: Params,
-        log_alpha: jax.Array,
-        batch: Batch,
-        key: jax.Array,
-    ) -> tuple[jax.Array, dict]:
-        """``J_Q = sum_k mean_B rho(Q_k(s, a) - y)`` with ``y`` from :func:`td_target` (eq. 5) and
-        ``rho`` = :func:`td_loss` of ``config.critic_loss`` (squared error or RLlib's Huber).
-
-        ``a' ~ pi(.|s')`` is sampled with ``key``; ``y`` is held fixed (stop_gradient).
-        Returns ``(loss, {"q_mean", "td_target_mean"})``.
-        """
-        alpha = jnp.exp(log_alpha)
-        next_action, next_log_prob = sample_and_log_prob(actor_params, batch["next_obs"], key)
-        next_q = critic.apply(target_critic_params, batch["next_obs"], next_action)
-        gamma = batch["discount"] if "discount" in batch else cfg.gamma  # n-step: gamma^m
-        y = td_target(batch["reward"], batch["terminal"], next_q, next_log_prob, alpha, gamma)
-        y = jax.lax.stop_gradient(y)
-        q = critic.apply(critic_params, batch["obs"], batch["action"])
-        loss = jnp.sum(jnp.mean(td_loss(q - y[:, None], cfg.critic_loss), axis=0))
-        return loss, {"q_mean": jnp.mean(q), "td_target_mean": jnp.mean(y)}
-
-    def actor_loss(
-        actor_params: Params,
-        critic_params: Params,
-        log_alpha: jax.Array,
-        obs: jax.Array,
-        key: jax.Array,
-        kl_weight: jax.Array | float = 0.0,
-        other_actor_params: Params | None = None,
-    ) -> tuple[jax.Array, dict]:
-        """``J_pi = mean_B[alpha log pi(a~|s) - min_k Q_k(s, a~)]`` (eq. 7) + ``L_KL`` if given.
-
-        ``alpha`` and the critic are held fixed (only ``actor_params`` is differentiated by
-        :meth:`update`). ``other_actor_params``: the n-1 other policies stacked on axis 0
-        (``None`` = no divergent loss); their outputs are stop-gradiented.
-        Returns ``(loss, aux)`` with ``aux["log_prob"]`` ``[B]`` and, with other policies,
-        ``aux["kl_loss"]`` and ``aux["kl_pairs"]`` ``[n-1]``.
-        """
-        alpha = jax.lax.stop_gradient(jnp.exp(log_alpha))
-        action, log_prob, mean, log_std = _sample(actor_params, obs, key)
-        q = critic.apply(critic_params, obs, action)
-        sac_loss = jnp.mean(alpha * log_prob - jnp.min(q, axis=-1))
-        aux = {"log_prob": log_prob, "sac_actor_loss": sac_loss}
-        loss = sac_loss
-        if other_actor_params is not None:
-            means_j, log_stds_j = jax.vmap(actor.apply, in_axes=(0, None))(other_actor_params, obs)
-            kl_loss, kl_pairs = divergent_kl_loss(
-                mean, log_std, means_j, log_stds_j, c_kl, kl_weight
-            )
-            loss = loss + kl_loss
-            aux["kl_loss"] = kl_loss
-            aux["kl_pairs"] = kl_pairs
-        return loss, aux
-
-    def bound_alpha_loss(log_alpha: jax.Array, log_prob: jax.Array) -> jax.Array:
-        """:func:`alpha_loss` with ``H_bar = config.target_entropy`` (eq. 18)."""
-        return alpha_loss(log_alpha, log_prob, cfg.target_entropy)
+def _make_update(
+    cfg: SACConfig,
+    txs: _Optimizers,
+    critic_loss: Callable,
+    actor_loss: Callable,
+    bound_alpha_loss: Callable,
+) -> Callable[..., tuple[SACState, dict]]:
+    """:meth:`SAC.update` of these losses (:func:`make_loss_fns`) and optimisers."""
 
     def update(
         state: SACState,
@@ -344,13 +299,15 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
         )
         t_loss, t_grad = jax.value_and_grad(bound_alpha_loss)(state.log_alpha, a_aux["log_prob"])
 
-        c_upd, critic_opt_state = critic_tx.update(
+        c_upd, critic_opt_state = txs.critic.update(
             c_grads, state.critic_opt_state, state.critic_params
         )
         critic_params = optax.apply_updates(state.critic_params, c_upd)
-        a_upd, actor_opt_state = actor_tx.update(a_grads, state.actor_opt_state, state.actor_params)
+        a_upd, actor_opt_state = txs.actor.update(
+            a_grads, state.actor_opt_state, state.actor_params
+        )
         actor_params = optax.apply_updates(state.actor_params, a_upd)
-        t_upd, alpha_opt_state = alpha_tx.update(t_grad, state.alpha_opt_state, state.log_alpha)
+        t_upd, alpha_opt_state = txs.alpha.update(t_grad, state.alpha_opt_state, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, t_upd)
         target = optax.incremental_update(critic_params, state.target_critic_params, cfg.tau)
 
@@ -386,19 +343,4 @@ def make_sac(config: SACConfig, obs_dim: int, act_dim: int, c_kl: float = DEFAUL
                 metrics[f"kl_{k}"] = kl_pairs[k]
         return new_state, metrics
 
-    return SAC(
-        config=cfg,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        actor=actor,
-        critic=critic,
-        init=init,
-        act=act,
-        sample_and_log_prob=sample_and_log_prob,
-        td_target=td_target,
-        critic_loss=critic_loss,
-        actor_loss=actor_loss,
-        alpha_loss=bound_alpha_loss,
-        update=update,
-        acting_params=acting_params,
-    )
+    return update

@@ -166,155 +166,53 @@ def drive_seeds(
     """
     if not batched and len(members) != 1:
         raise ValueError("several members need batched=True")
-    outs = [prepare_run_dir(m.out, resume) for m in members]
-    run = members[0].run
-    trainer = members[0].trainer
-    n_envs = run.num_envs
-    chunk_steps = n_envs * run.chunk_iterations
-    n_chunks = -(-total_steps // chunk_steps)
-    total_env_steps = n_chunks * chunk_steps
-    cfg_dicts = [json.loads(m.config_json) for m in members]
-    view0 = members[0].view
-    chunk_fn = trainer.chunk_seeds if batched else trainer.chunk
-
-    state = init()
-    loggers = []
-    for m, o in zip(members, outs, strict=True):
-        loggers.append(RunLogger(o))
-        loggers[-1].write_config(m.config_json)
-
-    def no_buffers(st):
-        return st.replace(**dict.fromkeys(view0.buffers))
-
-    def parts(st) -> list:
-        """Each member's state (host copies without the buffers when batched)."""
-        if not batched:
-            return [st]
-        host = jax.device_get(no_buffers(st))
-        return [jax.tree.map(lambda x, i=i: x[i], host) for i in range(len(members))]
-
-    def seed_state(st, i: int, buffers: bool):
-        """Member ``i``'s state (with its replay buffers or without: ``None``)."""
-        st = st if buffers else no_buffers(st)
-        return st if not batched else jax.tree.map(lambda x: x[i], st)
-
-    def stack(trees):
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees) if batched else trees[0]
-
+    d, state = _open(members, init, resume, total_steps, kind, method, batched)
     if resume:
-        loaded, restored = [], []
-        for i, o in enumerate(outs):
-            like = jax.tree.map(
-                lambda x: jax.ShapeDtypeStruct(x.shape[1:] if batched else x.shape, x.dtype),
-                {f: getattr(state, f) for f in view0.buffers},
-            )
-            template = seed_state(state, i, False).replace(**like)
-            got, meta = ckpt.load_checkpoint(
-                o, template, kind=kind, method=method, buffers=view0.buffers
-            )
-            loaded.append((got, int(meta["step"])))
-            restored.append(meta["buffers_restored"])
-        steps = {s for _, s in loaded}
-        if len(steps) != 1:
-            raise ValueError(
-                f"the seeds' checkpoints are at different steps {sorted(steps)}; resume them "
-                "as separate runs"
-            )
-        if all(restored):
-            bufs = {f: stack([getattr(g, f) for g, _ in loaded]) for f in view0.buffers}
-        else:  # saved without buffers: refill them from empty (not the uninterrupted run)
-            bufs = {f: getattr(state, f) for f in view0.buffers}
-            if run.checkpoint_buffers and loaded[0][1] < total_env_steps:
-                warnings.warn(
-                    f"the checkpoint in {outs[restored.index(False)]} holds no replay buffers "
-                    "(saved without them): the resumed run refills them, so it will not "
-                    "reproduce the uninterrupted run exactly",
-                    stacklevel=2,
-                )
-        state = stack([no_buffers(g) for g, _ in loaded]).replace(**bufs)
-        del loaded
-        for lg in loggers:
-            lg.truncate(min(steps))
-    start_chunk = int(np.max(np.asarray(state.iteration))) // run.chunk_iterations
-
-    def evaluate(step: int, ps: list) -> list[dict[str, float]]:
-        out = []
-        for m, p in zip(members, ps, strict=True):
-            ev = jax.device_get(m.trainer.evaluate(m.view.actor(p), m.trainer.eval_key))
-            ev = {eval_tag(k): float(v) for k, v in ev.items()}
-            if on_eval is not None:
-                on_eval(p, ev, step)
-            out.append(ev)
-        return out
-
-    def crossed(step: int, interval: int) -> bool:
-        return step // interval > (step - chunk_steps) // interval
-
+        state = _resume(d, state)
+    start_chunk = int(np.max(np.asarray(state.iteration))) // d.run.chunk_iterations
+    chunk_steps = d.chunk_steps
     k = len(members)
-    progress = Progress(run.progress, total_env_steps, label if k == 1 else f"{label} x{k} seeds")
+    progress = Progress(
+        d.run.progress, d.total_env_steps, label if k == 1 else f"{label} x{k} seeds"
+    )
     last_eval: list[dict[str, float]] = [{} for _ in members]
     t0 = time.perf_counter()
     steps_done0 = start_chunk * chunk_steps
     try:
-        ps = parts(state)
+        ps = d.parts(state)
         if start_chunk == 0:  # the starting point of the validation curve
-            last_eval = evaluate(0, ps)
-            for lg, ev in zip(loggers, last_eval, strict=True):
+            last_eval = _evaluate(members, on_eval, 0, ps)
+            for lg, ev in zip(d.loggers, last_eval, strict=True):
                 lg.log(0, ev)
-        for c in range(start_chunk, n_chunks):
+        for c in range(start_chunk, d.n_chunks):
             arg, extra, status = chunk_arg(min(c * chunk_steps / total_steps, 1.0))
             tc = time.perf_counter()
             upd_before = [m.view.updates(p) for m, p in zip(members, ps, strict=True)]
             if arg is None:
-                state, acc = chunk_fn(state)
+                state, acc = d.chunk_fn(state)
             else:
-                state, acc = chunk_fn(state, jnp.int32(arg))
+                state, acc = d.chunk_fn(state, jnp.int32(arg))
             acc = jax.device_get(acc)
             dt = time.perf_counter() - tc
-            per_seed = []
-            for i, m in enumerate(members):
-                a_i = acc if not batched else jax.tree.map(lambda x, i=i: x[i], acc)
-                scalars = m.view.summary(a_i)
-                try:
-                    check_finite(scalars, set(loss_tags))
-                except TrainingDiverged as e:
-                    if not batched:
-                        raise
-                    raise TrainingDiverged(f"seed {m.run.seed}: {e}") from None
-                per_seed.append(scalars)
+            per_seed = _chunk_scalars(members, acc, batched, loss_tags)
             env_steps = (c + 1) * chunk_steps
-            ps = parts(state)
-            final_chunk = c == n_chunks - 1
-            due_eval = final_chunk or crossed(env_steps, run.eval_interval)
+            ps = d.parts(state)
+            final_chunk = c == d.n_chunks - 1
+            due_eval = final_chunk or _crossed(env_steps, d.run.eval_interval, chunk_steps)
             if due_eval:
-                last_eval = evaluate(env_steps, ps)
+                last_eval = _evaluate(members, on_eval, env_steps, ps)
             stop = stop_after_chunks is not None and c + 1 - start_chunk >= stop_after_chunks
-            save = final_chunk or stop or crossed(env_steps, run.checkpoint_interval)
-            for i, m in enumerate(members):
-                scalars = per_seed[i]
-                scalars.update(extra)
-                scalars.update(
-                    {
-                        "perf/env_steps_per_s": chunk_steps / dt,
-                        "perf/updates_per_s": (m.view.updates(ps[i]) - upd_before[i]) / dt,
-                        **m.view.scalars(ps[i], env_steps),
-                    }
-                )
+            save = (
+                final_chunk or stop or _crossed(env_steps, d.run.checkpoint_interval, chunk_steps)
+            )
+            for i in range(k):
+                per_seed[i].update(extra)
+                per_seed[i].update(_perf_scalars(d, i, ps, upd_before, dt, env_steps))
                 if due_eval:
-                    scalars.update(last_eval[i])
-                loggers[i].log(env_steps, scalars)
+                    per_seed[i].update(last_eval[i])
+                d.loggers[i].log(env_steps, per_seed[i])
                 if save:  # a finished run needs no buffers to resume
-                    keep = run.checkpoint_buffers and not final_chunk
-                    ckpt.save_checkpoint(
-                        outs[i],
-                        seed_state(state, i, keep),
-                        kind=kind,
-                        method=method,
-                        step=env_steps,
-                        config=cfg_dicts[i],
-                        extra=m.view.checkpoint_extra(ps[i]),
-                        buffers=view0.buffers if keep else (),
-                    )
+                    _save_seed(d, i, state, ps, env_steps, final_chunk)
             succ = np.mean([ev.get("eval/success_rate", float("nan")) for ev in last_eval])
             sc = per_seed[0]
             progress.update(
@@ -325,28 +223,217 @@ def drive_seeds(
             if stop:
                 break
         else:
-            wall_done = time.perf_counter() - t0
-            for i in range(len(members)):
-                ckpt.save_checkpoint(
-                    outs[i],
-                    final.fn(ps[i] if batched else state),
-                    kind=final.kind,
-                    method=method,
-                    step=total_env_steps,
-                    config=cfg_dicts[i],
-                    name=final.name,
-                    extra=final.extra(wall_done, total_env_steps),
-                )
-                ckpt.drop_buffers(outs[i])
+            _final_save(d, final, state, ps, time.perf_counter() - t0)
     finally:
         progress.close()
-        for lg in loggers:
+        for lg in d.loggers:
             lg.close()
     wall = time.perf_counter() - t0
-    ps = parts(state)
-    summaries = []
+    return _summaries(d, d.parts(state), wall, steps_done0, last_eval)
+
+
+# --------------------------------------------------------------------------------------
+# The pieces of drive_seeds
+# --------------------------------------------------------------------------------------
+
+
+class _Driven(NamedTuple):
+    """What :func:`drive_seeds` fixes before its first chunk: the members with their run
+    directories, loggers and config dicts, the first member's ``run`` config, the
+    checkpoint ``kind`` / ``method``, the replay buffer fields (of the first member's view),
+    the chunk geometry, whether the state has a leading seed axis (``batched``) and the
+    compiled chunk (``trainer.chunk_seeds`` when batched, else ``trainer.chunk``)."""
+
+    members: list[Member]
+    outs: list[Path]
+    loggers: list[RunLogger]
+    cfg_dicts: list[dict]
+    run: Any
+    kind: str
+    method: str | None
+    buffers: tuple[str, ...]
+    chunk_steps: int
+    n_chunks: int
+    total_env_steps: int
+    batched: bool
+    chunk_fn: Callable
+
+    def no_buffers(self, st):
+        """``st`` with its replay buffer fields ``None``."""
+        return st.replace(**dict.fromkeys(self.buffers))
+
+    def parts(self, st) -> list:
+        """Each member's state (host copies without the buffers when batched)."""
+        if not self.batched:
+            return [st]
+        host = jax.device_get(self.no_buffers(st))
+        return [jax.tree.map(lambda x, i=i: x[i], host) for i in range(len(self.members))]
+
+    def seed_state(self, st, i: int, buffers: bool):
+        """Member ``i``'s state (with its replay buffers or without: ``None``)."""
+        st = st if buffers else self.no_buffers(st)
+        return st if not self.batched else jax.tree.map(lambda x: x[i], st)
+
+    def stack(self, trees):
+        """The members' states ``trees`` as one state (stacked on a seed axis when batched)."""
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees) if self.batched else trees[0]
+
+
+def _open(members, init, resume, total_steps, kind, method, batched) -> tuple[_Driven, Any]:
+    """Prepare the members' run directories, build the fresh state ``init()`` and open the
+    loggers (each writing its member's config): the :class:`_Driven` run and that state."""
+    outs = [prepare_run_dir(m.out, resume) for m in members]
+    run = members[0].run
+    chunk_steps = run.num_envs * run.chunk_iterations
+    n_chunks = -(-total_steps // chunk_steps)
+    cfg_dicts = [json.loads(m.config_json) for m in members]
+    trainer = members[0].trainer
+    chunk_fn = trainer.chunk_seeds if batched else trainer.chunk
+    state = init()
+    loggers = []
+    for m, o in zip(members, outs, strict=True):
+        loggers.append(RunLogger(o))
+        loggers[-1].write_config(m.config_json)
+    d = _Driven(
+        members=members,
+        outs=outs,
+        loggers=loggers,
+        cfg_dicts=cfg_dicts,
+        run=run,
+        kind=kind,
+        method=method,
+        buffers=members[0].view.buffers,
+        chunk_steps=chunk_steps,
+        n_chunks=n_chunks,
+        total_env_steps=n_chunks * chunk_steps,
+        batched=batched,
+        chunk_fn=chunk_fn,
+    )
+    return d, state
+
+
+def _resume(d: _Driven, state):
+    """The fresh ``state`` with each member's part replaced by its checkpoint (its buffers
+    too where every checkpoint holds them; all must be at one step), the loggers truncated
+    to that step. Warns (for :func:`drive_seeds`' caller) when the buffers refill."""
+    loaded, restored = [], []
+    for i, o in enumerate(d.outs):
+        like = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape[1:] if d.batched else x.shape, x.dtype),
+            {f: getattr(state, f) for f in d.buffers},
+        )
+        template = d.seed_state(state, i, False).replace(**like)
+        got, meta = ckpt.load_checkpoint(
+            o, template, kind=d.kind, method=d.method, buffers=d.buffers
+        )
+        loaded.append((got, int(meta["step"])))
+        restored.append(meta["buffers_restored"])
+    steps = {s for _, s in loaded}
+    if len(steps) != 1:
+        raise ValueError(
+            f"the seeds' checkpoints are at different steps {sorted(steps)}; resume them "
+            "as separate runs"
+        )
+    if all(restored):
+        bufs = {f: d.stack([getattr(g, f) for g, _ in loaded]) for f in d.buffers}
+    else:  # saved without buffers: refill them from empty (not the uninterrupted run)
+        bufs = {f: getattr(state, f) for f in d.buffers}
+        if d.run.checkpoint_buffers and loaded[0][1] < d.total_env_steps:
+            warnings.warn(
+                f"the checkpoint in {d.outs[restored.index(False)]} holds no replay buffers "
+                "(saved without them): the resumed run refills them, so it will not "
+                "reproduce the uninterrupted run exactly",
+                stacklevel=3,
+            )
+    state = d.stack([d.no_buffers(g) for g, _ in loaded]).replace(**bufs)
+    del loaded
+    for lg in d.loggers:
+        lg.truncate(min(steps))
+    return state
+
+
+def _crossed(step: int, interval: int, chunk_steps: int) -> bool:
+    """Whether the chunk ending at env step ``step`` crossed a multiple of ``interval``."""
+    return step // interval > (step - chunk_steps) // interval
+
+
+def _evaluate(members: list[Member], on_eval, step: int, ps: list) -> list[dict[str, float]]:
+    """Each member's evaluation (``trainer.evaluate`` of its view's actor of its state in
+    ``ps`` with its evaluation key) as ``eval/*`` floats, after calling ``on_eval``."""
+    out = []
+    for m, p in zip(members, ps, strict=True):
+        ev = jax.device_get(m.trainer.evaluate(m.view.actor(p), m.trainer.eval_key))
+        ev = {eval_tag(k): float(v) for k, v in ev.items()}
+        if on_eval is not None:
+            on_eval(p, ev, step)
+        out.append(ev)
+    return out
+
+
+def _chunk_scalars(members: list[Member], acc, batched: bool, loss_tags) -> list[dict]:
+    """Each member's scalars of the chunk's (host) sums ``acc`` (its view's summary); raises
+    :class:`~darl.train.toolkit.TrainingDiverged` on a non-finite ``loss_tags`` scalar."""
+    per_seed = []
     for i, m in enumerate(members):
-        done_steps = int(ps[i].iteration) * n_envs
+        a_i = acc if not batched else jax.tree.map(lambda x, i=i: x[i], acc)
+        scalars = m.view.summary(a_i)
+        try:
+            check_finite(scalars, set(loss_tags))
+        except TrainingDiverged as e:
+            if not batched:
+                raise
+            raise TrainingDiverged(f"seed {m.run.seed}: {e}") from None
+        per_seed.append(scalars)
+    return per_seed
+
+
+def _perf_scalars(d: _Driven, i: int, ps: list, upd_before: list, dt: float, env_steps: int):
+    """Member ``i``'s ``perf/*`` rates of a chunk of ``dt`` seconds and its view's scalars."""
+    m = d.members[i]
+    return {
+        "perf/env_steps_per_s": d.chunk_steps / dt,
+        "perf/updates_per_s": (m.view.updates(ps[i]) - upd_before[i]) / dt,
+        **m.view.scalars(ps[i], env_steps),
+    }
+
+
+def _save_seed(d: _Driven, i: int, state, ps: list, env_steps: int, final_chunk: bool) -> None:
+    """Checkpoint member ``i`` at ``env_steps`` (with the buffers if ``run.checkpoint_buffers``
+    and the run goes on)."""
+    keep = d.run.checkpoint_buffers and not final_chunk
+    ckpt.save_checkpoint(
+        d.outs[i],
+        d.seed_state(state, i, keep),
+        kind=d.kind,
+        method=d.method,
+        step=env_steps,
+        config=d.cfg_dicts[i],
+        extra=d.members[i].view.checkpoint_extra(ps[i]),
+        buffers=d.buffers if keep else (),
+    )
+
+
+def _final_save(d: _Driven, final: FinalSave, state, ps: list, wall_done: float) -> None:
+    """Save each member's ``final`` checkpoint and delete its buffer files."""
+    for i in range(len(d.members)):
+        ckpt.save_checkpoint(
+            d.outs[i],
+            final.fn(ps[i] if d.batched else state),
+            kind=final.kind,
+            method=d.method,
+            step=d.total_env_steps,
+            config=d.cfg_dicts[i],
+            name=final.name,
+            extra=final.extra(wall_done, d.total_env_steps),
+        )
+        ckpt.drop_buffers(d.outs[i])
+
+
+def _summaries(d: _Driven, ps: list, wall: float, steps_done0: int, last_eval: list) -> list:
+    """Each member's summary (see :func:`drive_seeds`) of its final state in ``ps``."""
+    summaries = []
+    for i, m in enumerate(d.members):
+        done_steps = int(ps[i].iteration) * d.run.num_envs
         summary: dict[str, Any] = {
             "env_steps": done_steps,
             **m.view.counters(ps[i]),
