@@ -24,7 +24,12 @@ def _leaves(tree):
 
 
 def test_batched_stage2_matches_separate_runs(tmp_path):
-    cfg = load_config("smoke", ["run.seeds=[3, 4]", "stage2.method=darl"])
+    # updates counted per inserted transition: each policy's count then depends on the seed's
+    # episode draws, so the masked per-seed update path runs (per env step, the default,
+    # every seed counts alike)
+    cfg = load_config(
+        "smoke", ["run.seeds=[3, 4]", "stage2.method=darl", 'stage2.update_counting="inserts"']
+    )
     train_stage1(cfg, tmp_path / "s1")
     both = train_stage2(cfg, tmp_path / "s2", evader_dir=tmp_path / "s1")
     assert both["seeds"] == [3, 4]
