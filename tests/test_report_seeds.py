@@ -15,7 +15,7 @@ from darl.reproduce import pairs as P
 from darl.reproduce import report as R
 from darl.reproduce import tables as T
 from darl.viz import figures as F
-from darl.viz import plots as V
+from darl.viz import figures as V
 
 SEEDS = (0, 1, 2)
 # success counts out of N episodes, per (adversaries, method, seed)

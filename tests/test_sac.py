@@ -208,7 +208,7 @@ def test_td_target_hand_example():
     np.testing.assert_allclose(y, expected, rtol=1e-6)
 
 
-def test_critic_loss_terminal_ignores_next_state(sac, state):
+def test_critic_loss_terminal_ignores_next_state(sac, state, squared_update):
     batch = _batch(jax.random.PRNGKey(8), terminal=1.0)
     loss, aux = jax.jit(sac.critic_loss)(
         state.critic_params,
@@ -225,9 +225,7 @@ def test_critic_loss_terminal_ignores_next_state(sac, state):
     assert np.any(np.abs(x) >= 1.0) and np.any(np.abs(x) < 1.0)  # both branches are exercised
     assert float(loss) == pytest.approx(np.sum(np.mean(huber, 0)), rel=1e-5)
     assert float(aux["td_target_mean"]) == pytest.approx(float(jnp.mean(batch["reward"])))
-    squared = S.make_sac(
-        S.SACConfig(hidden=HIDDEN, batch_size=B, critic_loss="squared"), OBS_DIM, ACT_DIM
-    )
+    squared = squared_update[0]
     loss_sq, _ = jax.jit(squared.critic_loss)(
         state.critic_params,
         state.target_critic_params,

@@ -16,7 +16,7 @@ docs/spec.md §5) for the methods of docs/spec.md §9. It writes
   (DARL − MA, DARL − NSA, DARL − SA, MA − SA, NSA − MA, each − BE) paired by seed with their
   bootstrap intervals and P(X > Y) (:func:`darl.reproduce.pairs.pairs_markdown`), and
   ``seeds.png``, every seed's success beside the paper's value
-  (:func:`darl.viz.plots.seeds_png`);
+  (:func:`darl.viz.figures.seeds_png`);
 * the figures ``fig4_training.png`` (Stage I and the Stage II evader's training curves),
   ``fig5_test_success.png`` (test success during Stage II), ``stage2_learning.png``,
   ``outcomes.png``, ``crossplay.png`` and ``trajectories/<method>/episode.png`` (+
@@ -49,8 +49,8 @@ from darl.viz.figures import (
     handover_png,
     outcomes_png,
     render_examples,
+    seeds_png,
 )
-from darl.viz.plots import seeds_png
 
 
 def write_report(

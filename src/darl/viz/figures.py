@@ -411,3 +411,67 @@ def render_examples(root: Path, plan: dict, out: Path) -> tuple[list[dict], list
             }
         )
     return made, notes
+
+
+def seeds_png(collected: dict, path: str | os.PathLike, paper: dict | None = None) -> bool:
+    """Success % against the experts per method: every training seed as a dot, the mean over
+    seeds with its 95% percentile bootstrap interval (``seed_ci95``) as a bar, and beside it
+    the paper's Table 1 value (``paper``: ``{method: (failure %, success %)}``, default
+    :data:`darl.evaluate.protocol.PAPER_TABLE1`).
+
+    ``collected``: :func:`darl.reproduce.tables.collect`'s dict (``methods[m]["success"]``:
+    ``per_seed``, ``seed_mean``, ``seed_ci95``). Written atomically with the Agg backend.
+    False (no file) when no method ran."""
+    plt = _plt()
+    if paper is None:
+        from darl.evaluate.protocol import PAPER_TABLE1 as paper
+    ms = [m for m, e in collected["methods"].items() if e.get("available")]
+    if not ms:
+        return False
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(ms) + 2), 4.2))
+    shown_paper = False
+    for i, m in enumerate(ms):
+        s = collected["methods"][m]["success"]
+        per = np.array([100 * float(v) for v in s["per_seed"].values()])
+        jitter = np.linspace(-0.12, 0.12, per.size) if per.size > 1 else np.zeros(1)
+        ax.scatter(
+            i - 0.12 + jitter,
+            per,
+            s=18,
+            color="tab:blue",
+            alpha=0.7,
+            zorder=3,
+            label="seed" if i == 0 else None,
+        )
+        if s.get("seed_mean") is not None:
+            mean = 100 * s["seed_mean"]
+            ci = s.get("seed_ci95")
+            yerr = None if ci is None else [[mean - 100 * ci[0]], [100 * ci[1] - mean]]
+            ax.errorbar(
+                i + 0.1,
+                mean,
+                yerr=yerr,
+                fmt="s",
+                color="k",
+                capsize=4,
+                ms=5,
+                label="mean, 95% bootstrap CI" if i == 0 else None,
+            )
+        if m in paper:
+            ax.scatter(
+                i + 0.28,
+                paper[m][1],
+                marker="*",
+                s=110,
+                color="tab:red",
+                zorder=4,
+                label=None if shown_paper else "paper Table 1",
+            )
+            shown_paper = True
+    ax.set_xticks(range(len(ms)), ms)
+    ax.set(ylabel="success % vs the experts", ylim=(-3, 103), title="Success per training seed")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    _save(fig, path)
+    return True
