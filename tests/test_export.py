@@ -82,7 +82,11 @@ def _real_observations(params, n=16):
 
 
 def test_metadata_states_layout_action_and_provenance(runs, capsys):
-    for name, run, role in (("s1", "stage1", "evader"), ("adv1", "stage2", "adversary")):
+    # the adversary's sine actor keeps the reference's one hidden layer (sac.sine_layers)
+    for name, run, role, hidden in (
+        ("s1", "stage1", "evader", "32,32"),
+        ("adv1", "stage2", "adversary", "32"),
+    ):
         actor = OnnxActor(runs[name])
         meta = actor.metadata
         assert meta["darl.format"] == FORMAT and meta["darl.role"] == role
@@ -98,7 +102,7 @@ def test_metadata_states_layout_action_and_provenance(runs, capsys):
             np.cumsum([0] + [s["size"] for s in segments])[:-1]
         )
         assert meta["darl.max_thrust_n"] == "0.15" and meta["darl.action_high"] == "1.0"
-        assert meta["darl.activation"] == "relu" and meta["darl.hidden"] == "32,32"
+        assert meta["darl.activation"] == "relu" and meta["darl.hidden"] == hidden
         assert [o.name for o in actor.session.get_outputs()] == ["action", "log_std", "mean"]
     ev = OnnxActor(runs["s2"]).metadata
     assert ev["darl.obs_dim"] == "42" and ev["darl.histogram_bins"] == "6"
