@@ -16,11 +16,7 @@ import jax
 import numpy as np
 
 from darl.runfmt import checkpoint as ckpt
-
-ACTOR_KIND = "evader_actor"
-"""Checkpoint kind of ``evader_actor.*``: the actor parameters of a run's final evader."""
-ADVERSARY_KIND = "adversary_actors"
-"""Checkpoint kind of ``adversary_actors.*``: ``{"0": actor params, "1": ...}``."""
+from darl.runfmt.actor_record import ACTOR_KIND, ADVERSARY_KIND  # noqa: F401  (re-exported)
 
 
 def is_actor_record(d: Path) -> bool:

@@ -11,8 +11,9 @@ A record is the directory ``<records>/<job.out>`` (the job's own path under the 
 * ``stage1`` / ``stage2``: ``config.json``, ``versions.json``, ``metrics.jsonl`` (the curves of
   the report's figures), ``evader_actor.{msgpack,json}`` (the final evader's actor
   parameters only, checkpoint format of :mod:`darl.runfmt.checkpoint`, kind
-  :data:`ACTOR_KIND`) and, for Stage II, ``adversary_actors.{msgpack,json}`` (the learned
-  adversary policies' actors, kind :data:`ADVERSARY_KIND`); no critic, optimiser or buffer;
+  :data:`darl.runfmt.actor_record.ACTOR_KIND`) and, for Stage II,
+  ``adversary_actors.{msgpack,json}`` (the learned adversary policies' actors, kind
+  :data:`darl.runfmt.actor_record.ADVERSARY_KIND`); no critic, optimiser or buffer;
 * ``record.json``: the job id, the git commit of the code that wrote it (when known), and the
   ``sha256`` and size of every file above. :func:`restore` checks them.
 
@@ -31,10 +32,10 @@ from pathlib import Path
 
 import jax
 
-from darl.evaluate.actor_files import ACTOR_KIND, ADVERSARY_KIND
 from darl.files import atomic_write_text
 from darl.reproduce.jobdirs import is_done
 from darl.reproduce.jobs import Job
+from darl.runfmt.actor_record import ADVERSARY_KIND, save_evader_actor
 
 COMMON = ("job.json", "done.json")
 RESULT_FILES = ("result.json",)
@@ -72,16 +73,9 @@ def _actor_files(run: Path, rec: Path, stage: str) -> list[str]:
     test_env = config.stage2_test_env()
     step = int(ckpt.read_metadata(run, "evader").get("step", 0))
     _, actor_params = loaders.load_evader_actor(run, test_env)
-    extra = {"stage": stage, "method": "BE" if stage == "stage1" else config.stage2.method.upper()}
-    ckpt.save_checkpoint(
-        rec,
-        jax.device_get(actor_params),
-        step=step,
-        kind=ACTOR_KIND,
-        name="evader_actor",
-        extra=extra,
-    )
-    names = ["evader_actor.msgpack", "evader_actor.json"]
+    method = "BE" if stage == "stage1" else config.stage2.method.upper()
+    extra = {"stage": stage, "method": method}
+    names = save_evader_actor(rec, actor_params, step=step, stage=stage, method=method)
     if stage == "stage2":
         _, plist = loaders.load_adversary_actors(run, test_env)
         tree = {str(i): jax.device_get(p) for i, p in enumerate(plist)}

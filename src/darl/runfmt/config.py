@@ -235,6 +235,13 @@ class TrainConfig:
         the config of each seed of a batched run (:mod:`darl.train.seeds`)."""
         return dataclasses.replace(self, run=dataclasses.replace(self.run, seed=seed, seeds=None))
 
+    def for_compile(self) -> TrainConfig:
+        """The config that keys a trainer's compiled programs: :meth:`for_seed` (0) without
+        the run fields that no compiled program reads (``run.snapshot_interval``), so runs
+        that differ only in those share one compilation."""
+        one = self.for_seed(0)
+        return dataclasses.replace(one, run=dataclasses.replace(one.run, snapshot_interval=0))
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (the TOML layout)."""
         out: dict[str, Any] = {"preset": self.preset}

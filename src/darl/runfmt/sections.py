@@ -253,6 +253,11 @@ class RunConfig:
         checkpoint_interval: env steps between checkpoints (rounded up to whole chunks).
         checkpoint_buffers: also save the replay buffers (needed for an exact resume; large).
         progress: show a rich progress bar.
+        snapshot_interval: env steps between actor snapshots (rounded up to whole chunks),
+            0 (default) for none: the evader's actor is written as an actor-only directory
+            ``<run>/snapshots/<step>/`` (:mod:`darl.runfmt.actor_record`) that ``darl
+            evaluate --evader`` plays; Stage II writes them in the evader phase only. They
+            do not change the training (same seed, same weights), and survive the run.
         seeds: train several seeds at once in one compiled program (:mod:`darl.train.seeds`):
             a count K (seeds ``seed, seed + 1, ..., seed + K - 1``) or a list of distinct
             seeds; each seed gets its own run directory ``<out>/seed<s>`` holding what a
@@ -270,6 +275,7 @@ class RunConfig:
     checkpoint_interval: int = 1_000_000
     checkpoint_buffers: bool = True
     progress: bool = True
+    snapshot_interval: int = 0
     seeds: int | tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -290,6 +296,7 @@ class RunConfig:
         check_int("run.eval_interval", self.eval_interval, low=1)
         check_int("run.eval_episodes", self.eval_episodes, low=1)
         check_int("run.checkpoint_interval", self.checkpoint_interval, low=1)
+        check_int("run.snapshot_interval", self.snapshot_interval, low=0)
         check_bool("run.eval_stochastic", self.eval_stochastic)
         check_bool("run.checkpoint_buffers", self.checkpoint_buffers)
         check_bool("run.progress", self.progress)

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from darl.runfmt import checkpoint as ckpt
+from darl.runfmt.actor_record import save_evader_actor, snapshot_dir
 from darl.train.logger import RunLogger
 from darl.train.toolkit import (
     Progress,
@@ -66,6 +67,10 @@ def _updates_counted(state) -> dict:
     return {"updates": _num_updates(state)}
 
 
+def _no_snapshot(state, env_steps: int) -> dict | None:
+    return None
+
+
 class RunView(NamedTuple):
     """How :func:`drive` reads a trainer's state; the defaults fit the single-agent
     :class:`~darl.train.single.AgentRunState`.
@@ -78,7 +83,9 @@ class RunView(NamedTuple):
     ``scalars(state, env_steps)``: more scalars logged after ``perf/*``;
     ``checkpoint_extra(state)``: the checkpoint sidecar's ``extra``; ``counters(state)``: the
     counters of the returned summary (after ``env_steps``); ``steps_per_s``: whether the
-    summary has ``env_steps_per_s``.
+    summary has ``env_steps_per_s``; ``snapshot(state, env_steps)``: the ``stage`` and
+    ``method`` of an actor snapshot due at ``env_steps`` (``run.snapshot_interval``), or
+    ``None`` when this trainer's actor is not snapshotted there (the default: never).
     """
 
     buffers: tuple[str, ...] = ("buffer",)
@@ -89,6 +96,7 @@ class RunView(NamedTuple):
     checkpoint_extra: Callable[[Any], dict | None] = _updates_counted
     counters: Callable[[Any], dict] = _updates_counted
     steps_per_s: bool = True
+    snapshot: Callable[[Any, int], dict | None] = _no_snapshot
 
 
 class Member(NamedTuple):
@@ -213,6 +221,10 @@ def drive_seeds(
                 d.loggers[i].log(env_steps, per_seed[i])
                 if save:  # a finished run needs no buffers to resume
                     _save_seed(d, i, state, ps, env_steps, final_chunk)
+                if d.run.snapshot_interval and _crossed(
+                    env_steps, d.run.snapshot_interval, chunk_steps
+                ):
+                    _snapshot(d, i, ps[i], env_steps)
             succ = np.mean([ev.get("eval/success_rate", float("nan")) for ev in last_eval])
             sc = per_seed[0]
             progress.update(
@@ -411,6 +423,20 @@ def _save_seed(d: _Driven, i: int, state, ps: list, env_steps: int, final_chunk:
         extra=d.members[i].view.checkpoint_extra(ps[i]),
         buffers=d.buffers if keep else (),
     )
+
+
+def _snapshot(d: _Driven, i: int, part, env_steps: int) -> None:
+    """Member ``i``'s actor snapshot at ``env_steps``, when its view has one due there."""
+    m = d.members[i]
+    meta = m.view.snapshot(part, env_steps)
+    if meta is not None:
+        save_evader_actor(
+            snapshot_dir(d.outs[i], env_steps),
+            m.view.actor(part),
+            step=env_steps,
+            config_json=m.config_json,
+            **meta,
+        )
 
 
 def _final_save(d: _Driven, final: FinalSave, state, ps: list, wall_done: float) -> None:

@@ -47,7 +47,7 @@ import numpy as np
 from darl.agents.sac import SAC, SACState, make_sac
 from darl.runfmt import checkpoint as ckpt
 from darl.runfmt.config import TrainConfig, config_from_json
-from darl.train.driver import FinalSave, drive
+from darl.train.driver import FinalSave, RunView, drive
 from darl.train.single import (  # noqa: F401  (re-exported: the Stage I names of the run state)
     AgentRunState,
     Trainer,
@@ -95,7 +95,7 @@ def make_stage1_trainer(config: TrainConfig) -> Trainer:
     at ``o_max`` obstacles of the deterministic actor (and ``stochastic/*`` of the sampling
     one with ``run.eval_stochastic``).
     """
-    return reseed(_stage1_trainer(config.for_seed(0)), config)
+    return reseed(_stage1_trainer(config.for_compile()), config)
 
 
 @functools.lru_cache(maxsize=8)
@@ -201,6 +201,7 @@ def train_stage1(
         loss_tags=[f"train/{k}" for k in LOSS_KEYS],
         stop_after_chunks=stop_after_chunks,
     )
+    view = RunView(snapshot=_be_snapshot)
     if config.run.seeds is not None:
         from darl.train import seeds
 
@@ -209,9 +210,14 @@ def train_stage1(
 
         size = seeds.tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
         return seeds.train_seeds(
-            config, out, resume, trainer, init, size, what="Stage I", dirs=seed_dirs, **kw
+            config, out, resume, trainer, init, size, lambda tr: view, "Stage I", seed_dirs, **kw
         )
-    return drive(trainer, config.run, config.to_json(), out, resume, **kw)
+    return drive(trainer, config.run, config.to_json(), out, resume, view=view, **kw)
+
+
+def _be_snapshot(state, env_steps: int) -> dict:
+    """Stage I snapshots its evader's actor throughout (``run.snapshot_interval``)."""
+    return {"stage": "stage1", "method": "BE"}
 
 
 def load_stage1_evader(directory: str | Path, sac: SAC) -> tuple[SACState, dict]:

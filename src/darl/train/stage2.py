@@ -78,6 +78,7 @@ def stage2_view(trainer: Stage2Trainer) -> RunView:
     that ends the adversary phase."""
     n_pol = trainer.n_policies
     chunk_steps = trainer.config.run.num_envs * trainer.config.run.chunk_iterations
+    method = trainer.config.stage2.method.upper()
 
     def updates(state: Stage2TrainState) -> int:
         return int(state.evader_updates) + int(jnp.sum(state.adversary_updates))
@@ -109,6 +110,9 @@ def stage2_view(trainer: Stage2Trainer) -> RunView:
             "adversary_updates": [int(x) for x in state.adversary_updates],
         },
         steps_per_s=False,
+        snapshot=lambda state, env_steps: (
+            {"stage": "stage2", "method": method} if env_steps > int(state.t_switch) else None
+        ),
     )
 
 

@@ -121,7 +121,7 @@ def make_stage2_trainer(config: TrainConfig) -> Stage2Trainer:
     ``evader_updates``, ``evader_metric_sums``, ``adversary_updates`` ``[n]``,
     ``adversary_metric_sums`` (each ``[n]``), ``kl_weight`` (at the chunk's last iteration).
     """
-    return reseed(_stage2_trainer(config.for_seed(0)), config)
+    return reseed(_stage2_trainer(config.for_compile()), config)
 
 
 def _setup(config: TrainConfig, env: stage2.CatMouseParams) -> Stage2Setup:
