@@ -11,11 +11,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from darl.cli import bench, evaluate, export, render, report, reproduce, train
+from darl.cli import bench, evaluate, export, render, report, reproduce, steady, train
 from darl.cli.args import DarlParser, command, positive_int
 from darl.errors import InsufficientMemory, TrainingDiverged
 
-COMMANDS = (reproduce, report, train, evaluate, render, export, bench)
+COMMANDS = (reproduce, report, train, evaluate, steady, render, export, bench)
 
 DESCRIPTION = """\
 darl reproduces "Satellite Chasers: Divergent Adversarial Reinforcement Learning to Engage
