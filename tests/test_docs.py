@@ -165,3 +165,27 @@ def test_readme_table1_is_written_from_the_data_file(tmp_path):
     assert pages.readme_block(bad) != pages.readme_table1(json.loads(results.read_text()))
     assert pages.update_readme(tmp_path / "README.md", tmp_path / "docs/data/results.json")
     assert (tmp_path / "README.md").read_text(encoding="utf-8") == text
+
+
+def test_results_page_tables_are_written_from_the_data_file(tmp_path):
+    """docs/results.md's Table 1, per-seed and pair blocks are what darl.reproduce.pages
+    renders from docs/data/results.json; a changed digit makes them disagree."""
+    from darl.reproduce import pages
+
+    page, results = ROOT / "docs" / "results.md", ROOT / "docs" / "data" / "results.json"
+    text, data = page.read_text(), json.loads(results.read_text())
+    assert pages.page_blocks(text) == ["TABLE1", "SEEDS", "PAIRS"]
+    for name, render in pages.BLOCKS.items():
+        assert pages.block(text, name) == render(data), name
+    assert pages.block(text, "TABLE1") == pages.readme_block((ROOT / "README.md").read_text())
+    seeds = pages.block(text, "SEEDS")
+    bad = text.replace(seeds, seeds.replace("63.2 / 41.7", "63.3 / 41.7", 1))
+    assert bad != text
+    (tmp_path / "docs" / "data").mkdir(parents=True)
+    (tmp_path / "docs" / "results.md").write_text(bad)
+    (tmp_path / "docs" / "data" / "results.json").write_text(results.read_text())
+    assert pages.block(bad, "SEEDS") != pages.results_seeds(data)
+    assert pages.update_blocks(
+        tmp_path / "docs" / "results.md", tmp_path / "docs/data/results.json"
+    )
+    assert (tmp_path / "docs" / "results.md").read_text() == text

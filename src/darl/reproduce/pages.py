@@ -1,5 +1,5 @@
 """Reader-page blocks written from the data file ``docs/data/results.json``, so that every
-number of the README's Table 1 comes from one source.
+number of the README's Table 1 and of the results page's tables comes from one source.
 
 :func:`readme_table1` renders the block between ``<!-- TABLE1 -->`` and ``<!-- /TABLE1 -->``
 from the file's ``table1`` (and ``table1_paper_learner``, ``paper_table1``,
@@ -9,7 +9,13 @@ inside [0, 100]), and the difference from BE paired by seed with its bootstrap i
 :func:`update_readme` rewrites the block in place; :func:`readme_block` reads it back (the
 default suite checks that the two agree: tests/test_docs.py).
 
-Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the README block.
+The results page (``docs/results.md``) carries the same Table 1 block and two more:
+``<!-- SEEDS -->`` (:func:`results_seeds`: per seed and per adversary set) and
+``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other).
+:func:`update_blocks` rewrites any page's blocks.
+
+Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the blocks of both
+pages.
 """
 
 from __future__ import annotations
@@ -18,10 +24,12 @@ import json
 import sys
 from pathlib import Path
 
-from darl.evaluate.stats import bootstrap_interval
+from darl.evaluate.stats import bootstrap_interval, probability_of_improvement
 
 BEGIN, END = "<!-- TABLE1 -->", "<!-- /TABLE1 -->"
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
+PAIRS = (("DARL", "SA"), ("DARL", "MA"), ("DARL", "NSA"), ("MA", "SA"), ("NSA", "MA"))
+"""The Stage II pairs X − Y of the results page's pair table."""
 
 
 def _minus(text: str) -> str:
@@ -75,29 +83,114 @@ def readme_table1(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _seeds(values: list[float]) -> str:
+    return " / ".join(f"{v:.1f}" for v in values)
+
+
+def results_seeds(data: dict) -> str:
+    """The results page's per-seed table: success per seed, failure (paper / pooled), how the
+    episodes end (pooled), and the other adversary sets per seed (`zero` as % of BE's
+    success for the Stage II methods)."""
+    t = data["table1"]["methods"]
+    lines = [
+        "| method | success per seed | failure: paper / ours | time-out / collision % "
+        "| `zero`, % of BE | `lqr-experts,R=1000` | `experts,c=strong` |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    be_zero = t["BE"]["zero_success"]
+    for m in METHODS:
+        r, pooled = t[m], t[m]["pooled"]
+        if m in ("EVADE", "BE"):
+            zero = f"{_seeds(r['zero_success'])} (success %)"
+        else:
+            zero = " / ".join(
+                f"{100 * a / b:.0f}" for a, b in zip(r["zero_success"], be_zero, strict=True)
+            )
+        lines.append(
+            f"| {m} | {_seeds(r['experts']['success'])} "
+            f"| {_paper(data['paper_table1'][m]['failure'])} / {pooled['failure']:.1f} "
+            f"| {pooled['timeout']:.1f} / {pooled['collision']:.1f} | {zero} "
+            f"| {_seeds(r['lqr_experts_R1000_success'])} "
+            f"| {_seeds(r['experts_strong_success'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def results_pairs(data: dict) -> str:
+    """The results page's pair table: X − Y against the experts, paired by seed, with the
+    95% percentile bootstrap interval over the seeds (bold when it excludes 0) and P(X > Y)
+    (rliable's probability of improvement over the seeds)."""
+    t = data["table1"]["methods"]
+    seeds = " / ".join(str(k) for k in data["table1"]["seeds"])
+    lines = [
+        f"| pair | mean [95% bootstrap CI] | per seed {seeds} | P(X > Y) |",
+        "|---|---|---|---|",
+    ]
+    for x, y in PAIRS:
+        a, b = t[x]["experts"]["success"], t[y]["experts"]["success"]
+        d = [u - v for u, v in zip(a, b, strict=True)]
+        cell = _diff(a, b)
+        ci = bootstrap_interval(d)
+        if ci is not None and (ci[0] > 0 or ci[1] < 0):
+            cell = f"**{cell}**"
+        per = " / ".join(_minus(f"{v:+.1f}") for v in d)
+        lines.append(f"| {x} − {y} | {cell} | {per} | {probability_of_improvement(a, b):.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+BLOCKS = {"TABLE1": readme_table1, "SEEDS": results_seeds, "PAIRS": results_pairs}
+"""Marker name -> renderer: a page's ``<!-- NAME -->`` ... ``<!-- /NAME -->`` block."""
+
+
+def block(text: str, name: str = "TABLE1") -> str:
+    """The text between a page's ``name`` markers (ValueError when they are missing)."""
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    if begin not in text or end not in text:
+        raise ValueError(f"the page has no {begin} ... {end} block")
+    return text.split(begin, 1)[1].split(end, 1)[0].lstrip("\n")
+
+
 def readme_block(text: str) -> str:
     """The text between the README's Table 1 markers (ValueError when they are missing)."""
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"the README has no {BEGIN} ... {END} block")
-    return text.split(BEGIN, 1)[1].split(END, 1)[0].lstrip("\n")
+    return block(text, "TABLE1")
+
+
+def page_blocks(text: str) -> list[str]:
+    """The names of the :data:`BLOCKS` that ``text`` carries."""
+    return [n for n in BLOCKS if f"<!-- {n} -->" in text and f"<!-- /{n} -->" in text]
+
+
+def update_blocks(page: Path, results: Path) -> bool:
+    """Rewrite every :data:`BLOCKS` block of ``page`` from ``results``; whether it changed."""
+    text = page.read_text(encoding="utf-8")
+    data = json.loads(results.read_text(encoding="utf-8"))
+    new = text
+    for name in page_blocks(text):
+        begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+        before, rest = new.split(begin, 1)
+        after = rest.split(end, 1)[1]
+        new = f"{before}{begin}\n{BLOCKS[name](data)}{end}{after}"
+    if new == text:
+        return False
+    page.write_text(new, encoding="utf-8")
+    return True
 
 
 def update_readme(readme: Path, results: Path) -> bool:
     """Rewrite the README's Table 1 block from ``results``; whether it changed."""
-    text = readme.read_text(encoding="utf-8")
-    block = readme_table1(json.loads(results.read_text(encoding="utf-8")))
-    if readme_block(text) == block:
-        return False
-    before, rest = text.split(BEGIN, 1)
-    after = rest.split(END, 1)[1]
-    readme.write_text(f"{before}{BEGIN}\n{block}{END}{after}", encoding="utf-8")
-    return True
+    readme_block(readme.read_text(encoding="utf-8"))  # the block must be there
+    return update_blocks(readme, results)
+
+
+PAGES = ("README.md", "docs/results.md")
+"""The pages whose blocks :func:`main` rewrites."""
 
 
 def main(argv: list[str] | None = None) -> int:
     root = Path(argv[0]) if argv else Path(".")
-    changed = update_readme(root / "README.md", root / "docs" / "data" / "results.json")
-    print("README Table 1 " + ("rewritten" if changed else "already up to date"))
+    for page in PAGES:
+        changed = update_blocks(root / page, root / "docs" / "data" / "results.json")
+        print(f"{page}: " + ("rewritten" if changed else "already up to date"))
     return 0
 
 
