@@ -111,7 +111,22 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.missing_hints = {
         "--preset": "--preset chooses the scale and cost of the run:\n" + PRESET_COSTS
     }
-    r.add_argument(
+    _add_plan_options(r)
+    _add_eval_size_options(r)
+    _add_eval_player_options(r)
+    _add_run_options(r)
+    _add_ray_options(r)
+    r.set_defaults(func=run)
+    if isinstance(r, DarlParser):
+        r.before_help = _fill_defaults
+    else:
+        _fill_defaults(r)
+    return r
+
+
+def _add_plan_options(parser) -> None:
+    """Add the options that choose the plan: preset, seeds, output root, overrides, methods."""
+    parser.add_argument(
         "--preset",
         required=True,
         metavar="NAME|FILE",
@@ -119,14 +134,14 @@ def register(subparsers) -> argparse.ArgumentParser:
         "CPU), paper (full scale, a GPU job), paper-nstep (paper with quick's evader "
         "settings) or a preset TOML file",
     )
-    r.add_argument(
+    parser.add_argument(
         "--seeds",
         type=_positive("--seeds"),
         default=1,
         metavar="K",
         help="number of seeds (0, 1, ..., K-1); every method trains and is evaluated once per seed",
     )
-    r.add_argument(
+    parser.add_argument(
         "--batch-seeds",
         choices=("auto", "on", "off"),
         default="auto",
@@ -134,53 +149,57 @@ def register(subparsers) -> argparse.ArgumentParser:
         "jobs stay one per seed); off: one after the other; auto (default): on when JAX runs "
         "on a GPU/TPU, off on a CPU (no faster there, docs/benchmarks.md)",
     )
-    r.add_argument(
+    parser.add_argument(
         "--out",
         type=Path,
         required=True,
         metavar="ROOT",
         help="reproduction root directory (the plan, every job's output, the report)",
     )
-    r.add_argument(
+    parser.add_argument(
         "--set",
         action="append",
         metavar="SECTION.KEY=VALUE",
         help="override a config value (TOML literal) for every run, repeatable; eval.KEY "
         "sets an evaluation size of the preset's [eval] (as the options below do)",
     )
-    r.add_argument(
+    parser.add_argument(
         "--methods",
         default=None,
         metavar="M,M,...",
         help="comma-separated subset of EVADE,BE,SA,MA,DARL,NSA, any case (default: all six)",
     )
-    r.add_argument(
+
+
+def _add_eval_size_options(parser) -> None:
+    """Add the evaluation-size options that replace the preset's ``[eval]`` values."""
+    parser.add_argument(
         "--episodes",
         type=_positive("--episodes"),
         default=None,
         help=f"test episodes per method and seed ({_default('episodes')})",
     )
-    r.add_argument(
+    parser.add_argument(
         "--evade-episodes",
         type=_positive("--evade-episodes"),
         default=None,
         help=f"test episodes for EVADE ({_default('evade_episodes')}; capped at --episodes "
         "when that is given)",
     )
-    r.add_argument(
+    parser.add_argument(
         "--crossplay-episodes",
         type=_positive("--crossplay-episodes"),
         default=None,
         help="episodes per cross-play pair and seed "
         f"({_default('crossplay_episodes')}; capped at --episodes when that is given)",
     )
-    r.add_argument(
+    parser.add_argument(
         "--batch",
         type=_positive("--batch"),
         default=None,
         help=f"episodes per compiled call ({_default('batch')})",
     )
-    r.add_argument(
+    parser.add_argument(
         "--expert-speeds",
         type=_speeds,
         default=None,
@@ -189,7 +208,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         f"method also meets (sensitivity table; {_default('expert_speeds')}; 'none': no such "
         "jobs)",
     )
-    r.add_argument(
+    parser.add_argument(
         "--expert-trackers",
         type=_trackers,
         default=None,
@@ -198,17 +217,25 @@ def register(subparsers) -> argparse.ArgumentParser:
         "every method also meets (sensitivity table; the test protocol's W is 1; "
         f"{_default('expert_trackers')}; 'none': no such jobs)",
     )
-    add_player_options(r)
+
+
+def _add_eval_player_options(parser) -> None:
+    """Add the evaluation's player options, the evader actions defaulting to the preset's."""
+    add_player_options(parser)
     # the evader actions default to the preset's [eval] evader_actions, not the option's own
-    r.set_defaults(evader_actions=None)
-    r.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
-    r.add_argument(
+    parser.set_defaults(evader_actions=None)
+
+
+def _add_run_options(parser) -> None:
+    """Add the options that choose what runs and what is written: list, job, records, report."""
+    parser.add_argument("--list", action="store_true", help="print the job plan (JSON) and exit")
+    parser.add_argument(
         "--job",
         action="append",
         metavar="ID",
         help="run only this job id (repeatable; its dependencies must be done); no report",
     )
-    r.add_argument(
+    parser.add_argument(
         "--records",
         type=Path,
         default=None,
@@ -217,9 +244,13 @@ def register(subparsers) -> argparse.ArgumentParser:
         "config, sha256): a job whose record is in DIR with the same inputs counts as done, "
         "and every finished job writes its record there (docs/index.md, 'Records')",
     )
-    r.add_argument("--no-report", action="store_true", help="do not write the report")
-    r.add_argument("--progress", action="store_true", help="keep the trainers' progress bars")
-    ray = r.add_argument_group(
+    parser.add_argument("--no-report", action="store_true", help="do not write the report")
+    parser.add_argument("--progress", action="store_true", help="keep the trainers' progress bars")
+
+
+def _add_ray_options(parser) -> None:
+    """Add the Ray executor's option group."""
+    ray = parser.add_argument_group(
         "Ray", "run the jobs as Ray tasks (needs the cluster extra: pip install 'darl[cluster]')"
     )
     ray.add_argument(
@@ -269,12 +300,6 @@ def register(subparsers) -> argparse.ArgumentParser:
         "times, a training job from its last checkpoint (default 3; 0: never); status.json "
         "gives each job's attempts",
     )
-    r.set_defaults(func=run)
-    if isinstance(r, DarlParser):
-        r.before_help = _fill_defaults
-    else:
-        _fill_defaults(r)
-    return r
 
 
 def _number_list(flag: str, ok, allowed: str):

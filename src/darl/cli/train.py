@@ -161,6 +161,12 @@ def _common(p) -> None:
 
 def register(subparsers) -> None:
     """Add ``darl train {stage1,stage2,controller}`` and ``darl controller``."""
+    _add_train(subparsers)
+    _add_controller(subparsers)
+
+
+def _add_train(subparsers) -> None:
+    """Add ``darl train`` and its three stages."""
     t = command(
         subparsers,
         "train",
@@ -174,7 +180,13 @@ def register(subparsers) -> None:
         "  darl train controller --preset quick --out runs/controller",
     )
     tsub = t.add_subparsers(dest="stage", required=True, metavar="STAGE")
+    _add_train_stage1(tsub)
+    _add_train_stage2(tsub)
+    _add_train_controller(tsub)
 
+
+def _add_train_stage1(tsub) -> None:
+    """Add ``darl train stage1``."""
     s1 = command(
         tsub,
         "stage1",
@@ -192,6 +204,9 @@ def register(subparsers) -> None:
     _common(s1)
     s1.set_defaults(func=_stage1)
 
+
+def _add_train_stage2(tsub) -> None:
+    """Add ``darl train stage2``."""
     s2 = command(
         tsub,
         "stage2",
@@ -211,6 +226,12 @@ def register(subparsers) -> None:
         "      # seed s starts from runs/s1x3/seed<s>",
     )
     _common(s2)
+    _add_stage2_options(s2)
+    s2.set_defaults(func=_stage2)
+
+
+def _add_stage2_options(s2) -> None:
+    """Add the options only Stage II takes: the method and the Stage I run to start from."""
     s2.add_argument(
         "--method",
         required=True,
@@ -235,8 +256,10 @@ def register(subparsers) -> None:
         use="--stage1 RUN",
         help=argparse.SUPPRESS,
     )
-    s2.set_defaults(func=_stage2)
 
+
+def _add_train_controller(tsub) -> None:
+    """Add ``darl train controller``."""
     c = command(
         tsub,
         "controller",
@@ -252,6 +275,9 @@ def register(subparsers) -> None:
     _common(c)
     c.set_defaults(func=_controller)
 
+
+def _add_controller(subparsers) -> None:
+    """Add ``darl controller`` (c()'s response table) and ``darl controller calibrate``."""
     r = command(
         subparsers,
         "controller",
@@ -275,6 +301,11 @@ def register(subparsers) -> None:
     )
     r.set_defaults(func=_controller_table)
     rsub = r.add_subparsers(dest="controller_command", metavar="{calibrate}")
+    _add_calibrate(rsub)
+
+
+def _add_calibrate(rsub) -> None:
+    """Add ``darl controller calibrate``."""
     cal = command(
         rsub,
         "calibrate",
