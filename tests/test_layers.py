@@ -166,6 +166,27 @@ def test_the_old_train_paths_still_import(name):
     assert all(getattr(old, k) is getattr(new, k) for k in public)
 
 
+@pytest.mark.parametrize(
+    "old, new",
+    [
+        ("stage2_trainer", "trainer"),
+        ("stage2_policies", "policies"),
+        ("stage2_eval", "evaluation"),
+        ("stage2_aids", "aids"),
+    ],
+)
+def test_the_old_stage2_paths_still_import(old, new):
+    """``darl.train.<old>`` (before Stage II training was the package ``darl.train.stage2``)
+    re-exports ``darl.train.stage2.<new>``: the same objects, not copies."""
+    import importlib
+
+    was = importlib.import_module(f"darl.train.{old}")
+    now = importlib.import_module(f"darl.train.stage2.{new}")
+    public = {k for k in vars(now) if not k.startswith("_")}
+    assert public <= set(vars(was))
+    assert all(getattr(was, k) is getattr(now, k) for k in public)
+
+
 # --------------------------------------------------------------------------------------
 # no import cycle among the modules of darl.reproduce
 

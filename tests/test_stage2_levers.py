@@ -10,7 +10,7 @@ from darl.runfmt.config import load_config
 from darl.runfmt.sections import RetiredOptionError
 from darl.train.logger import read_jsonl
 from darl.train.stage2 import make_stage2_trainer, train_stage2
-from darl.train.stage2_aids import adversary_actions
+from darl.train.stage2.aids import adversary_actions
 
 BASE = [
     "stage2.method=darl",

@@ -271,7 +271,7 @@ def test_policy_updates_equal_masked_vmapped_rounds(trainer):
     policies of a round update simultaneously (each sees the others' actors of the round's
     start), and a policy with no due update is unchanged bit for bit."""
     from darl.agents.sac import stack_others
-    from darl.train.stage2_trainer import policy_updates, restack, unstack
+    from darl.train.stage2.policies import policy_updates, restack, unstack
 
     sac = trainer.adversary_sac
     n, m, b, d = 2, 3, 8, sac.obs_dim
@@ -363,7 +363,8 @@ def test_bfloat16_run_independent_of_chunking():
 def test_update_schedules_give_exact_counts():
     """The pure credit schedules of the trainer: over any run of iterations the updates
     run are floor(inserted * p / q) up to the last due point, the remainder carried."""
-    from darl.train.stage2_trainer import adversary_schedule, evader_schedule
+    from darl.train.stage2.phases import evader_schedule
+    from darl.train.stage2.policies import adversary_schedule
 
     rng = np.random.default_rng(0)
     p, q, every = 3, 16, 4

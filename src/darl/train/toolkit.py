@@ -5,7 +5,7 @@ Update scheduling at the exact training intensity (:func:`update_ratio`,
 the bfloat16 acting caches, finished-episode counts, and the host-side pieces of a run:
 run-directory checks, the NaN/inf stop (:class:`TrainingDiverged`), evaluation tags,
 per-chunk summaries and the progress bar. Used by the single-agent chunk
-(:mod:`darl.train.single`), Stage II (:mod:`darl.train.stage2_trainer`) and the outer loop
+(:mod:`darl.train.single`), Stage II (:mod:`darl.train.stage2`) and the outer loop
 (:mod:`darl.train.driver`).
 """
 

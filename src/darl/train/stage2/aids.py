@@ -1,6 +1,6 @@
 """Aids to the Stage II evader phase that are not in the paper, as small pure pieces.
 
-The paper's Alg. 1 (docs/spec.md §8) is :mod:`darl.train.stage2_trainer`; every option here
+The paper's Alg. 1 (docs/spec.md §8) is :mod:`darl.train.stage2.trainer`; every option here
 is off by default, and with all of them off each function below returns its input unchanged,
 so the trainer runs the paper's algorithm exactly. Each option's study, positive or negative,
 is in docs/notebook.md (with those of the aids since removed: the anchor to the Stage I

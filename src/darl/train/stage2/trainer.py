@@ -6,15 +6,15 @@ learners stacked on a leading axis (``vmap`` over policies), one evader replay b
 per (env, adversary slot)).
 
 A chunk is one jitted ``lax.scan`` of iterations (as in Stage I), its carry a
-:class:`~darl.train.stage2_phases.ChunkCarry`; one iteration
-(:func:`~darl.train.stage2_phases.iteration`) is Alg. 1 as the named pure phases of
-:mod:`darl.train.stage2_phases`: act and step, store, learn the adversaries (before
+:class:`~darl.train.stage2.phases.ChunkCarry`; one iteration
+(:func:`~darl.train.stage2.phases.iteration`) is Alg. 1 as the named pure phases of
+:mod:`darl.train.stage2.phases`: act and step, store, learn the adversaries (before
 ``t_update``), learn the evader (from ``t_update``), tally.
 
 Evaluation (the paper's validation curve): the deterministic evader against the expert
 blocker + collider under the test protocol (:meth:`TrainConfig.stage2_test_env`), on a fixed
 key; success / partial / failure rates. The run itself (resume, logs, checkpoints) is
-:func:`darl.train.stage2.train_stage2`.
+:func:`darl.train.stage2.run.train_stage2`.
 """
 
 from __future__ import annotations
@@ -31,21 +31,21 @@ from darl.agents import replay
 from darl.agents.sac import SAC, SACState, kl_schedule, make_sac
 from darl.runfmt.config import TrainConfig
 from darl.train.stage1 import N_FLOAT_OBS
-from darl.train.stage2_eval import make_evaluate, make_handover
-from darl.train.stage2_phases import (  # noqa: F401  (evader_schedule: re-exported)
+from darl.train.stage2.evaluation import make_evaluate, make_handover
+from darl.train.stage2.phases import (  # noqa: F401  (evader_schedule: re-exported)
     ChunkCarry,
     Stage2Setup,
     evader_schedule,
     iteration,
 )
-from darl.train.stage2_policies import (  # noqa: F401  (re-exported)
+from darl.train.stage2.policies import (  # noqa: F401  (re-exported)
     adversary_schedule,
     policy_updates,
     restack,
     route_adversaries,
     unstack,
 )
-from darl.train.stage2_tally import tally_zeros
+from darl.train.stage2.tally import tally_zeros
 from darl.train.toolkit import (
     SEED_AXIS,
     acting_cache,
@@ -212,8 +212,8 @@ def _init_state(
 def _chunk(
     ctx: Stage2Setup, iters: int, state: Stage2TrainState, axis: str | None = None
 ) -> tuple[Stage2TrainState, dict]:
-    """``iters`` iterations of Alg. 1 (:func:`darl.train.stage2_phases.iteration`) in one
-    ``lax.scan``; returns the state and the chunk's sums (:mod:`darl.train.stage2_tally`)."""
+    """``iters`` iterations of Alg. 1 (:func:`darl.train.stage2.phases.iteration`) in one
+    ``lax.scan``; returns the state and the chunk's sums (:mod:`darl.train.stage2.tally`)."""
     acc0 = tally_zeros(ctx.n_pol, ctx.zeros_e, ctx.zeros_a)
     # inside the chunk the policies' learners are a tuple (one state per policy, see
     # policy_updates); the state keeps them stacked

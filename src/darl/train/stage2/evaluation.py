@@ -7,7 +7,7 @@
   trained adversary policies in the training world, as in training (sampled actions, one
   policy per episode), at the moment the evader starts learning.
 
-The evader-phase aid beyond the paper (unopposed episodes) is in :mod:`darl.train.stage2_aids`.
+The evader-phase aid beyond the paper (unopposed episodes) is in :mod:`darl.train.stage2.aids`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 as a tuple inside a chunk, their due SAC updates, one policy after the other
 (:func:`adversary_updates`, :func:`policy_updates`; why: ``docs/benchmarks.md``, "Adversary
 updates one policy at a time"), with the stacking and unstacking of their learners. Used by
-the phases of :mod:`darl.train.stage2_phases`.
+the phases of :mod:`darl.train.stage2.phases`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from darl.agents.sac import SAC
 from darl.train.toolkit import any_seed
 
 if TYPE_CHECKING:
-    from darl.train.stage2_phases import Stage2Setup
+    from darl.train.stage2.phases import Stage2Setup
 
 
 def unstack(tree, n: int) -> tuple:
@@ -96,7 +96,7 @@ def policy_updates(
 
 
 def route_adversaries(buffers, obs, actions, reward, terminal, trunc, active, draw, n_pol):
-    """Alg. 1's per-policy buffers (step 3 of :mod:`darl.train.stage2_phases`): slot
+    """Alg. 1's per-policy buffers (step 3 of :mod:`darl.train.stage2.phases`): slot
     ``(e, j)`` of ``[N, K]`` goes to column ``e * K + j`` of buffer ``draw[e]`` iff adversary
     ``j`` was still in the game. Returns the stacked buffers and the transitions inserted per
     policy ``[n]``."""
@@ -117,7 +117,7 @@ def route_adversaries(buffers, obs, actions, reward, terminal, trunc, active, dr
 
 def adversary_schedule(credit, inserted, p: int, q: int, learn, due_now):
     """Exact integer update credits of the adversary policies (step 4 of
-    :mod:`darl.train.stage2_phases`): ``p / q`` updates per transition inserted into a
+    :mod:`darl.train.stage2.phases`): ``p / q`` updates per transition inserted into a
     policy's buffer (or per env step, as the caller counts) while ``learn``; the whole
     updates are due at a group end or at the flush (``due_now``). Returns (updates due
     ``[n]``, new credit)."""

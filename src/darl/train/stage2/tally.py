@@ -1,6 +1,6 @@
 """What one Stage II chunk counts: the per-chunk sums a chunk returns for logging.
 
-Pure functions of one iteration's outcome; :func:`darl.train.stage2.chunk_summary` turns the
+Pure functions of one iteration's outcome; :func:`darl.train.stage2.run.chunk_summary` turns the
 sums into means. Nothing here changes what the trainer learns.
 """
 

@@ -1,5 +1,5 @@
 """One iteration of the Stage II trainer as the named, pure phases of the paper's Alg. 1
-(docs/spec.md §8). The compiled chunk (:mod:`darl.train.stage2_trainer`) scans
+(docs/spec.md §8). The compiled chunk (:mod:`darl.train.stage2.trainer`) scans
 :func:`iteration` over a :class:`ChunkCarry`; one iteration is, in this order:
 
 1. :func:`iteration_keys` and :func:`iteration_clock`: the iteration's keys, split from the
@@ -12,7 +12,7 @@
 3. :func:`store`: the evader transition goes to the evader buffer (always, from the start of
    Stage II); adversary slot ``(e, j)`` goes to column ``e * K + j`` of buffer ``k`` iff
    ``k_e == k`` and adversary ``j`` was still in the game (masked insertion,
-   :func:`darl.train.stage2_policies.route_adversaries`). Each column of buffer ``k`` thus
+   :func:`darl.train.stage2.policies.route_adversaries`). Each column of buffer ``k`` thus
    receives whole episodes; every episode's last row is terminal (capture, goal, leash: an
    adversary leaving terminates alone) or truncated (time limit), so the next episode routed
    to that column never needs :func:`darl.agents.replay.break_streams`;
@@ -28,14 +28,14 @@
    other policies' actors as they are at the start of the round, with the weight ``w(t) =
    kl_alpha * schedule(t)`` (0 for SA/MA; for MA the KL pairs are still computed, with
    weight 0, for logging). Inside a chunk the policies' learners are a tuple, one state per
-   policy, updated one after the other (:func:`darl.train.stage2_policies.policy_updates`;
+   policy, updated one after the other (:func:`darl.train.stage2.policies.policy_updates`;
    why, measured: ``docs/benchmarks.md``, "Adversary updates one policy at a time");
 5. :func:`learn_evader`: from ``t_update`` the adversaries are frozen and the evader learns
    at ``p / q`` per inserted evader transition;
 6. :func:`refresh_caches`: the acting parameters of the learners that changed;
 7. :func:`next_episodes`: the episode returns, and an env whose episode ended draws a new
    ``k_e`` uniformly in ``[0, n)`` (the per-episode policy draw);
-8. :func:`tally`: the chunk's sums for logging (:mod:`darl.train.stage2_tally`); then
+8. :func:`tally`: the chunk's sums for logging (:mod:`darl.train.stage2.tally`); then
    :func:`advance` assembles the next state.
 
 Every phase is a pure function of its arguments and of the trainer's static
@@ -55,18 +55,18 @@ import jax.numpy as jnp
 from darl.agents import replay
 from darl.agents.sac import SAC, SACConfig
 from darl.runfmt.stage2_config import Stage2Config
-from darl.train import stage2_tally
-from darl.train.stage2_aids import adversary_actions, draw_unopposed
-from darl.train.stage2_policies import adversary_schedule, adversary_updates, route_adversaries
+from darl.train.stage2 import tally as stage2_tally
+from darl.train.stage2.aids import adversary_actions, draw_unopposed
+from darl.train.stage2.policies import adversary_schedule, adversary_updates, route_adversaries
 from darl.train.toolkit import acting_from, refresh_acting, run_updates
 
 if TYPE_CHECKING:
-    from darl.train.stage2_trainer import Stage2TrainState
+    from darl.train.stage2.trainer import Stage2TrainState
 
 
 class Stage2Setup(NamedTuple):
     """The static pieces of one compiled Stage II trainer that its phases read (Python values,
-    built once per config by :func:`darl.train.stage2_trainer.make_stage2_trainer`)."""
+    built once per config by :func:`darl.train.stage2.trainer.make_stage2_trainer`)."""
 
     s2: Stage2Config
     sac_e: SAC  # the evader's learner
@@ -92,12 +92,12 @@ class Stage2Setup(NamedTuple):
 class ChunkCarry(NamedTuple):
     """The carry of a chunk's ``lax.scan`` over iterations. Inside a chunk the policies'
     learners are a tuple (one state per policy, see
-    :func:`darl.train.stage2_policies.policy_updates`); the state keeps them stacked, so
+    :func:`darl.train.stage2.policies.policy_updates`); the state keeps them stacked, so
     ``state.adversaries`` is ``None`` here."""
 
     state: Stage2TrainState
     adversaries: tuple  # one SACState per policy
-    acc: dict  # the chunk's sums (darl.train.stage2_tally)
+    acc: dict  # the chunk's sums (darl.train.stage2.tally)
     acting_e: Any  # the evader's acting-parameter cache (darl.train.toolkit.acting_cache)
     acting_a: tuple  # each policy's acting-parameter cache
 
@@ -212,7 +212,7 @@ def act_and_step(
     episode"): the evader samples from its SAC actor; every policy acts on every env and env
     ``e`` plays policy ``draw[e]`` for both adversaries (uniform random actions during the
     adversaries' warm-up; zero thrust in the evader phase's unopposed episodes,
-    :func:`darl.train.stage2_aids.adversary_actions`, off by default); the envs step with
+    :func:`darl.train.stage2.aids.adversary_actions`, off by default); the envs step with
     auto-reset."""
     sac_e, sac_a, n_pol, n_envs = ctx.sac_e, ctx.sac_a, ctx.n_pol, ctx.n_envs
     a_e = sac_e.act(
@@ -236,7 +236,7 @@ def act_and_step(
     a_a = a_all[st.draw, jnp.arange(n_envs)]
     a_rand = jax.random.uniform(keys.warmup, a_a.shape, minval=-1.0, maxval=1.0)
     a_a = jnp.where(clock.adversary_warmup, a_rand, a_a)
-    # beyond the paper (stage2_aids; unchanged when the options are off)
+    # beyond the paper (stage2.aids; unchanged when the options are off)
     a_a = adversary_actions(a_a, ctx.s2, ~clock.adversary_phase, st.unopposed)
     env_state, obs, rew, term, trunc, info = ctx.vstep(
         jax.random.split(keys.env, n_envs),
@@ -250,7 +250,7 @@ def store(ctx: Stage2Setup, st: Stage2TrainState, tr: Transition) -> Stored:
     """Alg. 1, storing (docs/spec.md §8: "their transitions go to buffer k"; "the evader's
     replay buffer collects transitions from the very start of Stage II"): every env's evader
     transition into the evader buffer; each adversary slot still in the game before the step
-    into its drawn policy's buffer (:func:`~darl.train.stage2_policies.route_adversaries`)."""
+    into its drawn policy's buffer (:func:`~darl.train.stage2.policies.route_adversaries`)."""
     eb = replay.insert(
         st.evader_buffer,
         st.obs["evader"],
@@ -286,8 +286,8 @@ def learn_adversaries(
     """Alg. 1, the adversaries' updates (docs/spec.md §8, "Divergent loss", "Weight",
     "Phases"): before ``t_update``, after their warm-up, each policy's due SAC updates on
     batches of its own buffer, the divergent loss against the other policies' actors at
-    weight ``w(t)`` (:func:`~darl.train.stage2_policies.adversary_schedule`,
-    :func:`~darl.train.stage2_policies.adversary_updates`)."""
+    weight ``w(t)`` (:func:`~darl.train.stage2.policies.adversary_schedule`,
+    :func:`~darl.train.stage2.policies.adversary_updates`)."""
     inserted = stored.inserted
     counted = inserted if ctx.by_inserts else jnp.full_like(inserted, ctx.n_envs)
     n_a, credit = adversary_schedule(
@@ -361,7 +361,7 @@ def next_episodes(
     """Alg. 1's per-episode policy draw (docs/spec.md §8: "at every episode reset one policy
     index k is drawn uniformly"): the episode returns, each env whose episode ended draws
     its next policy, and its next unopposed draw (beyond the paper,
-    :func:`darl.train.stage2_aids.draw_unopposed`, off by default)."""
+    :func:`darl.train.stage2.aids.draw_unopposed`, off by default)."""
     ret_e = st.ep_return_e + tr.reward["evader"]
     ret_a = st.ep_return_a + tr.reward["adversary"]
     new_draw = jax.random.randint(key, (ctx.n_envs,), 0, ctx.n_pol, dtype=jnp.int32)
@@ -381,7 +381,7 @@ def tally(
     adversaries: Learned,
     clock: Clock,
 ) -> dict:
-    """The chunk's sums plus this iteration (:func:`darl.train.stage2_tally.tally`): episodes
+    """The chunk's sums plus this iteration (:func:`darl.train.stage2.tally.tally`): episodes
     and outcomes, draws, returns, both learners' updates and metrics, ``w(t)``. Logging
     only; nothing of Alg. 1 reads it."""
     return stage2_tally.tally(

@@ -1,6 +1,6 @@
 """Stage II run: divergent adversaries, then the evader, into a run directory (docs/spec.md §8).
 
-:func:`train_stage2` plugs the compiled trainer of :mod:`darl.train.stage2_trainer` into the
+:func:`train_stage2` plugs the compiled trainer of :mod:`darl.train.stage2.trainer` into the
 one outer loop (:func:`darl.train.driver.drive`): the evader comes from a finished Stage I
 run, the Stage I evader (BE) starts the validation curve (its evaluation against the expert
 blocker + collider at step 0), every chunk logs :func:`chunk_summary` (losses per policy, KL
@@ -21,15 +21,8 @@ from darl.agents.sac import SACState
 from darl.runfmt.config import TrainConfig
 from darl.train.driver import FinalSave, RunView, drive
 from darl.train.stage1 import load_stage1_evader
-from darl.train.stage2_eval import END_CAUSES
-from darl.train.stage2_trainer import (  # noqa: F401  (re-exported: the compiled trainer)
-    Stage2Trainer,
-    Stage2TrainState,
-    make_stage2_trainer,
-    policy_updates,
-    restack,
-    unstack,
-)
+from darl.train.stage2.evaluation import END_CAUSES
+from darl.train.stage2.trainer import Stage2Trainer, Stage2TrainState, make_stage2_trainer
 from darl.train.toolkit import LOSS_KEYS
 from darl.world import stage2
 from darl.world.common import CAUSE_NAMES
