@@ -131,14 +131,8 @@ def bench_learner(
     from darl.bench.envs import machine_info
 
     sizes = dict(obs_dim=obs_dim, act_dim=act_dim, batch=batch)
-    _check_args(
-        **sizes,
-        updates_per_call=updates_per_call,
-        repeats=repeats,
-        peak_size=peak_size,
-        torch_device=torch_device,
-        gap_s=gap_s,
-    )
+    calls = dict(updates_per_call=updates_per_call, repeats=repeats)
+    _check_args({**sizes, **calls, "peak_size": peak_size}, torch_device, gap_s)
     hidden = tuple(hidden)
     cfg = S.SACConfig(hidden=hidden, batch_size=batch, matmul_dtype=matmul_dtype)
     sac = S.make_sac(cfg, obs_dim, act_dim)
@@ -169,20 +163,12 @@ def bench_learner(
     peak_rates = {name: matmuls[name].flops / min(times[name]) for name in matmuls}
     peak = max(peak_rates.values())
     achieved = flops["executed"] / jax_t["best_s"]
-    util = achieved / peak
     result: dict[str, Any] = {
-        "machine": {
-            **machine_info(),
-            "cores": n_cores,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "loadavg_before": list(load_before),
-            "loadavg_after": list(load_after),
-        },
+        "machine": _machine_section(machine_info(), n_cores, load_before, load_after),
         "config": {
             "hidden": list(hidden),
             **sizes,
-            "updates_per_call": updates_per_call,
-            "repeats": repeats,
+            **calls,
             "gap_s": gap_s,
             "dtype": "float32",
             "matmul_dtype": matmul_dtype,
@@ -197,12 +183,7 @@ def bench_learner(
         },
         "flops": _flops_section(flops, learner.xla_flops_per_update, jax_t, achieved, matmul_dtype),
         "matmul_peak": _matmul_section(peak_rates, times, matmul_dtype),
-        "utilisation": {
-            "achieved_over_peak": util,
-            "model_flops_over_peak": flops["model"] / jax_t["best_s"] / peak,
-            "target": TARGET_UTILISATION,
-            "met": util >= TARGET_UTILISATION,
-        },
+        "utilisation": _utilisation_section(achieved, flops["model"] / jax_t["best_s"], peak),
         "replay": _replay_section(),
     }
     if torch_ref is not None:
@@ -217,7 +198,7 @@ def bench_learner(
     return result
 
 
-def _check_args(*, torch_device: str, gap_s: float, **sizes: int) -> None:
+def _check_args(sizes: dict[str, int], torch_device: str, gap_s: float) -> None:
     """``ValueError`` unless every size is an integer >= 1, the torch device known and the
     gap a finite number >= 0."""
     for name, v in sizes.items():
@@ -295,6 +276,28 @@ def _timed_rounds(learner, matmuls, torch_run, repeats, updates_per_call, gap_s)
             times[name].append(min(mmf() for _ in range(MATMUL_CALLS_PER_ROUND)))
         pause()
     return times
+
+
+def _machine_section(machine: dict, n_cores: int, load_before, load_after) -> dict[str, Any]:
+    """The machine section: ``machine_info()``, the cores, XLA_FLAGS and the load averages."""
+    return {
+        **machine,
+        "cores": n_cores,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "loadavg_before": list(load_before),
+        "loadavg_after": list(load_after),
+    }
+
+
+def _utilisation_section(achieved: float, achieved_model: float, peak: float) -> dict:
+    """The utilisation section: achieved (and model) FLOP/s over the matmul peak, the target."""
+    util = achieved / peak
+    return {
+        "achieved_over_peak": util,
+        "model_flops_over_peak": achieved_model / peak,
+        "target": TARGET_UTILISATION,
+        "met": util >= TARGET_UTILISATION,
+    }
 
 
 def _flops_section(flops: dict, xla_flops: float | None, jax_t: dict, achieved, matmul_dtype):
