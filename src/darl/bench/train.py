@@ -220,46 +220,39 @@ def bench_train(
     m_in = _measure(cfg_in, repeats, seed, evader_phase=False)
     chunk_steps = num_envs * iterations
     env2 = cfg.stage2_env()
-    k_adv = env2.num_adversaries
-    eb = jax.eval_shape(
-        lambda: replay.init_buffer(
-            cfg.sac.buffer_capacity, num_envs, N_FLOAT_OBS, env2.evader_obs_dim - N_FLOAT_OBS, 3
-        )
-    )
-    target = RLLIB_ENV_STEPS_PER_S * TARGET_SPEEDUP
+    phases = _phases(m, m_in, chunk_steps, env2.num_adversaries)
+    config = _train_config(cfg, env2, preset, num_envs, iterations, repeats)
+    result = {
+        "machine": machine_info(),
+        "load_avg_before": load_before,
+        "load_avg_after": list(os.getloadavg()),
+        "method": METHOD,
+        "config": config,
+        "reference": {
+            "rllib_2.61_sac_env_steps_per_s": RLLIB_ENV_STEPS_PER_S,
+            "note": "RLlib 2.61 SAC, 2-core machine, 16 vectorised envs",
+        },
+        "phases": phases,
+        "targets_met": {
+            p: phases[p]["targets"]["env_steps_per_s_met"]
+            and phases[p]["targets"]["share_outside_updates_met"]
+            for p in ("adversary", "adversary_all_in_game", "evader")
+        },
+        "total_wall_s": time.perf_counter() - t_start,
+    }
+    return _emit(result, out)
+
+
+def _phases(m: dict, m_in: dict, chunk_steps: int, k_adv: int) -> dict[str, Any]:
+    """The ``phases`` section: the adversary phase in the preset's world and all in the game,
+    the evader phase and the no-update chunk, from the timings of :func:`_measure`."""
+    best_n = min(m["no_updates"]["times_s"])
 
     def phase(w: dict, best_n: float, note: str) -> dict[str, Any]:
-        best_w = min(w["times_s"])
-        i_best = w["times_s"].index(best_w)
-        eps = chunk_steps / best_w
-        share = best_n / best_w
-        return {
-            "note": note,
-            "env_steps_per_s": eps,
-            "updates_per_s": w["updates"][i_best] / best_w,
-            "updates_per_chunk": w["updates"],
-            "chunk_s": w["times_s"],
-            "warmup_chunk_s": w["warmup_s"],
-            "time_no_updates_s": best_n,
-            # the chunk's time in replay sampling + updates, and the env steps/s that the
-            # updates alone would allow (nothing outside them): the phase's update bound
-            "time_in_updates_s": max(best_w - best_n, 0.0),
-            "env_steps_per_s_updates_only": (
-                chunk_steps / (best_w - best_n) if best_w > best_n else None
-            ),
-            "share_outside_updates": share,
-            "adversary_slot_activity": w["rows"][i_best] / (chunk_steps * k_adv),
-            "targets": {
-                "env_steps_per_s": target,
-                "env_steps_per_s_met": eps >= target,
-                "speedup_vs_rllib": eps / RLLIB_ENV_STEPS_PER_S,
-                "share_outside_updates_max": TARGET_SHARE_OUTSIDE,
-                "share_outside_updates_met": share <= TARGET_SHARE_OUTSIDE,
-            },
-        }
+        """:func:`_phase` of this chunk size and adversary count."""
+        return _phase(w, best_n, note, chunk_steps, k_adv)
 
-    best_n = min(m["no_updates"]["times_s"])
-    phases: dict[str, Any] = {
+    return {
         "adversary": phase(
             m["adversary"], best_n, "adversaries learn; the preset's world (untrained players)"
         ),
@@ -276,53 +269,78 @@ def bench_train(
             "warmup_chunk_s_compile": m["no_updates"]["warmup_s"],
         },
     }
+
+
+def _phase(w: dict, best_n: float, note: str, chunk_steps: int, k_adv: int) -> dict[str, Any]:
+    """One learning phase's rates, update share and targets, from its timings ``w`` and the
+    best no-update chunk time ``best_n``."""
+    target = RLLIB_ENV_STEPS_PER_S * TARGET_SPEEDUP
+    best_w = min(w["times_s"])
+    i_best = w["times_s"].index(best_w)
+    eps = chunk_steps / best_w
+    share = best_n / best_w
+    return {
+        "note": note,
+        "env_steps_per_s": eps,
+        "updates_per_s": w["updates"][i_best] / best_w,
+        "updates_per_chunk": w["updates"],
+        "chunk_s": w["times_s"],
+        "warmup_chunk_s": w["warmup_s"],
+        "time_no_updates_s": best_n,
+        # the chunk's time in replay sampling + updates, and the env steps/s that the
+        # updates alone would allow (nothing outside them): the phase's update bound
+        "time_in_updates_s": max(best_w - best_n, 0.0),
+        "env_steps_per_s_updates_only": (
+            chunk_steps / (best_w - best_n) if best_w > best_n else None
+        ),
+        "share_outside_updates": share,
+        "adversary_slot_activity": w["rows"][i_best] / (chunk_steps * k_adv),
+        "targets": {
+            "env_steps_per_s": target,
+            "env_steps_per_s_met": eps >= target,
+            "speedup_vs_rllib": eps / RLLIB_ENV_STEPS_PER_S,
+            "share_outside_updates_max": TARGET_SHARE_OUTSIDE,
+            "share_outside_updates_met": share <= TARGET_SHARE_OUTSIDE,
+        },
+    }
+
+
+def _train_config(cfg: TrainConfig, env2, preset, num_envs, iterations, repeats) -> dict:
+    """The ``config`` section of :func:`bench_train`: the sizes, learners and schedule timed."""
+    eb = jax.eval_shape(
+        lambda: replay.init_buffer(
+            cfg.sac.buffer_capacity, num_envs, N_FLOAT_OBS, env2.evader_obs_dim - N_FLOAT_OBS, 3
+        )
+    )
     pe, qe = update_ratio(cfg.sac)
     pa, qa = update_ratio(cfg.adversary_sac_resolved())
-    result = {
-        "machine": machine_info(),
-        "load_avg_before": load_before,
-        "load_avg_after": list(os.getloadavg()),
-        "method": METHOD,
-        "config": {
-            "preset": preset,
-            "num_envs": num_envs,
-            "chunk_iterations": iterations,
-            "env_steps_per_chunk": chunk_steps,
-            "repeats": repeats,
-            "update_every": cfg.run.update_every,
-            "stage2_method": cfg.stage2.method,
-            "n_policies": cfg.stage2.num_policies,
-            "num_adversaries": env2.num_adversaries,
-            "histogram_bins": env2.histogram_bins,
-            "evader_hidden": list(cfg.sac.hidden),
-            "adversary_hidden": list(cfg.adversary_sac.hidden),
-            "matmul_dtype": cfg.sac.matmul_dtype,
-            "adversary_matmul_dtype": cfg.adversary_sac.matmul_dtype,
-            "batch_size": cfg.sac.batch_size,
-            "training_intensity": cfg.sac.training_intensity,
-            "adversary_training_intensity": cfg.adversary_sac.training_intensity,
-            "evader_updates_per_transition": pe / qe,
-            "adversary_updates_per_transition": pa / qa,
-            "evader_buffer_capacity": cfg.sac.buffer_capacity,
-            "adversary_buffer_capacity": cfg.adversary_sac.buffer_capacity,
-            "t_update": cfg.stage2.t_update,
-            "adversary_warmup_steps": WARMUP,
-            "kl_window": [cfg.stage2.kl_t_start, cfg.stage2.kl_t_stop],
-            "evader_bytes_per_transition": replay.bytes_per_transition(eb),
-        },
-        "reference": {
-            "rllib_2.61_sac_env_steps_per_s": RLLIB_ENV_STEPS_PER_S,
-            "note": "RLlib 2.61 SAC, 2-core machine, 16 vectorised envs",
-        },
-        "phases": phases,
-        "targets_met": {
-            p: phases[p]["targets"]["env_steps_per_s_met"]
-            and phases[p]["targets"]["share_outside_updates_met"]
-            for p in ("adversary", "adversary_all_in_game", "evader")
-        },
-        "total_wall_s": time.perf_counter() - t_start,
+    return {
+        "preset": preset,
+        "num_envs": num_envs,
+        "chunk_iterations": iterations,
+        "env_steps_per_chunk": num_envs * iterations,
+        "repeats": repeats,
+        "update_every": cfg.run.update_every,
+        "stage2_method": cfg.stage2.method,
+        "n_policies": cfg.stage2.num_policies,
+        "num_adversaries": env2.num_adversaries,
+        "histogram_bins": env2.histogram_bins,
+        "evader_hidden": list(cfg.sac.hidden),
+        "adversary_hidden": list(cfg.adversary_sac.hidden),
+        "matmul_dtype": cfg.sac.matmul_dtype,
+        "adversary_matmul_dtype": cfg.adversary_sac.matmul_dtype,
+        "batch_size": cfg.sac.batch_size,
+        "training_intensity": cfg.sac.training_intensity,
+        "adversary_training_intensity": cfg.adversary_sac.training_intensity,
+        "evader_updates_per_transition": pe / qe,
+        "adversary_updates_per_transition": pa / qa,
+        "evader_buffer_capacity": cfg.sac.buffer_capacity,
+        "adversary_buffer_capacity": cfg.adversary_sac.buffer_capacity,
+        "t_update": cfg.stage2.t_update,
+        "adversary_warmup_steps": WARMUP,
+        "kl_window": [cfg.stage2.kl_t_start, cfg.stage2.kl_t_stop],
+        "evader_bytes_per_transition": replay.bytes_per_transition(eb),
     }
-    return _emit(result, out)
 
 
 TARGET_SEEDS_WALL_RATIO = 1.6
