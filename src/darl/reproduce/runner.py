@@ -240,22 +240,14 @@ def reproduce(
     :class:`~darl.reproduce.ray_executor.RayNotInstalled` before anything is written.
     """
     t0 = time.perf_counter()
-    if executor not in ("local", "ray"):
-        raise ValueError(f"executor must be one of local, ray; got {executor!r}")
-    if executor == "ray":
-        from darl.reproduce import ray_executor
-
-        if max_retries is None:
-            max_retries = ray_executor.MAX_RETRIES
-        ray_executor.check_options(
-            ray_address, max_concurrent, cpus_per_job, gpus_per_job, max_retries
-        )
-        ray_executor.require_ray()
-    elif (ray_address, max_concurrent, cpus_per_job, gpus_per_job, max_retries) != RAY_DEFAULTS:
-        raise ValueError(
-            "ray_address, max_concurrent, cpus_per_job, gpus_per_job and max_retries apply "
-            "only with executor='ray'"
-        )
+    ray_options = {
+        "address": ray_address,
+        "max_concurrent": max_concurrent,
+        "cpus_per_job": cpus_per_job,
+        "gpus_per_job": gpus_per_job,
+        "max_retries": max_retries,
+    }
+    ray_options["max_retries"] = _check_executor(executor, **ray_options)
     root = Path(out)
     if sizes is None:
         sizes = eval_sizes(preset, overrides=overrides)
@@ -263,41 +255,10 @@ def reproduce(
     for j in jobs:  # refuse before plan.json is rewritten: the root keeps its own plan
         check_conflict(j, root)
     root.mkdir(parents=True, exist_ok=True)
-    plan = {
-        "preset": str(preset),
-        "seeds": seeds,
-        "overrides": list(overrides),
-        "methods": list(parse_methods(methods)),
-        "sizes": dataclasses.asdict(sizes),
-        "eval_seed_base": EVAL_SEED_BASE,
-        "jobs": [j.to_dict() for j in jobs],
-    }
-    if only is None or not (root / "plan.json").exists():
-        atomic_write_text(root / "plan.json", json.dumps(plan, indent=1))
-    on_finished = None
-    if records is not None:
-        from darl.reproduce import records as rec
-
-        got = rec.restore(jobs, records, root)
-        if got:
-            log(f"[rec ] {len(got)} job(s) done from the records in {records}")
-
-        def on_finished(job):
-            rec.write(job, root, records)
-
+    plan = _write_plan(root, jobs, only, preset, seeds, overrides, methods, sizes)
+    on_finished = None if records is None else _restore_records(jobs, root, records, log)
     if executor == "ray":
-        status = ray_executor.run_jobs_ray(
-            jobs,
-            root,
-            only=only,
-            log=log,
-            address=ray_address,
-            max_concurrent=max_concurrent,
-            cpus_per_job=cpus_per_job,
-            gpus_per_job=gpus_per_job,
-            status_file=only is None,
-            max_retries=max_retries,
-        )
+        status = _run_on_ray(jobs, root, only, log, ray_options)
     else:
         status = run_jobs(
             jobs,
@@ -309,22 +270,99 @@ def reproduce(
             on_finished=on_finished,
         )
     if records is not None:  # the jobs that finished in seed batches, on Ray, or earlier
+        from darl.reproduce import records as rec
+
         made = rec.write_all(jobs, root, records)
         if made:
             log(f"[rec ] wrote {len(made)} record(s) into {records}")
-    report_dir, report_error = None, None
-    if report:
-        from darl.reproduce.report import write_report
-
-        try:
-            report_dir = write_report(root, plan, status)
-        except Exception as e:  # keep the job results; say why the report is missing
-            report_error = f"{type(e).__name__}: {e}"
-            tb = root / "logs" / "report.traceback.txt"
-            atomic_write_text(tb, traceback.format_exc())
-            log(f"[FAIL] report: {report_error} (traceback: {tb})")
+    report_dir, report_error = _report(root, plan, status, log) if report else (None, None)
     selected = [k for k, v in status.items() if v["state"] != "not_selected"]
     ok = all(status[k]["state"] in ("done", "ran") for k in selected) and report_error is None
     return Reproduction(
         root, jobs, status, report_dir, 0 if ok else 1, time.perf_counter() - t0, report_error
     )
+
+
+def _check_executor(
+    executor: str,
+    address: str | None,
+    max_concurrent: int | None,
+    cpus_per_job: int,
+    gpus_per_job: float,
+    max_retries: int | None,
+) -> int | None:
+    """Check the executor and its options (``ValueError``; ``RayNotInstalled`` for ``"ray"``
+    without Ray); return ``max_retries``, resolved to the Ray default when unset."""
+    if executor not in ("local", "ray"):
+        raise ValueError(f"executor must be one of local, ray; got {executor!r}")
+    if executor == "ray":
+        from darl.reproduce import ray_executor
+
+        if max_retries is None:
+            max_retries = ray_executor.MAX_RETRIES
+        ray_executor.check_options(address, max_concurrent, cpus_per_job, gpus_per_job, max_retries)
+        ray_executor.require_ray()
+    elif (address, max_concurrent, cpus_per_job, gpus_per_job, max_retries) != RAY_DEFAULTS:
+        raise ValueError(
+            "ray_address, max_concurrent, cpus_per_job, gpus_per_job and max_retries apply "
+            "only with executor='ray'"
+        )
+    return max_retries
+
+
+def _restore_records(
+    jobs: list[Job], root: Path, records: str | Path, log
+) -> Callable[[Job], None]:
+    """Copy the jobs whose records are in ``records`` into ``root``; return the callback that
+    writes a finished job's record there."""
+    from darl.reproduce import records as rec
+
+    got = rec.restore(jobs, records, root)
+    if got:
+        log(f"[rec ] {len(got)} job(s) done from the records in {records}")
+
+    def on_finished(job):
+        rec.write(job, root, records)
+
+    return on_finished
+
+
+def _write_plan(root: Path, jobs, only, preset, seeds, overrides, methods, sizes) -> dict:
+    """The plan (inputs and every job description), written to ``root/plan.json`` unless
+    ``only`` runs some jobs of a root that has one."""
+    plan = {
+        "preset": str(preset),
+        "seeds": seeds,
+        "overrides": list(overrides),
+        "methods": list(parse_methods(methods)),
+        "sizes": dataclasses.asdict(sizes),
+        "eval_seed_base": EVAL_SEED_BASE,
+        "jobs": [j.to_dict() for j in jobs],
+    }
+    if only is None or not (root / "plan.json").exists():
+        atomic_write_text(root / "plan.json", json.dumps(plan, indent=1))
+    return plan
+
+
+def _run_on_ray(jobs, root: Path, only, log, ray_options: dict) -> dict[str, dict]:
+    """Run the jobs with :func:`darl.reproduce.ray_executor.run_jobs_ray`; their status."""
+    from darl.reproduce import ray_executor
+
+    return ray_executor.run_jobs_ray(
+        jobs, root, only=only, log=log, status_file=only is None, **ray_options
+    )
+
+
+def _report(root: Path, plan: dict, status: dict[str, dict], log) -> tuple[Path | None, str | None]:
+    """Write the report; ``(report_dir, None)``, or ``(None, error)`` with the traceback in
+    ``root/logs/report.traceback.txt`` when it fails (the job results are kept)."""
+    from darl.reproduce.report import write_report
+
+    try:
+        return write_report(root, plan, status), None
+    except Exception as e:  # keep the job results; say why the report is missing
+        report_error = f"{type(e).__name__}: {e}"
+        tb = root / "logs" / "report.traceback.txt"
+        atomic_write_text(tb, traceback.format_exc())
+        log(f"[FAIL] report: {report_error} (traceback: {tb})")
+        return None, report_error
