@@ -131,8 +131,23 @@ def _controller_section(directory: str | None) -> str:
 
 
 def _report_md(plan, collected, table, trajectories, status, notes, diagnostics) -> str:
+    """``report.md``: the sections in order, from the collected results and the figures."""
     sizes = plan.get("sizes", {})
-    lines = [
+    lines = _intro_lines(plan)
+    lines += _table1_lines(table, sizes)
+    lines += _stage2_lines(diagnostics)
+    lines += _outcome_lines(collected, sizes)
+    lines += _sensitivity_lines(collected)
+    lines += _seeds_lines(collected)
+    lines += _trajectory_lines(trajectories)
+    lines += _jobs_lines(status, notes)
+    return "\n".join(lines) + "\n"
+
+
+def _intro_lines(plan) -> list[str]:
+    """The title and the paragraph on the preset, the overrides and the evaluation."""
+    sizes = plan.get("sizes", {})
+    return [
         "# DARL reproduction report",
         "",
         f"Preset `{plan.get('preset')}`, {plan.get('seeds')} training seed(s), overrides "
@@ -153,6 +168,12 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         "on the episodes pooled across seeds; they cover the episode draw only, not the "
         "training variance between seeds (see *Across training seeds*).",
         "",
+    ]
+
+
+def _table1_lines(table: str, sizes: dict) -> list[str]:
+    """Table 1, the experts' controller c() and the Fig. 4 and Fig. 5 sections."""
+    return [
         "## Table 1",
         "",
         table,
@@ -167,6 +188,12 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         "",
         "![Fig. 5](fig5_test_success.png)",
         "",
+    ]
+
+
+def _stage2_lines(diagnostics) -> list[str]:
+    """The Stage II learning figure and the Stage II diagnostics section."""
+    return [
         "## Stage II learning",
         "",
         "The adversaries' training return (mean over their policies), the KL between "
@@ -187,6 +214,12 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         diagnostics_markdown(diagnostics),
         "![test success over the handover win rate](handover.png)",
         "",
+    ]
+
+
+def _outcome_lines(collected, sizes: dict) -> list[str]:
+    """The outcomes figure and the cross-play section."""
+    return [
         "## Outcomes per method",
         "",
         "![outcomes](outcomes.png)",
@@ -200,22 +233,31 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         "",
         crossplay_markdown(collected["crossplay"]),
     ]
+
+
+def _sensitivity_lines(collected) -> list[str]:
+    """The sensitivity section, when sensitivity jobs ran (else nothing)."""
     sens = sensitivity_markdown(collected)
-    if sens:
-        lines += [
-            "## Sensitivity to the experts' strength",
-            "",
-            "The same episode starts against other adversaries. `zero`: adversaries that "
-            "never move, so the column says whether an evader still flies to its goal at all. "
-            "`lqr-experts@F` / `lqr-experts,R=W`: the earlier experts, which steer to their "
-            "target point with an LQR and full state feedback (cruising at F × v_max, default "
-            "0.9; LQR thrust weight W, default 1, larger settles more slowly). The test "
-            "protocol's experts instead hold a relative goal and feed it to a learned "
-            "controller (docs/spec.md §5).",
-            "",
-            sens,
-        ]
-    lines += [
+    if not sens:
+        return []
+    return [
+        "## Sensitivity to the experts' strength",
+        "",
+        "The same episode starts against other adversaries. `zero`: adversaries that "
+        "never move, so the column says whether an evader still flies to its goal at all. "
+        "`lqr-experts@F` / `lqr-experts,R=W`: the earlier experts, which steer to their "
+        "target point with an LQR and full state feedback (cruising at F × v_max, default "
+        "0.9; LQR thrust weight W, default 1, larger settles more slowly). The test "
+        "protocol's experts instead hold a relative goal and feed it to a learned "
+        "controller (docs/spec.md §5).",
+        "",
+        sens,
+    ]
+
+
+def _seeds_lines(collected) -> list[str]:
+    """The across-seeds section: per-seed success, its figure and the method pairs."""
+    lines = [
         "## Across training seeds",
         "",
         "Success per training seed, the mean over seeds with a 95% percentile bootstrap "
@@ -241,7 +283,12 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
             "",
             pairs,
         ]
-    lines += [
+    return lines
+
+
+def _trajectory_lines(trajectories) -> list[str]:
+    """The example trajectories section: each one's result, replay link and picture."""
+    lines = [
         "## Example trajectories (vs the experts)",
         "",
     ]
@@ -255,8 +302,13 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         ]
     if not trajectories:
         lines += ["(none available)", ""]
+    return lines
+
+
+def _jobs_lines(status: dict, notes: list[str]) -> list[str]:
+    """The jobs section (counts per state, every job not done and why) and the notes."""
     bad = {k: v for k, v in status.items() if v.get("state") not in ("done", "ran")}
-    lines += ["## Jobs", ""]
+    lines = ["## Jobs", ""]
     counts: dict[str, int] = {}
     for v in status.values():
         counts[v["state"]] = counts.get(v["state"], 0) + 1
@@ -268,4 +320,4 @@ def _report_md(plan, collected, table, trajectories, status, notes, diagnostics)
         lines.append(f"- `{k}`: {v['state']}: {why}{tb}")
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
-    return "\n".join(lines) + "\n"
+    return lines
