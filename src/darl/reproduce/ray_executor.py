@@ -263,28 +263,12 @@ def run_jobs_ray(
     root = Path(root).resolve()  # the tasks get the absolute path (shared storage)
     root.mkdir(parents=True, exist_ok=True)
     check_plan(jobs, root, only)
-    by_id = {j.id: j for j in jobs}
     ray = require_ray()
-
-    status: dict[str, dict] = {}
-
-    def record(job_id: str, entry: dict) -> None:
-        status[job_id] = entry
+    sched = _Schedule(jobs, root, only, log, status_file)
+    if not sched.waiting:
         if status_file:
-            write_status(root, {k: status[k] for k in by_id if k in status})
-
-    waiting: list[Job] = []
-    for j in jobs:
-        if is_done(j, root):
-            status[j.id] = {"state": "done", "kind": j.kind, "out": j.out}
-        elif only is not None and j.id not in only:
-            status[j.id] = {"state": "not_selected", "kind": j.kind, "out": j.out}
-        else:
-            waiting.append(j)
-    if not waiting:
-        if status_file:
-            write_status(root, status)
-        return status
+            write_status(root, sched.status)
+        return sched.status
 
     started = _connect(ray, address)
     task = ray.remote(run_job_task).options(
@@ -293,87 +277,142 @@ def run_jobs_ray(
         max_retries=max_retries,
         runtime_env={"env_vars": worker_env(gpus_per_job)},
     )
-    n_todo, n_started = len(waiting), 0
-    in_flight: dict = {}  # ObjectRef -> (job, start time)
     run_id = uuid.uuid4().hex  # tells this run's attempt records from earlier runs'
-    seen: dict[str, int] = {}  # job id -> attempts seen so far
+
+    def submit(j: Job):
+        """Start ``j``'s Ray task; its ObjectRef."""
+        return task.remote(j.to_dict(), str(root), run_id)
+
     try:
-        while waiting or in_flight:
-            changed = True
-            while changed:  # skip what cannot run, submit what can (plan order)
-                changed = False
-                for j in list(waiting):
-                    states = [status.get(d, {}).get("state") for d in j.deps]
-                    if None in states:  # a dependency is still waiting or running
-                        continue
-                    bad = [d for d, s in zip(j.deps, states, strict=True) if s not in OK]
-                    if bad:  # the first one, as the local runner names it
-                        d, st = bad[0], status[bad[0]]["state"]
-                        blocked = st in ("not_selected", "blocked") and only is not None
-                        waiting.remove(j)
-                        changed = True
-                        log(f"[skip] {j.id}: dependency {d} {st}")
-                        record(
-                            j.id,
-                            {
-                                "state": "blocked" if blocked else "skipped",
-                                "kind": j.kind,
-                                "out": j.out,
-                                "reason": f"dependency {d} {st}",
-                            },
-                        )
-                    elif max_concurrent is None or len(in_flight) < max_concurrent:
-                        waiting.remove(j)
-                        n_started += 1
-                        log(f"[run ] {j.id} ({n_started} of {n_todo} to run, on Ray)")
-                        ref = task.remote(j.to_dict(), str(root), run_id)
-                        in_flight[ref] = (j, time.perf_counter())
-            if not in_flight:  # only jobs whose dependencies never finish (a cycle)
-                for j in waiting:
-                    log(f"[skip] {j.id}: dependency cycle")
-                    entry = {"state": "skipped", "kind": j.kind, "out": j.out}
-                    record(j.id, entry | {"reason": "dependency cycle in the plan"})
+        while sched.waiting or sched.in_flight:
+            sched.skip_or_submit(submit, max_concurrent)
+            if not sched.in_flight:  # only jobs whose dependencies never finish (a cycle)
+                sched.skip_cycle()
                 break
-            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=2.0)
-            for j, _t in in_flight.values():  # say when Ray reran a job whose worker died
-                n = len(read_attempts(root, j.id, run_id))
-                if n > seen.get(j.id, 1):
-                    log(f"[rerun] {j.id}: attempt {n} (its worker died; Ray reran it)")
-                    seen[j.id] = n
+            ready, _ = ray.wait(list(sched.in_flight), num_returns=1, timeout=2.0)
+            sched.log_reruns(run_id)
             for ref in ready:
-                j, t0 = in_flight.pop(ref)
-                attempts = len(read_attempts(root, j.id, run_id))
-                try:
-                    r = ray.get(ref)
-                except Exception as e:  # the task itself died (worker lost, cancelled)
-                    tb = root / "logs" / f"{log_name(j.id)}.traceback.txt"
-                    atomic_write_text(tb, traceback.format_exc())
-                    died = _died_message(e, attempts, max_retries)
-                    r = {
-                        "ok": False,
-                        "error": died or f"{type(e).__name__}: {e}",
-                        "traceback": str(tb.relative_to(root)),
-                        "wall_s": time.perf_counter() - t0,
-                    }
-                if r["ok"]:
-                    log(f"[done] {j.id} in {r['wall_s']:.1f} s")
-                    entry = {"state": "ran", "kind": j.kind, "out": j.out, "wall_s": r["wall_s"]}
-                    entry["attempts"] = attempts
-                else:
-                    log(f"[FAIL] {j.id}: {r['error']} (traceback: {root / r['traceback']})")
-                    entry = {"state": "failed", "kind": j.kind, "out": j.out}
-                    entry |= {k: r[k] for k in ("error", "traceback", "wall_s")}
-                    entry["attempts"] = attempts
-                record(j.id, entry)
+                j, t0 = sched.in_flight.pop(ref)
+                sched.record(j.id, _finished_entry(ray, ref, j, t0, root, run_id, max_retries, log))
     finally:
-        for ref in in_flight:  # interrupted: stop the running jobs (they resume later)
-            try:
-                ray.cancel(ref, force=True)
-            except Exception:  # best effort: the instance may be gone already
-                pass
-        if started:
-            ray.shutdown()
-    status = {j.id: status[j.id] for j in jobs}
+        _stop(ray, sched.in_flight, started)
+    status = {j.id: sched.status[j.id] for j in jobs}
     if status_file:
         write_status(root, status)
     return status
+
+
+class _Schedule:
+    """The driver's bookkeeping in :func:`run_jobs_ray`: every job's status, the jobs
+    waiting for their dependencies and the tasks in flight."""
+
+    def __init__(self, jobs: Sequence[Job], root: Path, only, log, status_file: bool):
+        self.root, self.only, self.log, self.status_file = root, only, log, status_file
+        self.by_id = {j.id: j for j in jobs}
+        self.status: dict[str, dict] = {}
+        self.waiting: list[Job] = []
+        for j in jobs:
+            if is_done(j, root):
+                self.status[j.id] = {"state": "done", "kind": j.kind, "out": j.out}
+            elif only is not None and j.id not in only:
+                self.status[j.id] = {"state": "not_selected", "kind": j.kind, "out": j.out}
+            else:
+                self.waiting.append(j)
+        self.n_todo, self.n_started = len(self.waiting), 0
+        self.in_flight: dict = {}  # ObjectRef -> (job, start time)
+        self.seen: dict[str, int] = {}  # job id -> attempts seen so far
+
+    def record(self, job_id: str, entry: dict) -> None:
+        """Set a job's status entry; rewrite ``status.json`` (plan order) with ``status_file``."""
+        self.status[job_id] = entry
+        if self.status_file:
+            write_status(self.root, {k: self.status[k] for k in self.by_id if k in self.status})
+
+    def skip_or_submit(self, submit, max_concurrent: int | None) -> None:
+        """Skip the waiting jobs whose dependencies failed, submit those whose dependencies
+        are done (plan order, at most ``max_concurrent`` in flight), until nothing changes."""
+        status, waiting, in_flight = self.status, self.waiting, self.in_flight
+        changed = True
+        while changed:  # skip what cannot run, submit what can (plan order)
+            changed = False
+            for j in list(waiting):
+                states = [status.get(d, {}).get("state") for d in j.deps]
+                if None in states:  # a dependency is still waiting or running
+                    continue
+                bad = [d for d, s in zip(j.deps, states, strict=True) if s not in OK]
+                if bad:  # the first one, as the local runner names it
+                    d, st = bad[0], status[bad[0]]["state"]
+                    blocked = st in ("not_selected", "blocked") and self.only is not None
+                    waiting.remove(j)
+                    changed = True
+                    self.log(f"[skip] {j.id}: dependency {d} {st}")
+                    self.record(
+                        j.id,
+                        {
+                            "state": "blocked" if blocked else "skipped",
+                            "kind": j.kind,
+                            "out": j.out,
+                            "reason": f"dependency {d} {st}",
+                        },
+                    )
+                elif max_concurrent is None or len(in_flight) < max_concurrent:
+                    waiting.remove(j)
+                    self.n_started += 1
+                    self.log(f"[run ] {j.id} ({self.n_started} of {self.n_todo} to run, on Ray)")
+                    ref = submit(j)
+                    in_flight[ref] = (j, time.perf_counter())
+
+    def skip_cycle(self) -> None:
+        """Skip every waiting job: nothing is in flight, so their dependencies never finish."""
+        for j in self.waiting:
+            self.log(f"[skip] {j.id}: dependency cycle")
+            entry = {"state": "skipped", "kind": j.kind, "out": j.out}
+            self.record(j.id, entry | {"reason": "dependency cycle in the plan"})
+
+    def log_reruns(self, run_id: str) -> None:
+        """Say when Ray reran a job in flight whose worker died (a new attempt record)."""
+        for j, _t in self.in_flight.values():
+            n = len(read_attempts(self.root, j.id, run_id))
+            if n > self.seen.get(j.id, 1):
+                self.log(f"[rerun] {j.id}: attempt {n} (its worker died; Ray reran it)")
+                self.seen[j.id] = n
+
+
+def _finished_entry(ray, ref, j: Job, t0: float, root: Path, run_id, max_retries, log) -> dict:
+    """The status entry of a finished task: ``ran``, or ``failed`` with the error (the job's
+    own, or the worker's death) and the traceback file; with the attempts of this run."""
+    attempts = len(read_attempts(root, j.id, run_id))
+    try:
+        r = ray.get(ref)
+    except Exception as e:  # the task itself died (worker lost, cancelled)
+        tb = root / "logs" / f"{log_name(j.id)}.traceback.txt"
+        atomic_write_text(tb, traceback.format_exc())
+        died = _died_message(e, attempts, max_retries)
+        r = {
+            "ok": False,
+            "error": died or f"{type(e).__name__}: {e}",
+            "traceback": str(tb.relative_to(root)),
+            "wall_s": time.perf_counter() - t0,
+        }
+    if r["ok"]:
+        log(f"[done] {j.id} in {r['wall_s']:.1f} s")
+        entry = {"state": "ran", "kind": j.kind, "out": j.out, "wall_s": r["wall_s"]}
+        entry["attempts"] = attempts
+    else:
+        log(f"[FAIL] {j.id}: {r['error']} (traceback: {root / r['traceback']})")
+        entry = {"state": "failed", "kind": j.kind, "out": j.out}
+        entry |= {k: r[k] for k in ("error", "traceback", "wall_s")}
+        entry["attempts"] = attempts
+    return entry
+
+
+def _stop(ray, in_flight: dict, started: bool) -> None:
+    """Cancel the tasks still in flight (interrupted: they resume later); shut down the Ray
+    instance this run started."""
+    for ref in in_flight:  # interrupted: stop the running jobs (they resume later)
+        try:
+            ray.cancel(ref, force=True)
+        except Exception:  # best effort: the instance may be gone already
+            pass
+    if started:
+        ray.shutdown()
