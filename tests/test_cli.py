@@ -242,7 +242,7 @@ def test_adversaries_help_documents_every_form(parser):
     helps = [
         a.help for _, p in _walk(parser) for a in _options(p) if "--adversaries" in a.option_strings
     ]
-    assert len(helps) == 2  # evaluate, render
+    assert len(helps) == 3  # evaluate, render, steady
     for text in helps:
         for form in (*ADVERSARY_SPECS, ",det", ",N=S", ",c=strong", "@F", ",R=W"):
             assert form in text, form

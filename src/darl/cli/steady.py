@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 from darl.cli.args import command, positive_int
+from darl.cli.render import ADVERSARIES_HELP
 
 
 def _decay(text: str) -> float:
@@ -49,8 +50,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--adversaries",
         action="append",
         metavar="SPEC",
-        help="adversary set (as for darl evaluate); repeatable (default: zero, "
-        "lqr-experts@0.6, lqr-experts,R=1000: the validation suite)",
+        help=ADVERSARIES_HELP + "; repeatable (default: zero, lqr-experts@0.6, "
+        "lqr-experts,R=1000: the validation suite)",
     )
     s.add_argument(
         "--endpoints",
@@ -69,8 +70,16 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--episodes", type=positive_int("--episodes"), default=200, help="per player and set"
     )
     s.add_argument("--seed", type=int, default=7, help="seed of the episode starts")
-    s.add_argument("--batch", type=positive_int("--batch"), default=500)
-    s.add_argument("--evader-actions", choices=("sample", "mean"), default="sample", dest="actions")
+    s.add_argument(
+        "--batch", type=positive_int("--batch"), default=500, help="episodes per compiled call"
+    )
+    s.add_argument(
+        "--evader-actions",
+        choices=("sample", "mean"),
+        default="sample",
+        dest="actions",
+        help="the evader samples its actions (the paper's test) or takes the mean",
+    )
     s.add_argument("--out", type=Path, default=None, metavar="FILE", help="JSON output")
     s.set_defaults(func=run)
     return s
