@@ -236,6 +236,13 @@ def _add_run_options(parser) -> None:
         help="run only this job id (repeatable; its dependencies must be done); no report",
     )
     parser.add_argument(
+        "--validation-only",
+        action="store_true",
+        help="run every job but the test (the evaluations against the calibrated experts and "
+        "their controller variants): training, cross-play, zero and the LQR experts, the "
+        "validation suite every choice is made on; run again without it to read the test once",
+    )
+    parser.add_argument(
         "--records",
         type=Path,
         default=None,
@@ -398,6 +405,15 @@ def run(args) -> int:
             print(f"darl: error: {e}", file=sys.stderr)
             return 2
     sizes = eval_sizes_from_args(args)
+    only = args.job
+    if args.validation_only:
+        if args.job:
+            print("darl: error: --validation-only and --job exclude each other", file=sys.stderr)
+            return 2
+        from darl.reproduce.jobs import validation_ids
+
+        plan = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
+        only = validation_ids(plan)
     if args.list:
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
         print(json.dumps([j.to_dict() for j in jobs], indent=1))
@@ -409,7 +425,7 @@ def run(args) -> int:
         overrides=overrides,
         methods=args.methods,
         sizes=sizes,
-        only=args.job,
+        only=only,
         report=not (args.no_report or args.job),
         progress=args.progress,
         batch_seeds={"auto": None, "on": True, "off": False}[args.batch_seeds],

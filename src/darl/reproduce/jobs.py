@@ -113,6 +113,21 @@ class Job:
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 
+def is_test(job: Job) -> bool:
+    """Whether ``job`` reads the test: an evaluation against the calibrated experts (``eval``)
+    or against the experts flown by another controller (``sensitivity`` vs ``experts,c=...``).
+    Every other job (training, cross-play against the runs' own adversaries, ``zero`` and the
+    LQR experts) is the validation suite, on which choices are made."""
+    if job.kind == "eval":
+        return True
+    return job.kind == "sensitivity" and job.inputs["adversaries"].startswith("experts")
+
+
+def validation_ids(jobs: Sequence[Job]) -> list[str]:
+    """The ids of the jobs of ``jobs`` that do not read the test (:func:`is_test`)."""
+    return [j.id for j in jobs if not is_test(j)]
+
+
 def parse_methods(methods: str | Sequence[str] | None) -> tuple[str, ...]:
     """Method ids (comma-separated string or list, case-insensitive) in table order.
 
