@@ -19,7 +19,7 @@ from darl.agents.controller import (
     shipped_controller_dir,
 )
 from darl.agents.networks import Actor
-from darl.evaluate import calibrate as cal
+from darl.controller import calibrate as cal
 from darl.evaluate.expert_specs import parse_expert_variant
 from darl.evaluate.players import _allowed, resolve_adversaries
 from darl.runfmt.config import load_config

@@ -112,8 +112,8 @@ def test_shipped_sidecar_records_how_it_was_trained():
 def test_train_controller_command_smoke_resume_and_table(tmp_path, capsys):
     out = tmp_path / "ctl"
     argv = ["train", "controller", "--preset", "smoke", "--out", str(out), "--no-progress"]
+    from darl.controller.train import train_controller
     from darl.runfmt.config import load_config
-    from darl.train.controller import train_controller
 
     config = load_config("smoke")
     # a killed run resumes exactly: 2 chunks, then the rest, equals one uninterrupted run
@@ -136,8 +136,8 @@ def test_train_controller_command_smoke_resume_and_table(tmp_path, capsys):
     assert meta["extra"]["trained"]["env_steps"] == 512
     # candidate actors every controller.candidate_interval (256) env steps, each a controller
     # directory with its evaluation's goal rates, the same on a resumed and an unbroken run
-    from darl.evaluate.calibrate import controllers_of
-    from darl.train.controller import candidate_dirs
+    from darl.controller.calibrate import controllers_of
+    from darl.controller.train import candidate_dirs
 
     cands = candidate_dirs(out)
     assert [c.name for c in cands] == [c.name for c in candidate_dirs(tmp_path / "ref")]

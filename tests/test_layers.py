@@ -1,11 +1,12 @@
 """The layer rule of the package, read from the source with ``ast``.
 
-``world`` <- ``agents`` <- ``runfmt`` <- ``train`` / ``evaluate`` <- ``reproduce`` / ``bench`` /
-``viz`` <- ``cli``: a module may import only from its own layer or the layers below. ``runfmt``
-is the on-disk run format (configs, presets, checkpoints) that ``train`` writes and
-``evaluate``, ``export`` and ``reproduce`` read. Within a layer the order below fixes the
-direction (``reproduce`` draws with ``viz``), so there are no import cycles between packages
-either.
+``world`` <- ``agents`` <- ``runfmt`` <- ``train`` / ``evaluate`` <- ``controller`` / ``bench`` /
+``viz`` <- ``reproduce`` <- ``cli``: a module may import only from its own layer or the layers
+below. ``runfmt`` is the on-disk run format (configs, presets, checkpoints) that ``train``
+writes and ``evaluate``, ``export`` and ``reproduce`` read. ``controller`` is the experts'
+controller pipeline (train, calibrate, report); its task env and policy stay in ``world`` and
+``agents``. Within a layer the order below fixes the direction (``reproduce`` draws with
+``viz``), so there are no import cycles between packages either.
 Inside ``darl.reproduce`` the modules' own import graph is checked for cycles as well.
 """
 
@@ -29,6 +30,7 @@ RANKS = {
     "darl.train": 3.0,
     "darl.evaluate": 3.1,
     "darl.envs": 3.2,  # Gymnasium / PettingZoo adapters
+    "darl.controller": 4.0,  # c()'s pipeline: trains with darl.train, calibrates with evaluate
     "darl.viz": 4.0,
     "darl.bench": 4.0,
     "darl.export": 4.0,  # ONNX export: reads runs through darl.evaluate.loaders
@@ -127,9 +129,8 @@ def test_the_rule_catches_an_upward_import(tmp_path):
 
 
 #: the darl.train modules that evaluate, export and reproduce may import: reproduce runs the
-#: trainers; calibrate lists a controller run's candidates (its one helper still in train)
+#: trainers
 READERS_OF_TRAIN = {
-    ("darl.evaluate.calibrate", "darl.train.controller"),
     ("darl.reproduce.batch", "darl.train.stage1"),
     ("darl.reproduce.batch", "darl.train.stage2"),
     ("darl.reproduce.onejob", "darl.train.stage1"),

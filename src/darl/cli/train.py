@@ -83,7 +83,7 @@ def _stage2(args) -> int:
 
 
 def _controller(args) -> int:
-    from darl.train.controller import train_controller
+    from darl.controller.train import train_controller
 
     print(_summary(train_controller(_config(args), args.out, resume=args.resume)))
     return 0
@@ -91,7 +91,7 @@ def _controller(args) -> int:
 
 def _controller_table(args) -> int:
     check_controller("--controller", args.controller)
-    from darl.evaluate.controller import controller_report
+    from darl.controller.report import controller_report
 
     print(controller_report(None if args.controller is None else str(args.controller)))
     return 0
@@ -99,7 +99,7 @@ def _controller_table(args) -> int:
 
 def _calibrate(args) -> int:
     check_controller("--controller", args.controller)
-    from darl.evaluate import calibrate as cal
+    from darl.controller import calibrate as cal
     from darl.evaluate.players import world_params
     from darl.files import atomic_write_text
 

@@ -178,7 +178,7 @@ def controllers_of(path: str | Path | None) -> list[tuple[str, Controller]]:
     final controller) of a ``darl train controller`` run; ``None``: the shipped one; a name of
     :data:`~darl.agents.controller.NAMED_CONTROLLERS`: that shipped one."""
     from darl.agents.controller import NAMED_CONTROLLERS, shipped_controller
-    from darl.train.controller import candidate_dirs
+    from darl.controller.train import candidate_dirs
 
     if path is None:
         return [("shipped", shipped_controller())]

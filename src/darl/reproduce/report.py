@@ -123,7 +123,7 @@ def write_report(
 
 def _controller_section(directory: str | None) -> str:
     try:
-        from darl.evaluate.controller import controller_report
+        from darl.controller.report import controller_report
 
         return controller_report(directory, episodes=200)
     except (OSError, ValueError) as e:

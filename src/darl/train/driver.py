@@ -3,7 +3,7 @@
 :func:`drive` runs (or resumes) a compiled trainer into a run directory: resume from the
 checkpoint, whole chunks, logs (TensorBoard + JSONL), the evaluation and checkpoint
 intervals, the progress bar, the NaN/inf stop and the final save. Stage I
-(:mod:`darl.train.stage1`), the controller task (:mod:`darl.train.controller`) and Stage II
+(:mod:`darl.train.stage1`), the controller task (:mod:`darl.controller.train`) and Stage II
 (:mod:`darl.train.stage2`) differ only in what they plug in: the chunk's argument, the fresh
 state, and a :class:`RunView` of their state (what to evaluate, which buffers a checkpoint
 may drop, which counters to log and report).

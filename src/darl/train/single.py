@@ -1,6 +1,6 @@
 """The single-agent SAC run: its state and one compiled chunk (docs/spec.md §7).
 
-Stage I (:mod:`darl.train.stage1`) and the controller task (:mod:`darl.train.controller`)
+Stage I (:mod:`darl.train.stage1`) and the controller task (:mod:`darl.controller.train`)
 differ only in their environment, their evaluation and what they save at the end. Both build
 their :class:`Trainer` here: :func:`make_init` (a fresh learner, an empty buffer, the envs) and
 :func:`make_chunk`: ``chunk(state, arg)`` runs ``iters`` iterations in one ``lax.scan`` (act,
