@@ -7,7 +7,7 @@ from darl.reproduce import jobs as rj
 
 
 def test_the_plan_splits_into_validation_and_test():
-    sizes = rj.eval_sizes("smoke", overrides=["eval.expert_controllers=[\"strong\"]"])
+    sizes = rj.eval_sizes("smoke", overrides=['eval.expert_controllers=["strong"]'])
     plan = rj.plan_jobs("smoke", 2, sizes=sizes)
     val = set(rj.validation_ids(plan))
     test = [j for j in plan if j.id not in val]
