@@ -12,7 +12,8 @@ may drop, which counters to log and report).
 seeds`): one state with a leading seed axis, one compiled chunk (``trainer.chunk_seeds``) for
 all, and per seed (a :class:`Member`) everything a separate run has: its run directory,
 logs, evaluations (the unbatched ``evaluate`` on that seed's actor and evaluation key),
-checkpoints and final save. :func:`drive` is its one-member case without the seed axis.
+checkpoints, snapshots and final save (written by :mod:`darl.train.saving`). :func:`drive`
+is its one-member case without the seed axis.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from darl.runfmt import checkpoint as ckpt
-from darl.runfmt.actor_record import save_evader_actor, snapshot_dir
 from darl.train.logger import RunLogger
+from darl.train.saving import final_save, save_seed, snapshot
 from darl.train.toolkit import (
     Progress,
     TrainingDiverged,
@@ -220,11 +221,11 @@ def drive_seeds(
                     per_seed[i].update(last_eval[i])
                 d.loggers[i].log(env_steps, per_seed[i])
                 if save:  # a finished run needs no buffers to resume
-                    _save_seed(d, i, state, ps, env_steps, final_chunk)
+                    save_seed(d, i, state, ps, env_steps, final_chunk)
                 if d.run.snapshot_interval and _crossed(
                     env_steps, d.run.snapshot_interval, chunk_steps
                 ):
-                    _snapshot(d, i, ps[i], env_steps)
+                    snapshot(d, i, ps[i], env_steps)
             succ = np.mean([ev.get("eval/success_rate", float("nan")) for ev in last_eval])
             sc = per_seed[0]
             progress.update(
@@ -235,7 +236,7 @@ def drive_seeds(
             if stop:
                 break
         else:
-            _final_save(d, final, state, ps, time.perf_counter() - t0)
+            final_save(d, final, state, ps, time.perf_counter() - t0)
     finally:
         progress.close()
         for lg in d.loggers:
@@ -407,52 +408,6 @@ def _perf_scalars(d: _Driven, i: int, ps: list, upd_before: list, dt: float, env
         "perf/updates_per_s": (m.view.updates(ps[i]) - upd_before[i]) / dt,
         **m.view.scalars(ps[i], env_steps),
     }
-
-
-def _save_seed(d: _Driven, i: int, state, ps: list, env_steps: int, final_chunk: bool) -> None:
-    """Checkpoint member ``i`` at ``env_steps`` (with the buffers if ``run.checkpoint_buffers``
-    and the run goes on)."""
-    keep = d.run.checkpoint_buffers and not final_chunk
-    ckpt.save_checkpoint(
-        d.outs[i],
-        d.seed_state(state, i, keep),
-        kind=d.kind,
-        method=d.method,
-        step=env_steps,
-        config=d.cfg_dicts[i],
-        extra=d.members[i].view.checkpoint_extra(ps[i]),
-        buffers=d.buffers if keep else (),
-    )
-
-
-def _snapshot(d: _Driven, i: int, part, env_steps: int) -> None:
-    """Member ``i``'s actor snapshot at ``env_steps``, when its view has one due there."""
-    m = d.members[i]
-    meta = m.view.snapshot(part, env_steps)
-    if meta is not None:
-        save_evader_actor(
-            snapshot_dir(d.outs[i], env_steps),
-            m.view.actor(part),
-            step=env_steps,
-            config_json=m.config_json,
-            **meta,
-        )
-
-
-def _final_save(d: _Driven, final: FinalSave, state, ps: list, wall_done: float) -> None:
-    """Save each member's ``final`` checkpoint and delete its buffer files."""
-    for i in range(len(d.members)):
-        ckpt.save_checkpoint(
-            d.outs[i],
-            final.fn(ps[i] if d.batched else state),
-            kind=final.kind,
-            method=d.method,
-            step=d.total_env_steps,
-            config=d.cfg_dicts[i],
-            name=final.name,
-            extra=final.extra(wall_done, d.total_env_steps),
-        )
-        ckpt.drop_buffers(d.outs[i])
 
 
 def _summaries(d: _Driven, ps: list, wall: float, steps_done0: int, last_eval: list) -> list:
