@@ -45,6 +45,15 @@ def test_paper_preset_is_the_spec():
     assert test.collision_radius == 1.0 and test.out_of_bounds is None
 
 
+def test_the_leash_end_flag_does_not_split_test_worlds():
+    """Without a leash, how a leash would end the episode means nothing: runs that differ
+    only in env2.leash_ends_episode play in one test world (darl evaluate mixes them)."""
+    a = load_config("quick").stage2_test_env()
+    b = load_config("quick", ["env2.leash_ends_episode=false"])
+    assert b.stage2_env().leash_ends_episode is False
+    assert b.stage2_test_env() == a and a.leash_distance is None
+
+
 def test_overrides_are_toml_literals():
     cfg = load_config(
         "smoke",

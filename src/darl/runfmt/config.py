@@ -206,9 +206,15 @@ class TrainConfig:
     def stage2_test_env(self) -> CatMouseParams:
         """The test protocol (docs/spec.md §5) on this run's world: 1 m collision, 3 m goal, no
         60 m cut-off, no leash; sensing (histogram size) and episode length from :meth:`stage2_env`
-        so that the trained evader's observation size matches."""
+        so that the trained evader's observation size matches. Without a leash
+        ``leash_ends_episode`` means nothing and is set to its default, so runs that differ
+        only in it share one test world."""
         return self.stage2_env().replace(
-            collision_radius=1.0, goal_radius=3.0, out_of_bounds=None, leash_distance=None
+            collision_radius=1.0,
+            goal_radius=3.0,
+            out_of_bounds=None,
+            leash_distance=None,
+            leash_ends_episode=True,
         )
 
     def controller_env(self):
