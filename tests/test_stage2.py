@@ -192,30 +192,6 @@ def test_reset_distribution():
     assert np.all(np.asarray(states.adv_vel) == 0) and np.all(np.asarray(states.evader_pos) == 0)
 
 
-def test_reset_cumulative_offsets_as_the_reference():
-    """``adversary_offsets="cumulative"`` (threed_marl_prompter.py): adversary i stands at
-    s u + e_a + e_0 + ... + e_i, each |e| <= 6 m, so consecutive adversaries are within 6 m
-    of each other and adversary 0 within 12 m of the line point, adversary 1 within 18 m."""
-    p = P.replace(adversary_distance_min=20.0, adversary_distance_max=20.0)
-    keys = jax.random.split(KEY, 1024)
-    dev = {}
-    for mode in stage2.ADVERSARY_OFFSETS:
-        q = p.replace(adversary_offsets=mode)
-        states = jax.jit(jax.vmap(lambda k, q=q: stage2.reset(k, q)[0]))(keys)
-        goal, adv = np.asarray(states.first_goal), np.asarray(states.adv_pos)
-        dev[mode] = np.linalg.norm(adv - 20.0 * goal[:, None] / 40.0, axis=-1)
-        if mode == "cumulative":
-            step = np.linalg.norm(adv[:, 1] - adv[:, 0], axis=-1)
-            assert step.max() <= 6.0 + 1e-4 and step.max() > 5.0
-    assert dev["independent"].max() <= 6.0 + 1e-4
-    c = dev["cumulative"]
-    assert c[:, 0].max() <= 12.0 + 1e-4 and c[:, 1].max() <= 18.0 + 1e-4
-    assert c[:, 0].max() > 8.0 and c[:, 1].max() > 11.0  # the chain reaches past 6 m
-    assert c[:, 1].mean() > c[:, 0].mean() > dev["independent"].mean()
-    with pytest.raises(ValueError, match="adversary_offsets"):
-        stage2.CatMouseParams(adversary_offsets="chain")
-
-
 def test_reset_rejects_collision_starts():
     p = P.replace(collision_radius=8.0)
     states = jax.jit(jax.vmap(lambda k: stage2.reset(k, p)[0]))(jax.random.split(KEY, 256))

@@ -405,15 +405,9 @@ def run(args) -> int:
             print(f"darl: error: {e}", file=sys.stderr)
             return 2
     sizes = eval_sizes_from_args(args)
-    only = args.job
-    if args.validation_only:
-        if args.job:
-            print("darl: error: --validation-only and --job exclude each other", file=sys.stderr)
-            return 2
-        from darl.reproduce.jobs import validation_ids
-
-        plan = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
-        only = validation_ids(plan)
+    if args.validation_only and args.job:
+        print("darl: error: --validation-only and --job exclude each other", file=sys.stderr)
+        return 2
     if args.list:
         jobs = rp.plan_jobs(args.preset, args.seeds, overrides, args.methods, sizes, args.progress)
         print(json.dumps([j.to_dict() for j in jobs], indent=1))
@@ -425,7 +419,8 @@ def run(args) -> int:
         overrides=overrides,
         methods=args.methods,
         sizes=sizes,
-        only=only,
+        only=args.job,
+        validation_only=args.validation_only,
         report=not (args.no_report or args.job),
         progress=args.progress,
         batch_seeds={"auto": None, "on": True, "off": False}[args.batch_seeds],

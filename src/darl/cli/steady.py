@@ -14,8 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from darl.cli.args import command, positive_int
-from darl.cli.render import ADVERSARIES_HELP
+from darl.cli.args import check_controller, command, positive_int
+from darl.cli.render import ADVERSARIES_HELP, add_player_options
 
 
 def _decay(text: str) -> float:
@@ -73,19 +73,14 @@ def register(subparsers) -> argparse.ArgumentParser:
     s.add_argument(
         "--batch", type=positive_int("--batch"), default=500, help="episodes per compiled call"
     )
-    s.add_argument(
-        "--evader-actions",
-        choices=("sample", "mean"),
-        default="sample",
-        dest="actions",
-        help="the evader samples its actions (the paper's test) or takes the mean",
-    )
     s.add_argument("--out", type=Path, default=None, metavar="FILE", help="JSON output")
+    add_player_options(s)
     s.set_defaults(func=run)
     return s
 
 
 def run(args) -> int:
+    check_controller("--controller", args.controller)
     from rich.console import Console
     from rich.table import Table
 
@@ -104,7 +99,8 @@ def run(args) -> int:
             episodes=args.episodes,
             seed=args.seed,
             batch=args.batch,
-            actions=args.actions,
+            actions=args.evader_actions,
+            controller=None if args.controller is None else str(args.controller),
         )
         results.append(res)
         for spec, v in res["sets"].items():

@@ -82,9 +82,9 @@ def _actor_files(run: Path, rec: Path, stage: str) -> list[str]:
         ckpt.save_checkpoint(
             rec, tree, step=step, kind=ADVERSARY_KIND, name="adversary_actors", extra=extra
         )
-        names += ["adversary_actors.msgpack", "adversary_actors.json"]
-    for n in names:  # the actor files need no kept previous version
-        (rec / n.replace(".", ".prev.", 1)).unlink(missing_ok=True)
+        for n in ("adversary_actors.msgpack", "adversary_actors.json"):
+            (rec / n.replace(".", ".prev.", 1)).unlink(missing_ok=True)  # no kept previous
+            names.append(n)
     return names
 
 

@@ -30,7 +30,15 @@ from pathlib import Path
 from darl.files import atomic_write_text
 from darl.reproduce import batch as seed_batch
 from darl.reproduce.jobdirs import check_conflict, check_plan, failed_entry, is_done, write_status
-from darl.reproduce.jobs import EVAL_SEED_BASE, EvalSizes, Job, eval_sizes, parse_methods, plan_jobs
+from darl.reproduce.jobs import (
+    EVAL_SEED_BASE,
+    EvalSizes,
+    Job,
+    eval_sizes,
+    parse_methods,
+    plan_jobs,
+    validation_ids,
+)
 from darl.reproduce.onejob import run_job
 
 __all__ = [
@@ -207,6 +215,7 @@ def reproduce(
     batch_seeds: bool | None = None,
     max_retries: int | None = None,
     records: str | Path | None = None,
+    validation_only: bool = False,
 ) -> Reproduction:
     """Plan, run (skipping finished jobs) and report a reproduction into ``out``.
 
@@ -218,6 +227,8 @@ def reproduce(
     ``seed<s>/...`` and, with ``report``, the report in ``out/report``
     (:func:`darl.reproduce.report.write_report`; written even when jobs failed, from the
     results that exist). ``only``: run just these job ids (their dependencies must be done).
+    ``validation_only``: run every job but the test (:func:`~darl.reproduce.jobs.is_test`);
+    excludes ``only``.
     ``records``: a records directory (:mod:`darl.reproduce.records`): a job whose record is
     there with the same inputs is copied into ``out`` and counts as done (a fresh clone writes
     the report from the committed records without training), and every job that finishes
@@ -252,6 +263,10 @@ def reproduce(
     if sizes is None:
         sizes = eval_sizes(preset, overrides=overrides)
     jobs = plan_jobs(preset, seeds, overrides, methods, sizes, progress)
+    if validation_only:
+        if only is not None:
+            raise ValueError("validation_only and only exclude each other")
+        only = validation_ids(jobs)
     for j in jobs:  # refuse before plan.json is rewritten: the root keeps its own plan
         check_conflict(j, root)
     root.mkdir(parents=True, exist_ok=True)

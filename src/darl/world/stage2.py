@@ -62,8 +62,6 @@ from darl.world.common import (
 )
 
 FAILURE, PARTIAL, SUCCESS = 0, 1, 2
-ADVERSARY_OFFSETS = ("independent", "cumulative")
-"""How the adversaries' start offsets are drawn (:func:`_draw_adversaries`)."""
 RESULT_NAMES = ("failure", "partial", "success")
 
 
@@ -75,7 +73,6 @@ class CatMouseParams(WorldParams):
     adversary_distance_min: float = 10.0  # m from the start, along the start-goal line [ref]
     adversary_distance_max: float = 30.0  # m [ref]
     adversary_offset_max: float = 6.0  # m, length of each adversary's random offset [ref]
-    adversary_offsets: str = "independent"  # or "cumulative" [ref]: see _draw_adversaries
     leash_distance: float | None = 40.0  # m, adversary leaves beyond this distance [ref]
     leash_ends_episode: bool = True  # [ref] the whole episode ends when an adversary leaves
     adversary_position_scale: float = 60.0  # m, adversary observation normalisation
@@ -95,11 +92,6 @@ class CatMouseParams(WorldParams):
             "adversary_distance_max", self.adversary_distance_max, low=self.adversary_distance_min
         )
         check_float("adversary_offset_max", self.adversary_offset_max, low=0.0)
-        if self.adversary_offsets not in ADVERSARY_OFFSETS:
-            raise ValueError(
-                f"adversary_offsets must be one of {ADVERSARY_OFFSETS}, "
-                f"got {self.adversary_offsets!r}"
-            )
         check_float("leash_distance", self.leash_distance, low=0.0, low_open=True, optional=True)
         check_float(
             "adversary_position_scale", self.adversary_position_scale, low=0.0, low_open=True
@@ -195,23 +187,12 @@ def observe(state: Stage2State, params: CatMouseParams) -> dict:
 
 
 def _draw_adversaries(key, goal, params: CatMouseParams):
-    """K start positions (m): a point at a shared distance s ~ U[min, max] on the start-goal
-    line, plus offsets e (each a uniform direction times a length ~ U[0, offset_max]).
-
-    ``adversary_offsets = "independent"`` (darl): adversary i at s u + e_i. ``"cumulative"``
-    (the reference's prompter, ``threed_marl_prompter.py``): one shared offset e_a, then a
-    running sum, adversary i at s u + e_a + e_0 + ... + e_i, so the adversaries stand in a
-    chain that wanders up to (K + 1) offset_max from the line."""
     k = params.num_adversaries
     k1, k2, k3 = jax.random.split(key, 3)
     u = goal / jnp.linalg.norm(goal)
     s = jax.random.uniform(
         k1, (), minval=params.adversary_distance_min, maxval=params.adversary_distance_max
     )
-    if params.adversary_offsets == "cumulative":
-        length = jax.random.uniform(k2, (k + 1,), maxval=params.adversary_offset_max)
-        e = uniform_direction(k3, (k + 1,)) * length[:, None]
-        return s * u + e[0] + jnp.cumsum(e[1:], axis=0)
     length = jax.random.uniform(k2, (k,), maxval=params.adversary_offset_max)
     offs = uniform_direction(k3, (k,)) * length[:, None]
     return s * u + offs
@@ -220,9 +201,8 @@ def _draw_adversaries(key, goal, params: CatMouseParams):
 def reset(key: jax.Array, params: CatMouseParams):
     """Start an episode (docs/spec.md §4): evader at rest at the origin, goal ``goal_distance``
     away in a uniform direction, adversaries at rest on the start-goal line at one shared
-    distance in [min, max] m, each offset by a random vector of length in [0, offset_max] m
-    (independent, or the reference's cumulative chain: ``adversary_offsets``). Starts in
-    collision are redrawn. Returns ``(state, obs)``."""
+    distance in [min, max] m, each offset by an independent random vector of length in
+    [0, offset_max] m. Starts in collision are redrawn. Returns ``(state, obs)``."""
     k_goal, k_adv = jax.random.split(key)
     goal = (uniform_direction(k_goal) * params.goal_distance).astype(jnp.float32)
     zero = jnp.zeros(3, jnp.float32)
