@@ -15,7 +15,8 @@ import os
 from pathlib import Path
 
 from darl.agents.policy import Policy
-from darl.evaluate.onnx_policy import KEY_HISTOGRAM_BINS, KEY_ROLE, OnnxActor, sidecar_path
+from darl.evaluate.onnx_format import KEY_HISTOGRAM_BINS, KEY_ROLE, sidecar_path
+from darl.evaluate.onnx_policy import OnnxActor
 from darl.world.stage2 import CatMouseParams
 
 

@@ -38,7 +38,7 @@ import numpy as np
 from darl.agents.networks import ACTIVATIONS, ACTOR_OUTPUTS, LOG_STD_MAX, LOG_STD_MIN
 from darl.agents.sac import SACConfig
 from darl.agents.sac_config import actor_hidden
-from darl.evaluate.onnx_policy import ACT_DIM, INPUT, OUTPUTS, import_extra
+from darl.evaluate.onnx_format import ACT_DIM, INPUT, OUTPUTS, import_extra
 
 OPSET = 17
 IR_VERSION = 8

@@ -28,7 +28,7 @@ import json
 from pathlib import Path
 
 from darl.agents.sac_config import actor_hidden
-from darl.evaluate.onnx_policy import (
+from darl.evaluate.onnx_format import (
     FORMAT,
     KEY_FORMAT,
     KEY_HISTOGRAM_BINS,

@@ -119,7 +119,7 @@ def export_policy(run_dir: str | os.PathLike, out: str | os.PathLike, policy="ev
     run, an index out of range), a bad ``out`` or a failed check;
     :class:`~darl.evaluate.onnx_policy.MissingExtraError` without onnx / onnxruntime.
     """
-    from darl.evaluate.onnx_policy import import_extra
+    from darl.evaluate.onnx_format import import_extra
 
     import_extra("onnx")  # fail before any loading
     import_extra("onnxruntime")
