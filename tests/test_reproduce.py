@@ -16,6 +16,7 @@ Cost: dominated by XLA compilation (the smoke runs themselves take < 1 s each): 
 Stage I and 60-75 s per Stage II method on the shared 2-core CPU, ~6 min for the module.
 """
 
+import dataclasses
 import json
 import re
 import time
@@ -598,8 +599,8 @@ def test_preset_file_gets_its_own_eval_sizes(tmp_path):
     assert {j.inputs["episodes"] for j in evals} == {6}
     bare = tmp_path / "bare.toml"
     bare.write_text(src[: src.index("[eval]")])
-    quick = rj.eval_sizes("quick")
-    assert rj.eval_sizes(bare) == quick
+    quick = rj.eval_sizes("quick")  # but for the kept score, which needs the run's snapshots
+    assert rj.eval_sizes(bare) == dataclasses.replace(quick, steady_window=0)
     assert rj.eval_sizes("smoke", overrides=["eval.episodes=5"]).episodes == 5
     with pytest.raises(ValueError, match=r"eval\.batch must be an integer in \[1, inf\]"):
         rj.eval_sizes(bare, overrides=["eval.batch=0"])

@@ -5,6 +5,8 @@ phase only, and the snapshots do not change the training (the same weights bit f
 The configs are tests/test_resume_exact.py's, and ``run.snapshot_interval`` does not key the
 compiled programs (:meth:`TrainConfig.for_compile`), so the suite compiles them once."""
 
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -12,7 +14,7 @@ from test_resume_exact import STAGE2, assert_same, leaf_hashes
 
 from darl.evaluate import loaders, players
 from darl.evaluate.engine import FixedPolicy, Player, evaluate_players
-from darl.evaluate.steady import ema_params, steady_scores
+from darl.evaluate.steady import ema_params, mean_last, steady_scores
 from darl.runfmt import checkpoint as ckpt
 from darl.runfmt.actor_record import snapshot_dir, snapshot_steps
 from darl.runfmt.config import load_config
@@ -100,3 +102,65 @@ def test_stage2_snapshots_in_the_evader_phase_and_change_nothing(tmp_path):
     assert actor.name == "DARL evader"
     final = snap["final_state"].evader.actor_params
     assert leaf_hashes(b) == leaf_hashes(final) and leaf_hashes(a) != leaf_hashes(final)
+
+
+def test_mean_last_plays_the_last_snapshots(stage1_run):
+    """The kept score of ``darl reproduce`` (``eval.steady_window``): the mean success of the
+    last K snapshots, each on ``episodes // K`` episodes from the same starts."""
+    config, d, _ = stage1_run
+    steps = snapshot_steps(d)
+    params = config.stage2_test_env()
+    adv = Player(FixedPolicy(players.resolve_adversaries("zero", params)))
+    r = mean_last(d, adv, params, episodes=7, seed=3, window=3)
+    assert r["steps"] == steps[-3:] and r["episodes_each"] == 2 and r["window"] == 3
+    for s, got in zip(steps[-3:], r["success"], strict=True):
+        actor, p = loaders.load_evader_actor(snapshot_dir(d, s), params)
+        want = evaluate_players(Player(actor, p), adv, params, 2, 3)["success"]["rate"]
+        assert got == pytest.approx(want)
+    assert r["mean"] == pytest.approx(np.mean(r["success"]))
+    with pytest.raises(ValueError, match="9 actor snapshots needed"):
+        mean_last(d, adv, params, episodes=20, seed=3, window=9)
+    with pytest.raises(ValueError, match="window must be in"):
+        mean_last(d, adv, params, episodes=2, seed=3, window=3)
+
+
+def test_reproduce_eval_job_reports_the_kept_score(stage1_run, tmp_path):
+    """With ``eval.steady_window`` the Table 1 jobs of trained evaders carry it, play the
+    snapshots (:func:`mean_last`), and Table 1 gets the column; off, nothing changes."""
+    import shutil
+
+    from darl.reproduce import jobs as rj
+    from darl.reproduce import onejob, tables
+
+    config, d, _ = stage1_run
+    ov = ["run.snapshot_interval=64"]
+    sizes = rj.eval_sizes("smoke", episodes=4, batch=4, overrides=[*ov, "eval.steady_window=2"])
+    plan = rj.plan_jobs("smoke", 1, ov, methods="EVADE,BE", sizes=sizes)
+    by_id = {j.id: j for j in plan}
+    job = by_id["eval/BE/seed0"]
+    assert job.inputs["steady_window"] == 2
+    assert "steady_window" not in by_id["eval/EVADE/seed0"].inputs
+    assert all("steady_window" not in j.inputs for j in plan if j.kind == "sensitivity")
+    off = rj.plan_jobs("smoke", 1, ov, methods="EVADE,BE", sizes=rj.eval_sizes("smoke", 4, batch=4))
+    assert "steady_window" not in {j.id: j for j in off}["eval/BE/seed0"].inputs
+    # run.snapshot_interval (0) is not hashed: the plain preset's jobs keep their hash
+    plain = rj.config_sha(load_config("smoke"), "stage1")
+    assert rj.config_sha(load_config("smoke", ["run.snapshot_interval=0"]), "stage1") == plain
+    assert rj.config_sha(load_config("smoke", ov), "stage1") != plain
+
+    shutil.copytree(d, tmp_path / job.inputs["evader"])
+    (tmp_path / job.out).mkdir(parents=True)
+    summary = onejob._eval(job, tmp_path)
+    r = json.loads((tmp_path / job.out / "result.json").read_text())
+    adv = Player(FixedPolicy(players.resolve_adversaries("experts", config.stage2_test_env())))
+    want = mean_last(d, adv, config.stage2_test_env(), 4, job.inputs["eval_seed"], 4, 2)
+    assert r["steady"] == want and summary["steady_success"] == want["mean"]
+
+    entry = {"available": True, "episodes": 4, "seeds": [0], "steady": tables.pool_steady([r])}
+    entry |= tables.pool([r])
+    md = tables.table1_markdown({"methods": {"BE": entry, "EVADE": {"available": False}}})
+    head, rule, be, evade = md.splitlines()
+    assert "mean of the last 2 snapshots" in head
+    assert head.count("|") == rule.count("|") == be.count("|") == evade.count("|")
+    assert f"{100 * want['mean']:.1f}" in be.split("|")[10]
+    assert "snapshots" not in tables.table1_markdown({"methods": {"BE": dict(entry, steady=None)}})

@@ -182,7 +182,11 @@ def test_eval_section_of_the_presets_and_of_a_file(tmp_path):
     )
     assert smoke.expert_speeds == (0.5,) and smoke.expert_trackers == ()
     assert load_config("paper").eval.crossplay_episodes == 1000
-    assert load_config("quick").eval == EvalConfig()  # the defaults are quick's sizes
+    quick = load_config("quick")  # the defaults are quick's sizes; its kept score is its own
+    assert quick.eval == EvalConfig(steady_window=5) and EvalConfig().steady_window == 0
+    assert quick.run.snapshot_interval > 0  # the kept score's snapshots
+    with pytest.raises(ValueError, match=r"eval\.steady_window must be an integer in \[0, 4\]"):
+        EvalConfig(episodes=4, steady_window=5)
     for name in PRESETS:
         assert preset_eval(name) == load_config(name).eval  # the JAX-free reader agrees
     mine = tmp_path / "mine.toml"

@@ -120,6 +120,51 @@ def steady_scores(
     return out
 
 
+def mean_last(
+    run_dir: str | Path,
+    adversaries: Player,
+    params,
+    episodes: int,
+    seed: int,
+    batch: int = 500,
+    window: int = 5,
+    actions: str = "sample",
+) -> dict:
+    """The kept score of rule 6 (docs/notebook.md): the mean success of the run's last
+    ``window`` actor snapshots against ``adversaries`` (a :class:`Player`) in world ``params``,
+    each played on ``episodes // window`` episodes from the same starts (evaluation ``seed``),
+    so that the score costs what one ``episodes``-episode evaluation does.
+
+    Returns ``{"window", "steps", "episodes_each", "success": [per snapshot], "mean"}``
+    (rates in [0, 1]). Raises ``ValueError`` when the run has fewer than ``window`` snapshots
+    (train it with ``run.snapshot_interval``) or ``episodes < window``."""
+    if window < 1 or episodes < window:
+        raise ValueError(
+            f"window must be in [1, episodes = {episodes}] for the mean of the last snapshots, "
+            f"got {window!r}"
+        )
+    run = Path(run_dir)
+    steps = snapshot_steps(run)
+    if len(steps) < window:
+        raise ValueError(
+            f"{run}: {window} actor snapshots needed for the mean of the last {window}, the run "
+            f"has {len(steps)} (train it with run.snapshot_interval > 0)"
+        )
+    each = episodes // window
+    rates = []
+    for s in steps[-window:]:
+        actor, p = loaders.load_evader_actor(snapshot_dir(run, s), params, actions)
+        r = evaluate_players(Player(actor, p), adversaries, params, each, seed, batch, str(s))
+        rates.append(float(r["success"]["rate"]))
+    return {
+        "window": window,
+        "steps": steps[-window:],
+        "episodes_each": each,
+        "success": rates,
+        "mean": float(np.mean(rates)),
+    }
+
+
 def _spread(values: list[float]) -> dict:
     sd = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
     return {"values": values, "mean": float(np.mean(values)), "sd": sd}

@@ -218,6 +218,8 @@ HASH_NEUTRAL_DEFAULTS = {
     ("stage2", "evader_n_step"): 0,
     # the adversary updates counted per inserted transition, as before the reference audit
     ("stage2", "update_counting"): "inserts",
+    # actor snapshots (they change no weight: tests/test_snapshots.py)
+    ("run", "snapshot_interval"): 0,
 }
 """Config fields added after reproductions were first run, left out of ``config_sha`` while
 they hold the value that runs exactly the older code (so finished jobs stay valid)."""
@@ -364,15 +366,10 @@ def plan_jobs(
                 else:
                     deps, evader, n = (train_job[m],), run_dirs[m], sizes.episodes
                 out_dir = f"{root}/eval/{m}" if kind == "eval" else f"{root}/{kind}/{adv}/{m}"
-                jobs.append(
-                    Job(
-                        f"{kind}/{m}{tag}/seed{seed}",
-                        kind,
-                        out_dir,
-                        deps,
-                        dict(ev_common, method=m, evader=evader, adversaries=adv, episodes=n),
-                    )
-                )
+                inputs = dict(ev_common, method=m, evader=evader, adversaries=adv, episodes=n)
+                if kind == "eval" and m != "EVADE" and sizes.steady_window:
+                    inputs["steady_window"] = sizes.steady_window  # absent when off
+                jobs.append(Job(f"{kind}/{m}{tag}/seed{seed}", kind, out_dir, deps, inputs))
         for e in trained:
             for a in learned:
                 deps = tuple(dict.fromkeys((train_job[e], train_job[a])))

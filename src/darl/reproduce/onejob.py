@@ -90,8 +90,22 @@ def _eval(job: Job, root: Path) -> dict:
     r["evader_actions"] = "-" if inp["evader"] == "evade" else _actions(inp)
     r["training_seed"] = inp["seed"]
     r |= players.adversary_controller(inp["adversaries"], inp.get("controller")) or {}
+    if inp.get("steady_window"):  # the kept score: the mean of the run's last snapshots
+        from darl.evaluate.steady import mean_last
+
+        r["steady"] = mean_last(
+            root / inp["evader"],
+            experts,
+            params,
+            inp["episodes"],
+            inp["eval_seed"],
+            inp["batch"],
+            inp["steady_window"],
+            _actions(inp),
+        )
     atomic_write_text(root / job.out / "result.json", json.dumps(r, indent=1))
-    return {k: r[k]["rate"] for k in ("failure", "partial", "success")}
+    out = {k: r[k]["rate"] for k in ("failure", "partial", "success")}
+    return out | ({"steady_success": r["steady"]["mean"]} if "steady" in r else {})
 
 
 def _crossplay(job: Job, root: Path) -> dict:

@@ -73,6 +73,22 @@ def pool(results: list[dict]) -> dict:
     return out
 
 
+def pool_steady(results: list[dict]) -> dict:
+    """The kept score (``result["steady"]``, :func:`darl.evaluate.steady.mean_last`) across
+    training seeds: ``window``, ``per_seed`` (``{seed: mean success of the last snapshots}``),
+    ``seed_mean`` and ``seed_ci95`` (percentile bootstrap over seeds, as :func:`pool`'s;
+    ``None`` below two seeds)."""
+    per = {str(r.get("training_seed")): float(r["steady"]["mean"]) for r in results}
+    vals = list(per.values())
+    ci = bootstrap_interval(vals)
+    return {
+        "window": results[0]["steady"]["window"],
+        "per_seed": per,
+        "seed_mean": float(np.mean(vals)),
+        "seed_ci95": list(ci) if ci is not None else None,
+    }
+
+
 def seed_comparison(collected: dict, baseline: str = "BE") -> dict:
     """Each method's success rate across training seeds, and its difference from
     ``baseline`` paired by seed, against the experts and every slower variant.
@@ -125,6 +141,8 @@ def collect(root: Path, plan: dict) -> dict:
             entry["mean_length"] = float(np.mean([r["mean_length"] for r in res]))
             ca = [r["closest_approach_m"]["mean"] for r in res if r.get("closest_approach_m")]
             entry["closest_approach_m"] = float(np.mean(ca)) if len(ca) == len(res) else None
+            if all("steady" in r for r in res):
+                entry["steady"] = pool_steady(res)
         paper = PAPER_TABLE1.get(m)
         if paper:
             entry["paper"] = {"failure_pct": paper[0], "success_pct": paper[1]}
@@ -230,15 +248,25 @@ def table1_markdown(collected: dict) -> str:
         "| paper failure % | paper success % |\n"
         "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
+    windows = {e["steady"]["window"] for e in collected["methods"].values() if e.get("steady")}
+    if windows:  # the kept score beside the final weights' (eval.steady_window)
+        k = "/".join(str(w) for w in sorted(windows))
+        cut = head.index("| paper failure %")
+        head = (
+            head[:cut]
+            + f"| success % over seeds, mean of the last {k} snapshots [{BOOTSTRAP_LABEL}] "
+            + head[cut:].replace("|---|\n", "|---|---|\n")
+        )
     rows = []
     for m, e in collected["methods"].items():
         paper = e.get("paper", {})
         eps = f"{e['episodes']} ({len(e['seeds'])})" if e["available"] else "— (job missing)"
+        steady = f"{_seed_pct(e.get('steady'))} | " if windows else ""
         rows.append(
             f"| {m} | {eps} | {_pct(e.get('failure'))} | {_pct(e.get('partial'))} | "
             f"{_pct(e.get('success'))} | {_cause_pct(e, 'collision')} | "
             f"{_cause_pct(e, 'timeout')} | {_metres(e.get('closest_approach_m'))} | "
-            f"{_seed_pct(e.get('success'))} | "
+            f"{_seed_pct(e.get('success'))} | {steady}"
             f"{paper.get('failure_pct', '—')} | "
             f"{paper.get('success_pct', '—')} |"
         )

@@ -27,7 +27,8 @@ EVADER_ACTIONS = ("sample", "mean")
 class EvalConfig:
     """``[eval]``: the episode counts of a reproduction's evaluations (``darl reproduce``).
 
-    The defaults are the ``quick`` preset's (so a preset file without ``[eval]`` gets them).
+    The defaults are the ``quick`` preset's sizes (so a preset file without ``[eval]`` gets
+    them), but for ``steady_window``, off by default: it needs the run's snapshots.
 
     Attributes:
         episodes: test-protocol episodes per learned method and seed against the experts, >= 1.
@@ -42,6 +43,12 @@ class EvalConfig:
             (:data:`darl.agents.controller.NAMED_CONTROLLERS`: ``"strong"``) whose experts
             ``experts,c=NAME`` every method also meets (``[]``: none).
         evader_actions: ``"sample"`` (the paper's test) or ``"mean"``: how learned evaders act.
+        steady_window: 0 (default: off) or K in [1, 64]: Table 1 also reports each trained
+            evader's *kept score* against the experts, the mean success of the last K actor
+            snapshots of its run (``run.snapshot_interval``; Stage II: of the evader phase),
+            each played on ``episodes // K`` episodes (:func:`darl.evaluate.steady.mean_last`;
+            chosen by rule 6 of docs/notebook.md as steadier than the final weights'), beside
+            the final weights' score. Needs ``episodes >= K``.
     """
 
     episodes: int = 1000
@@ -52,10 +59,12 @@ class EvalConfig:
     expert_trackers: tuple[float, ...] = (1000.0,)
     expert_controllers: tuple[str, ...] = ("strong",)
     evader_actions: str = "sample"
+    steady_window: int = 0
 
     def __post_init__(self) -> None:
         for name in ("episodes", "evade_episodes", "crossplay_episodes", "batch"):
             check_int(f"eval.{name}", getattr(self, name), low=1)
+        check_int("eval.steady_window", self.steady_window, low=0, high=min(64, self.episodes))
         speeds = numbers(
             "eval.expert_speeds", self.expert_speeds, lambda f: 0.0 < f <= 1.0, "in (0, 1]"
         )
