@@ -279,6 +279,23 @@ def test_alpha_loss_gradient_direction(entropy, direction):
     # gradient descent moves log_alpha by -g: the sign of the step must equal `direction`
     assert np.sign(-float(g)) == direction
     assert float(g) == pytest.approx(math.exp(0.3) * (entropy - 0.3), rel=1e-5)
+    # the reference's form (RLlib): the same direction without the factor alpha
+    g_ref = jax.grad(S.alpha_loss)(jnp.float32(0.3), log_prob, 0.3, "log_alpha")
+    assert float(g_ref) == pytest.approx(entropy - 0.3, rel=1e-5)
+    with pytest.raises(ValueError, match="log_alpha"):
+        S.alpha_loss(jnp.float32(0.3), log_prob, 0.3, "alpha2")
+
+
+def test_alpha_loss_option_reaches_the_update():
+    """``sac.alpha_loss`` picks the form the learner's update differentiates."""
+    logp = jnp.full((4,), -1.0)
+    for form, factor in (("alpha", 0.5), ("log_alpha", 1.0)):
+        cfg = S.SACConfig(hidden=HIDDEN, alpha_loss=form, target_entropy=0.3)
+        sac = S.make_sac(cfg, OBS_DIM, ACT_DIM)
+        g = jax.grad(sac.alpha_loss)(jnp.log(jnp.float32(0.5)), logp)
+        assert float(g) == pytest.approx(factor * (1.0 - 0.3), rel=1e-5), form
+    with pytest.raises(ValueError, match=r"sac\.alpha_loss must be one of"):
+        S.SACConfig(alpha_loss="alpha2")
 
 
 def _with_log_std(actor_params, value):

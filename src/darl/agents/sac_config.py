@@ -73,6 +73,11 @@ class SACConfig:
         critic_loss: ``"huber"`` (default: the reference's SAC, RLlib's Huber loss with
             delta 1 on each twin's TD errors) or ``"squared"`` (``0.5 x^2``, SAC eq. 5); see
             :func:`darl.agents.sac_losses.td_loss`.
+        alpha_loss: the temperature loss's form, ``"alpha"`` (default: SAC eq. 18 as
+            written, ``-alpha (log pi + H_bar)``) or ``"log_alpha"`` (the reference's, RLlib's
+            SAC: ``-log_alpha (log pi + H_bar)``, a gradient without the factor alpha); see
+            :func:`darl.agents.sac_losses.alpha_loss`. The ``paper`` preset uses the
+            reference's (docs/spec.md §12.4).
     """
 
     gamma: float = 0.99
@@ -94,6 +99,7 @@ class SACConfig:
     n_step: int = 1
     critic_loss: str = "huber"
     sine_layers: str = "reference"
+    alpha_loss: str = "alpha"
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, list):
@@ -152,6 +158,10 @@ class SACConfig:
         if self.sine_layers not in ("reference", "all"):
             raise ValueError(
                 f"sac.sine_layers must be one of ('reference', 'all'), got {self.sine_layers!r}"
+            )
+        if self.alpha_loss not in ("alpha", "log_alpha"):
+            raise ValueError(
+                f"sac.alpha_loss must be one of ('alpha', 'log_alpha'), got {self.alpha_loss!r}"
             )
         if self.activation not in ACTIVATIONS:
             raise ValueError(

@@ -149,7 +149,8 @@ def make_loss_fns(
         return loss, aux
 
     def bound_alpha_loss(log_alpha: jax.Array, log_prob: jax.Array) -> jax.Array:
-        """:func:`alpha_loss` with ``H_bar = config.target_entropy`` (eq. 18)."""
-        return alpha_loss(log_alpha, log_prob, cfg.target_entropy)
+        """:func:`alpha_loss` with ``H_bar = config.target_entropy`` (eq. 18) in the form
+        ``config.alpha_loss``."""
+        return alpha_loss(log_alpha, log_prob, cfg.target_entropy, cfg.alpha_loss)
 
     return critic_loss, actor_loss, bound_alpha_loss

@@ -122,15 +122,30 @@ CRITIC_LOSSES = ("squared", "huber")
 """The critic losses of :func:`td_loss`."""
 
 
-def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:
-    """Temperature loss ``J(alpha) = mean[-alpha (log pi + H_bar)]``, ``alpha = exp(log_alpha)``.
+def alpha_loss(
+    log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float, form: str = "alpha"
+) -> jax.Array:
+    """Temperature loss, optimised over ``log_alpha`` (``alpha = exp(log_alpha)``).
 
-    SAC eq. 18, optimised over ``log_alpha``: ``dJ/dlog_alpha = alpha (H - H_bar)`` with the
-    batch entropy estimate ``H = -mean(log pi)``; so alpha decreases when the entropy is above
-    the target and increases when below. ``log_prob`` is held fixed (stop_gradient).
+    ``form="alpha"`` (default): ``J = mean[-alpha (log pi + H_bar)]``, SAC eq. 18 as written,
+    ``dJ/dlog_alpha = alpha (H - H_bar)`` with the batch entropy estimate ``H = -mean(log pi)``.
+    ``form="log_alpha"``: ``J = mean[-log_alpha (log pi + H_bar)]``, the reference's (RLlib's
+    SAC), ``dJ/dlog_alpha = H - H_bar``: the same direction without the factor alpha, so
+    alpha falls faster once it is small (Adam's normalisation removes a constant factor, not
+    one that changes tenfold within its horizon). Either way alpha decreases when the entropy
+    is above the target and increases when below. ``log_prob`` is held fixed (stop_gradient).
     """
     log_prob = jax.lax.stop_gradient(log_prob)
-    return -jnp.exp(log_alpha) * jnp.mean(log_prob + target_entropy)
+    gap = jnp.mean(log_prob + target_entropy)
+    if form == "alpha":
+        return -jnp.exp(log_alpha) * gap
+    if form == "log_alpha":
+        return -log_alpha * gap
+    raise ValueError(f"temperature loss form must be one of {ALPHA_LOSSES}, got {form!r}")
+
+
+ALPHA_LOSSES = ("alpha", "log_alpha")
+"""The temperature-loss forms of :func:`alpha_loss`."""
 
 
 def gaussian_kl(

@@ -218,6 +218,9 @@ HASH_NEUTRAL_DEFAULTS = {
     ("stage2", "evader_n_step"): 0,
     # the adversary updates counted per inserted transition, as before the reference audit
     ("stage2", "update_counting"): "inserts",
+    # the temperature loss as SAC eq. 18 writes it (the reference's form is "log_alpha")
+    ("sac", "alpha_loss"): "alpha",
+    ("adversary_sac", "alpha_loss"): "alpha",
     # actor snapshots (they change no weight: tests/test_snapshots.py)
     ("run", "snapshot_interval"): 0,
 }
