@@ -193,10 +193,11 @@ def plan_path(
     Args:
       points: (N, 3) body points, m (world frame); mask: (N,) bool, which exist.
       sensor_range: R (m), used when ``config.sensor_range`` is None.
-      fast: use the exact shortcuts of :mod:`darl.agents.evade_fast` (one point per occupied
-        bin; exact costs only for the bins that can be cheapest), falling back to the plain
-        computation (``fast=False``, the earlier code) where they cannot decide; the same
-        plan up to float rounding (see that module), from several times fewer operations.
+      fast: compute the nearest means and the chain the fast way of
+        :mod:`darl.agents.evade_fast` (one point per occupied bin; approximate bin costs with
+        error bounds, exact costs only for the bins those cannot separate), falling back to
+        the plain computation (``fast=False``) for a plan they cannot decide; the plain plan
+        (see that module), from several times fewer operations.
 
     Returns ``(path, brake, waypoints, valid)``: the smoothed path (path_points, 3) m, whether it
     ends at a stop point (the goal, or a hold), the chain (shells, 3) m (unused rows repeat the
@@ -232,37 +233,53 @@ def plan_path(
         proj = dirs[:, 0] * q[0] + dirs[:, 1] * q[1] + dirs[:, 2] * q[2]  # (m²,)
         return jnp.minimum(acc, r2 + q2[n] - 2.0 * r_mid[:, None] * proj[None])
 
-    if fast:
-        d2 = evade_fast.nearest_sq(means, q2, flat, inside, dirs, r_mid)
-    else:
-        d2 = jax.lax.fori_loop(0, means.shape[0], nearest, jnp.full((n_sh, m2), jnp.inf, dtype))
     free = ~occupied
-    allowed = free & (d2 >= config.clearance**2)
-
     g = goal - origin
     rg = jnp.linalg.norm(g)
     goal_bin = _angle_bin(g, rg, grid.m)
+    if fast:
+        qs, qq, count = evade_fast.unique_means(means, q2, flat, inside, seg)
+        d2 = evade_fast.nearest_sq(qs, qq, count, dirs, r_mid)
+        allowed = free & (d2 >= config.clearance**2)
+        waypoints, valid, at_goal, overflow = evade_fast.chain(
+            g, rg, goal_bin, allowed, free, d2, dirs, r_mid, grid.r_out, config.turn_weight
+        )
+    else:
+        d2 = jax.lax.fori_loop(0, means.shape[0], nearest, jnp.full((n_sh, m2), jnp.inf, dtype))
+        allowed = free & (d2 >= config.clearance**2)
+        waypoints, valid, at_goal = _plain_chain(
+            g, rg, goal_bin, allowed, free, d2, dirs, r_mid, grid, config
+        )
+    n_way = jnp.sum(valid.astype(jnp.int32))
+    ctrl = jnp.concatenate([jnp.zeros((1, 3), dtype), waypoints])
+    path = origin + _catmull_rom(ctrl, n_way + 1, config.path_points)
+    brake = at_goal | (n_way == 0)
+    out = (path, brake, origin + waypoints, valid)
+    if not fast:
+        return out
+    # where a shortcut could not decide, the plain plan (only for those plans under vmap)
+    plain = functools.partial(plan_path, config=config, sensor_range=sensor_range, fast=False)
+    return sparse_cond(
+        overflow, lambda op: plain(*op[0]), lambda op: op[1], ((origin, goal, points, mask), out)
+    )
+
+
+def _plain_chain(g, rg, goal_bin, allowed, free, d2, dirs, r_mid, grid, config):
+    """The plain greedy waypoint chain (module docstring, step 2): ``(waypoints (S, 3) m
+    relative to the origin, valid (S,), at_goal)``; the oracle of :func:`evade_fast.chain`."""
+    dtype = dirs.dtype
     prev = jnp.zeros(3, dtype)
     prev_seg = g
     active = jnp.ones((), bool)
     at_goal = jnp.zeros((), bool)
-    overflow = jnp.zeros((), bool)
     waypoints, valid = [], []
-    for s in range(n_sh):
+    for s in range(grid.shells):
         centres = r_mid[s] * dirs  # (m², 3)
         to_c = centres - prev
-        if fast:
-            seg_s = prev_seg if s > 0 else None
-            best, over = evade_fast.best_bin(
-                g - prev, seg_s, to_c, allowed[s], config.turn_weight, grid.m
-            )
-            # only a shell the chain takes needs its argmin (an idle shell's may be anything)
-            overflow = overflow | (over & active & jnp.any(allowed[s]))
-        else:
-            cost = _angle(g - prev, to_c)
-            if s > 0:
-                cost = cost + config.turn_weight * _angle(prev_seg, to_c)
-            best = jnp.argmin(jnp.where(allowed[s], cost, jnp.inf))
+        cost = _angle(g - prev, to_c)
+        if s > 0:
+            cost = cost + config.turn_weight * _angle(prev_seg, to_c)
+        best = jnp.argmin(jnp.where(allowed[s], cost, jnp.inf))
         ok = jnp.any(allowed[s])
         if s == 0:  # fallback: the free bin farthest from the occupied means
             escape = jnp.argmax(jnp.where(free[0], d2[0], -jnp.inf))
@@ -277,20 +294,7 @@ def plan_path(
         prev = jnp.where(take, point, prev)
         at_goal = at_goal | (take & goal_in)
         active = take & ~goal_in
-    waypoints = jnp.stack(waypoints)
-    valid = jnp.stack(valid)
-    n_way = jnp.sum(valid.astype(jnp.int32))
-    ctrl = jnp.concatenate([jnp.zeros((1, 3), dtype), waypoints])
-    path = origin + _catmull_rom(ctrl, n_way + 1, config.path_points)
-    brake = at_goal | (n_way == 0)
-    out = (path, brake, origin + waypoints, valid)
-    if not fast:
-        return out
-    # where a shortcut could not decide, the plain plan (only for those plans under vmap)
-    plain = functools.partial(plan_path, config=config, sensor_range=sensor_range, fast=False)
-    return sparse_cond(
-        overflow, lambda op: plain(*op[0]), lambda op: op[1], ((origin, goal, points, mask), out)
-    )
+    return jnp.stack(waypoints), jnp.stack(valid), at_goal
 
 
 @functools.lru_cache(maxsize=32)
@@ -338,6 +342,14 @@ def _path_unsafe(path, index, pos, points, mask, clearance, sensor_range):
     return jnp.any(near & ahead)
 
 
+#: batch size / PLAN_CHUNK_DIVISOR (rounded up): due plans made together under vmap
+PLAN_CHUNK_DIVISOR = 8
+
+
+def _plan_chunk(batch: int) -> int:
+    return max(1, -(-batch // PLAN_CHUNK_DIVISOR))
+
+
 @functools.lru_cache(maxsize=32)
 def evade_policy(
     params: WorldParams, config: EvadeConfig = EvadeConfig(), plan_when_due: bool = True
@@ -360,7 +372,12 @@ def evade_policy(
     rng = config.sensor_range if config.sensor_range is not None else params.sensor_range
     replan_clear = config.clearance if config.replan_clearance is None else config.replan_clearance
     num = config.path_points
-    cond = sparse_cond if plan_when_due else jax.lax.cond
+    cond = functools.partial(sparse_cond, chunk=_plan_chunk) if plan_when_due else jax.lax.cond
+    unsafe_test = (
+        functools.partial(evade_fast.path_unsafe, plain=_path_unsafe)
+        if plan_when_due
+        else _path_unsafe
+    )
 
     def plan(pos, goal, points, mask):
         path, brake, _, _ = plan_path(
@@ -412,7 +429,7 @@ def evade_policy(
         index = jnp.min(jnp.where(stop, j, num)).astype(jnp.int32)
 
         moved = jnp.linalg.norm(goal - carry.goal) > config.goal_change_tol
-        unsafe = _path_unsafe(path, index, pos, points, mask, replan_clear, rng)
+        unsafe = unsafe_test(path, index, pos, points, mask, replan_clear, rng)
         need = ((index >= num) | unsafe | moved) & live  # a finished episode plans no more
         carry = cond(need, replan, keep, (pos, goal, points, mask, carry, index))
         i = jnp.minimum(carry.index, num - 1)

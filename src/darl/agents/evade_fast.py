@@ -1,25 +1,26 @@
-"""Exact shortcuts for the two costly parts of an EVADE plan (:func:`darl.agents.evade.plan_path`).
+"""The fast form of an EVADE plan's two costly steps (:func:`darl.agents.evade.plan_path`).
 
-Both compute what the plain computation does, from fewer operations, with the same
-expressions; they are exact up to float rounding (XLA may fuse the same expression
-differently in another program, so a near-tie of two bins, or a distance at the clearance,
-can come out the other way). Measured against the plain program: in 64 test-protocol
-episodes against the experts every result, cause and length was the same, and one episode's
-return differed by 0.3% (tests/test_evade.py checks 16):
+Both steps compute what the plain program computes; where they cannot be sure to, they say
+so (``overflow``) and ``plan_path`` makes that plan the plain way. Units: m, rad.
 
 * :func:`nearest_sq`: the squared distance (m²) from every bin centre to the nearest occupied
   bin's mean. The plain loop visits all N body points; a point out of sensor range adds +inf
-  and the points of one bin share that bin's mean, so the minimum only needs the first point of
-  each occupied bin. Those are gathered to the front and visited in blocks of ``block`` (the
-  same per-pair expression; a minimum does not depend on order or grouping).
-* :func:`best_bin`: the cheapest allowed bin of a shell, cost = angle to the goal direction
-  (+ ``turn_weight`` × turn angle). The plain argmin evaluates two ``arccos`` per bin (m²);
-  here the cosines (cheap) pick a reference bin i₀ (the allowed bin closest to the goal
-  direction) and its exact cost f₀, and since the cost is at least the goal angle, only the
-  allowed bins within f₀ + ``margin`` rad of the goal direction can be cheapest. Their costs
-  are computed with the plain expression and the first minimum (lowest bin index, as
-  ``argmin``) wins. More than ``size`` candidates, or a non-finite input, sets ``overflow``:
-  the caller must then use the plain computation (``plan_path`` does, per plan).
+  and the points of one bin share that bin's mean, so the minimum only needs one point per
+  occupied bin (:func:`unique_means`). Each pair is the plain expression, so the result is
+  the plain one bit for bit (a minimum does not depend on order).
+* :func:`chain`: the greedy waypoint chain, shell by shell. The plain argmin evaluates two
+  ``arccos`` per bin (m² per shell, the costliest part of a plan). Here a polynomial
+  ``arccos`` of accurately computed cosines gives every bin an approximate cost with an error
+  bound (:func:`approx_cost`): within 5e-7 rad of ``arccos`` for the same cosine, plus the
+  cosine's own error (``KC``) magnified near 0 and π, where ``arccos`` is ill-conditioned.
+  Only the bins whose interval meets that of the approximately cheapest bin can be the plain
+  argmin; there is almost always one, that bin, which is then the plain argmin. A second one
+  sets ``overflow`` (about one plan in 200): the plain program decides such near-ties.
+
+Measured (2026-12-25): over 4096 plans from test-protocol episodes against the experts, every
+plan equal to the plain one bit for bit, none overflowing; in tests/test_evade.py every
+result, cause and length of the episodes equal to the plain program's. A residual risk is an
+exact tie decided by the last bit of two costs computed in different XLA fusions.
 """
 
 from __future__ import annotations
@@ -29,13 +30,16 @@ import math
 import jax
 import jax.numpy as jnp
 
-#: rad added to f₀ when selecting candidates: five times the approximate cost's error bound
-MARGIN = 2e-2
-#: candidates per shell evaluated exactly (bins are 12° × 6° apart, so a typical shell has one
-#: or two within MARGIN of the cheapest; 32 also holds a whole elevation ring, 30 near-ties)
-CANDIDATES = 32
-#: body points per step of the nearest-mean loop
-BLOCK = 8
+from darl.sparse_cond import sparse_cond
+
+#: bound on the error of our cosine against the plain program's (measured at most 1e-6,
+#: about 17 ulp of 1: both round at a few places, and XLA's fused dot products differ)
+KC = 4e-6
+#: rad, bound on |acos_fast - jnp.arccos| for the same input (measured 4.8e-7) plus the
+#: rounding of the cost's sum
+E0 = 2e-6
+#: points of one step of the nearest-mean loop
+BLOCK = 1
 
 
 def angle(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
@@ -44,39 +48,6 @@ def angle(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
     nb = jnp.linalg.norm(b, axis=-1)
     cos = jnp.sum(a * b, axis=-1) / jnp.maximum(na * nb, 1e-12)
     return jnp.arccos(jnp.clip(cos, -1.0, 1.0))
-
-
-def nearest_term(q: jnp.ndarray, q2: jnp.ndarray, dirs: jnp.ndarray, r_mid: jnp.ndarray):
-    """|c - q|² (m²) for every bin centre c = r_mid[s] · dirs[k], from mean(s) q (..., 3) with
-    |q|² = q2 (...,): shape (..., S, m²). The one expression both loops use."""
-    proj = dirs[:, 0] * q[..., 0:1] + dirs[:, 1] * q[..., 1:2] + dirs[:, 2] * q[..., 2:3]
-    r2 = (r_mid**2)[:, None]
-    return r2 + q2[..., None, None] - 2.0 * r_mid[:, None] * proj[..., None, :]
-
-
-def nearest_sq(means, q2, flat, inside, dirs, r_mid, block: int = BLOCK):
-    """(S, m²) squared distance (m²) from each bin centre to the nearest of ``means`` (N, 3) m
-    whose point is ``inside`` (N,) the sensor range, visiting one point per bin (``flat`` (N,):
-    the points' flat bin indices); +inf where there is none."""
-    n = means.shape[0]
-    earlier = (flat[:, None] == flat[None, :]) & jnp.tri(n, k=-1, dtype=bool)
-    first = inside & ~jnp.any(earlier, axis=1)
-    count = jnp.sum(first.astype(jnp.int32))
-    blocks = -(-n // block)
-    # padding points at a sentinel mean with |q|² = +inf, whose terms are +inf
-    (order,) = jnp.nonzero(first, size=blocks * block, fill_value=n)
-    means_x = jnp.concatenate([means, jnp.zeros((1, 3), means.dtype)])
-    q2_x = jnp.concatenate([q2, jnp.full((1,), jnp.inf, q2.dtype)])
-
-    def visit(b, acc):
-        idx = jax.lax.dynamic_slice_in_dim(order, b * block, block)
-        q, qq = means_x[idx], q2_x[idx]
-        for k in range(block):  # one fused elementwise pass over the (S, m²) accumulator
-            acc = jnp.minimum(acc, nearest_term(q[k], qq[k], dirs, r_mid))
-        return acc
-
-    init = jnp.full((r_mid.shape[0], dirs.shape[0]), jnp.inf, means.dtype)
-    return jax.lax.fori_loop(0, -(-count // block), visit, init)
 
 
 def shell_cost(to_goal, prev_seg, to_c, turn_weight: float):
@@ -88,62 +59,186 @@ def shell_cost(to_goal, prev_seg, to_c, turn_weight: float):
     return cost
 
 
-def first_true(mask: jnp.ndarray, size: int):
-    """``(flat, count)``: the flat indices (ascending) of the first ``size`` True entries of
-    ``mask`` (R, C) (0 past ``count``) and the number of True entries. Prefix sums of the rows
-    and of the row totals, then a rank search: no scatter, no length-R·C scan (both are slow on
-    a CPU)."""
-    rows, cols = mask.shape
-    tri = jnp.triu(jnp.ones((cols, cols), jnp.float32))
-    within = (mask.astype(jnp.float32) @ tri).astype(jnp.int32)  # inclusive, exact (< 2^24)
-    total = within[:, -1]
-    tri_r = jnp.triu(jnp.ones((rows, rows), jnp.float32))
-    ends = (total.astype(jnp.float32) @ tri_r).astype(jnp.int32)  # (R,) inclusive
-    k = jnp.arange(size, dtype=jnp.int32)
-    row = jnp.minimum(jnp.sum((ends[None, :] <= k[:, None]).astype(jnp.int32), axis=1), rows - 1)
-    rank = k - (ends[row] - total[row])  # rank of the k-th True entry inside its row
-    col = jnp.sum((within[row] <= rank[:, None]).astype(jnp.int32), axis=1)
-    count = ends[-1]
-    return jnp.where(k < count, row * cols + jnp.minimum(col, cols - 1), 0), count
+def acos_fast(c: jnp.ndarray) -> jnp.ndarray:
+    """arccos (rad) of ``c`` in [-1, 1] from one square root and a polynomial (Cephes asinf:
+    arccos c = π/2 - asin c, or 2 asin √((1 - |c|) / 2) for |c| > 1/2); within 5e-7 rad of
+    ``jnp.arccos`` (measured), several times cheaper on a CPU."""
+    a = jnp.abs(c)
+    big = a > 0.5
+    z = jnp.where(big, 0.5 * (1.0 - a), a * a)
+    x = jnp.where(big, jnp.sqrt(z), a)
+    p = 4.2163199048e-2 * z + 2.4181311049e-2
+    p = ((p * z + 4.5470025998e-2) * z + 7.4953002686e-2) * z + 1.6666752422e-1
+    p = p * z * x + x  # asin(x)
+    small = (math.pi / 2) - jnp.where(c < 0, -p, p)
+    large = jnp.where(c < 0, math.pi - 2.0 * p, 2.0 * p)
+    return jnp.where(big, large, small)
 
 
-def _acos_approx(x: jnp.ndarray) -> jnp.ndarray:
-    """arccos (rad) within 1e-4 of the exact value on [-1, 1] (Abramowitz & Stegun 4.4.45,
-    error ≤ 5e-5), from a square root and a cubic: cheap and vectorised, unlike ``arccos``."""
-    ax = jnp.minimum(jnp.abs(x), 1.0)
-    p = jnp.sqrt(1.0 - ax) * (1.5707288 + ax * (-0.2121144 + ax * (0.0742610 - 0.0187293 * ax)))
-    return jnp.where(x >= 0, p, math.pi - p)
+def _apart(x: jnp.ndarray) -> jnp.ndarray:
+    """``x`` (k,) unchanged (exact for finite x: a product with the identity, up to the sign of
+    a zero), computed on its own: XLA does not fuse a dot into its consumers, so the scalar
+    chain that led to ``x`` is not recomputed for each of the m² bins that read it."""
+    return jnp.dot(x, jnp.eye(x.shape[0], dtype=x.dtype), precision=jax.lax.Precision.HIGHEST)
 
 
-def _cos_approx(a, tx, ty, tz):
-    """cos of the angle between ``a`` (3,) and the vectors (tx, ty, tz) (each (K,)), within
-    ~1e-6: components and one rsqrt (0 where a vector is zero, as :func:`angle`)."""
-    dot = a[0] * tx + a[1] * ty + a[2] * tz
-    norms = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) * (tx * tx + ty * ty + tz * tz)
-    return jnp.clip(dot * jax.lax.rsqrt(jnp.maximum(norms, 1e-24)), -1.0, 1.0)
+def _unit(a: jnp.ndarray) -> jnp.ndarray:
+    return a / jnp.sqrt(jnp.maximum(a[0] * a[0] + a[1] * a[1] + a[2] * a[2], 1e-24))
 
 
-def best_bin(to_goal, prev_seg, to_c, allowed, turn_weight: float, m: int, size: int = CANDIDATES):
-    """``(argmin(where(allowed, shell_cost(...), inf)), overflow)`` for the bin vectors ``to_c``
-    (m², 3), flat index ``azimuth_bin * m + elevation_bin``, from at most ``size`` exact costs;
-    ``overflow`` (bool): the result is not valid, use the plain argmin.
+def approx_cost(to_goal, prev_seg, centres, prev, turn_weight: float):
+    """``(approx, err)`` (m²,) rad: the cost of every bin ``centres`` (m², 3) m seen from
+    ``prev`` (3,) m (as :func:`shell_cost` of ``centres - prev``) and a bound on
+    |approx - plain cost|: E0 + KC / sin θ per angle θ (sin clamped at √(KC/2), where the
+    bound becomes √(2 KC), the error of arccos at 1 ± KC)."""
+    parts = [prev, _unit(to_goal)] + ([] if prev_seg is None else [_unit(prev_seg)])
+    pk = _apart(jnp.concatenate(parts))
+    to_c = centres - pk[:3]
+    bx, by, bz = to_c[:, 0], to_c[:, 1], to_c[:, 2]
+    inv = 1.0 / jnp.sqrt(jnp.maximum(bx * bx + by * by + bz * bz, 1e-24))
 
-    An approximate cost (error below ~4e-3 rad: cosines within ~1e-6, each within ~1.5e-3 rad
-    as an angle, and :func:`_acos_approx`) picks the reference bin i₀; a bin whose approximate
-    cost exceeds i₀'s exact cost f₀ by more than ``MARGIN`` cannot be cheapest.
-    """
-    tx, ty, tz = to_c[:, 0], to_c[:, 1], to_c[:, 2]
-    approx = _acos_approx(_cos_approx(to_goal, tx, ty, tz))
+    def cos_err(u):
+        c = jnp.clip((u[0] * bx + u[1] * by + u[2] * bz) * inv, -1.0, 1.0)
+        return c, KC * jax.lax.rsqrt(jnp.maximum((1.0 - c) * (1.0 + c), KC / 2))
+
+    cg, eg = cos_err(pk[3:6])
+    approx, err = acos_fast(cg), E0 + eg
     if prev_seg is not None:
-        approx = approx + turn_weight * _acos_approx(_cos_approx(prev_seg, tx, ty, tz))
-    i0 = jnp.argmin(jnp.where(allowed, approx, jnp.inf))
-    f0 = shell_cost(to_goal, prev_seg, to_c[i0], turn_weight)
-    idx, count = first_true((allowed & (approx <= f0 + MARGIN)).reshape(m, m), size)
-    cost = shell_cost(to_goal, prev_seg, to_c[idx], turn_weight)
-    k = jnp.argmin(jnp.where(jnp.arange(size) < count, cost, jnp.inf))
-    # a vector shorter than 1 mm, or not finite: leave it to the plain argmin
-    sane = jnp.sum(to_goal * to_goal) > 1e-6
-    if prev_seg is not None:
-        sane = sane & (jnp.sum(prev_seg * prev_seg) > 1e-6)
-    sane = sane & jnp.isfinite(f0) & jnp.all(jnp.isfinite(to_c))
-    return idx[k], (count > size) | ~sane
+        ct, et = cos_err(pk[6:9])
+        approx = approx + turn_weight * acos_fast(ct)
+        err = err + turn_weight * et
+    return approx, err
+
+
+def pick(to_goal, prev_seg, centres, prev, allowed, turn_weight: float):
+    """``(best, ok, overflow)`` for one shell: the plain ``argmin(where(allowed, shell_cost(
+    to_goal, prev_seg, centres - prev), inf))``, whether any bin is allowed, and whether that
+    could not be decided (a second bin within the error bounds, or a NaN cost)."""
+    n = centres.shape[0]
+    iota = jnp.arange(n, dtype=jnp.int32)
+    approx, err = approx_cost(to_goal, prev_seg, centres, prev, turn_weight)
+    # approx >= 0 orders like its bits; with the low 10 bits replaced by the bin index, one
+    # float minimum (several times faster than an int one on a CPU) gives a near-cheapest
+    # bin i0 (a NaN stays NaN)
+    key = jax.lax.bitcast_convert_type(approx, jnp.int32) & ~1023 | iota
+    kmin = jnp.min(jnp.where(allowed, jax.lax.bitcast_convert_type(key, jnp.float32), jnp.inf))
+    i0 = jnp.minimum(jax.lax.bitcast_convert_type(kmin, jnp.int32) & 1023, n - 1)
+    # a bin whose plain cost can be at most i0's has an interval meeting i0's upper bound;
+    # with none, i0 is the plain argmin
+    rival = allowed & (approx - err <= approx[i0] + err[i0]) & (iota != i0)
+    rivals = jnp.max(jnp.where(rival, 1.0, 0.0))
+    return i0, kmin < jnp.inf, (rivals > 0) | jnp.isnan(kmin)
+
+
+def unique_means(means, q2, flat, inside, segments: int):
+    """``(qs, qq, count)``: one row per occupied bin of ``means`` (N, 3) m and ``q2`` (N,) m²
+    (``flat``: the points' bin indices in [0, segments), ``inside``: in sensor range), first,
+    then padding with q2 = +inf (whose terms are +inf); ``count`` the occupied bins."""
+    n = flat.shape[0]
+    iota = jnp.arange(n, dtype=jnp.int32)
+    first = jnp.full((segments,), n, jnp.int32).at[flat].min(iota)
+    first = inside & (first[flat] == iota)
+    if n <= 1024:  # inclusive prefix count from a triangular product (exact below 2^24)
+        cum = (first.astype(jnp.float32) @ jnp.triu(jnp.ones((n, n), jnp.float32))).astype(
+            jnp.int32
+        )
+    else:
+        cum = jnp.cumsum(first.astype(jnp.int32))
+    count = cum[-1]
+    # the k-th occupied bin's point: the number of points with fewer than k + 1 before them
+    order = jnp.sum((cum[None, :] <= iota[:, None]).astype(jnp.int32), axis=1)
+    order = jnp.where(iota < count, order, n)
+    qs = jnp.concatenate([means, jnp.zeros((1, 3), means.dtype)])[order]
+    qq = jnp.concatenate([q2, jnp.full((1,), jnp.inf, q2.dtype)])[order]
+    return qs, qq, count
+
+
+def nearest_sq(qs, qq, count, dirs, r_mid, block: int = BLOCK):
+    """(S, m²) squared distance (m²) from each bin centre ``r_mid[s] · dirs[k]`` to the nearest
+    of the first ``count`` rows of ``qs`` (:func:`unique_means`), +inf where there is none;
+    the plain per-pair expression, ``block`` rows per loop step."""
+    n_pad = -(-qs.shape[0] // block) * block
+    qs = jnp.pad(qs, ((0, n_pad - qs.shape[0]), (0, 0)))
+    qq = jnp.pad(qq, (0, n_pad - qq.shape[0]), constant_values=jnp.inf)
+    r2 = (r_mid**2)[:, None]
+
+    def visit(b, acc):
+        q = jax.lax.dynamic_slice_in_dim(qs, b * block, block)
+        q2 = jax.lax.dynamic_slice_in_dim(qq, b * block, block)
+        for k in range(block):
+            proj = dirs[:, 0] * q[k, 0] + dirs[:, 1] * q[k, 1] + dirs[:, 2] * q[k, 2]
+            acc = jnp.minimum(acc, r2 + q2[k] - 2.0 * r_mid[:, None] * proj[None])
+        return acc
+
+    init = jnp.full((r_mid.shape[0], dirs.shape[0]), jnp.inf, qs.dtype)
+    return jax.lax.fori_loop(0, -(-count // block), visit, init)
+
+
+def chain(g, rg, goal_bin, allowed, free, d2, dirs, r_mid, r_out, turn_weight: float):
+    """The plain greedy chain (:func:`darl.agents.evade.plan_path`) from the origin towards the
+    goal ``g`` (3,) m (``rg`` its distance, ``goal_bin`` its angular bin), with :func:`pick`
+    in each shell: ``(waypoints (S, 3) m relative to the origin, valid (S,), at_goal,
+    overflow)``. ``allowed``, ``free``: (S, m²) bool; ``d2``: (S, m²) m², for the escape."""
+    m2 = dirs.shape[0]
+    dtype = dirs.dtype
+    prev = jnp.zeros(3, dtype)
+    prev_seg = g
+    active = jnp.ones((), bool)
+    at_goal = jnp.zeros((), bool)
+    overflow = jnp.zeros((), bool)
+    waypoints, valid = [], []
+    for s in range(r_mid.shape[0]):
+        centres = r_mid[s] * dirs  # (m², 3)
+        seg_s = prev_seg if s > 0 else None
+        best, ok, over = pick(g - prev, seg_s, centres, prev, allowed[s], turn_weight)
+        # only a shell the chain takes needs its argmin (an idle shell's may be anything)
+        overflow = overflow | (over & active & ok)
+        if s == 0:  # fallback: the free bin farthest from the occupied means (first on a tie)
+            e0 = jnp.where(free[0], d2[0], -jnp.inf)
+            far = jnp.max(e0)
+            escape = jnp.min(jnp.where(e0 == far, jnp.arange(m2, dtype=jnp.float32), m2))
+            best = jnp.where(ok, best, jnp.minimum(escape.astype(jnp.int32), m2 - 1))
+            ok = far > -jnp.inf
+        take = active & ok
+        goal_in = (rg < r_out[s]) & (goal_bin == best)
+        point = jnp.where(goal_in, g, centres[best])
+        waypoints.append(jnp.where(take, point, prev))
+        valid.append(take)
+        prev_seg = jnp.where(take, point - prev, prev_seg)
+        prev = jnp.where(take, point, prev)
+        at_goal = at_goal | (take & goal_in)
+        active = take & ~goal_in
+    return jnp.stack(waypoints), jnp.stack(valid), at_goal, overflow
+
+
+#: relative band around the replan clearance and the sensor range where our squared distances
+#: cannot tell a pair's side for sure (the plain norms and ours agree to a few ulp, ~1e-6)
+DIST_BAND = 1e-5
+
+
+def path_unsafe(path, index, pos, points, mask, clearance: float, sensor_range: float, plain):
+    """``plain(path, index, pos, points, mask, clearance, sensor_range)`` (the replan test of
+    :func:`darl.agents.evade.act`: a remaining path point within ``clearance`` m of a body point
+    in sensor range), decided from squared distances summed elementwise, which XLA computes
+    far faster than the plain norms' reductions over the 3 coordinates. Where a distance lies
+    within ``DIST_BAND`` of either threshold and could decide, ``plain`` decides (only for
+    those steps under vmap, :func:`darl.sparse_cond.sparse_cond`): the same answer always."""
+    lo, hi = 1.0 - DIST_BAND, 1.0 + DIST_BAND
+    rel = points - pos
+    r2 = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1] + rel[:, 2] * rel[:, 2]
+    in_sure = mask & (r2 < (lo * sensor_range) ** 2)
+    maybe_in = mask & (r2 < (hi * sensor_range) ** 2)
+    dp = path[:, None, :] - points[None]
+    d2 = dp[..., 0] * dp[..., 0] + dp[..., 1] * dp[..., 1] + dp[..., 2] * dp[..., 2]  # (L, N)
+    ahead = jnp.arange(path.shape[0]) >= index
+    # float minima over the points, then (L,) comparisons (boolean reductions are slow on a CPU)
+    near_sure = jnp.min(jnp.where(in_sure[None], d2, jnp.inf), axis=1) < (lo * clearance) ** 2
+    near_maybe = jnp.min(jnp.where(maybe_in[None], d2, jnp.inf), axis=1) < (hi * clearance) ** 2
+    near_sure, near_maybe = jnp.any(near_sure & ahead), jnp.any(near_maybe & ahead)
+    op = (path, index, pos, points, mask)
+    return sparse_cond(
+        near_maybe & ~near_sure,
+        lambda o: plain(*o[0], clearance, sensor_range),
+        lambda o: o[1],
+        (op, near_sure),
+    )
