@@ -135,3 +135,28 @@ def test_fast_replan_test_equals_plain():
     want, got = np.asarray(jax.jit(plain)(*args)), np.asarray(jax.jit(fast)(*args))
     assert 0.2 < want.mean() < 0.8
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("priority", [None, lambda x: (x[1] * 7).astype(jnp.int32) % 5])
+def test_sparse_cond_equals_the_select(priority):
+    """darl.sparse_cond under vmap (due elements by index, or by a priority, 3 to a call) gives
+    what the batched lax.cond (a select) gives."""
+    from darl.sparse_cond import sparse_cond
+
+    def true_fn(x):
+        return x[0] * 2.0 + x[1], x[1] > 3
+
+    def false_fn(x):
+        return x[0] - 1.0, x[1] < 0
+
+    rng = np.random.default_rng(5)
+    pred = jnp.asarray(rng.uniform(size=20) < 0.6)
+    x = (jnp.asarray(rng.normal(size=(20, 4)), jnp.float32), jnp.asarray(rng.uniform(0, 9, 20)))
+    want = jax.vmap(lambda p, a, b: jax.lax.cond(p, true_fn, false_fn, (a, b)))(pred, *x)
+    got = jax.vmap(
+        lambda p, a, b: sparse_cond(
+            p, true_fn, false_fn, (a, b), chunk=lambda n: 3, priority=priority
+        )
+    )(pred, *x)
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))

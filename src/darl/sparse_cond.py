@@ -5,9 +5,9 @@ computed for every batch element. :func:`sparse_cond` has the same meaning as
 ``lax.cond(pred, true_fn, false_fn, operand)`` for one element, but its ``vmap`` rule
 (:func:`jax.custom_batching.custom_vmap`) computes ``false_fn`` (the cheap branch) for the
 whole batch and ``true_fn`` only for the elements whose predicate is true: a ``lax.while_loop``
-gathers the next ``chunk`` due elements (a fixed-size batch, padded; shapes stay static),
-applies ``vmap(true_fn)`` to them and scatters the results back, until none is left. A step
-where no element is due runs no ``true_fn`` at all.
+gathers the next ``chunk`` due elements (a fixed-size batch, padded; shapes stay static; by
+index, or by a given priority), applies ``vmap(true_fn)`` to them and scatters the results
+back, until none is left. A step where no element is due runs no ``true_fn`` at all.
 
 Per element the same operations run on the same inputs, so results equal those of the select
 whenever ``true_fn`` acts on each batch element on its own (no reduction over the batch), which
@@ -41,12 +41,16 @@ def sparse_cond(
     false_fn: Callable[[Any], Any],
     operand: Any,
     chunk: Callable[[int], int] = default_chunk,
+    priority: Callable[[Any], jax.Array] | None = None,
 ):
     """``lax.cond(pred, true_fn, false_fn, operand)`` for one element; under ``vmap``, ``true_fn``
     runs only on the elements with ``pred`` true, ``chunk(batch)`` elements per call.
 
     ``pred`` is a scalar bool; ``operand`` any pytree of arrays; both branches must return
-    pytrees of the same structure, shapes and dtypes.
+    pytrees of the same structure, shapes and dtypes. ``priority(operand)`` (an int32 scalar,
+    optional): the due elements go to ``true_fn`` in ascending priority (ties by index)
+    instead of by index, e.g. to put elements of similar cost in one call; the results are
+    the same.
     """
 
     @custom_vmap
@@ -62,21 +66,27 @@ def sparse_cond(
         )
         out = jax.vmap(false_fn)(x)
         size = min(int(chunk(axis_size)), axis_size)
+        due = jnp.sum(p.astype(jnp.int32))
+        if priority is None:  # the due elements by index
+            (order,) = jnp.nonzero(p, size=axis_size, fill_value=axis_size)
+        else:  # by priority: the due ones first (keys below 2^30), then the others
+            key = jnp.clip(jax.vmap(priority)(x).astype(jnp.int32), 0, 2**30)
+            order = jnp.argsort(jnp.where(p, key, 2**31 - 1), stable=True).astype(jnp.int32)
 
         def pending(c):
-            done, _ = c
-            return jnp.any(p & ~done)
+            return c[0] < due
 
         def one_chunk(c):
-            done, acc = c
-            # the first `size` due elements not done yet; padding points past the batch end
-            (idx,) = jnp.nonzero(p & ~done, size=size, fill_value=axis_size)
+            start, acc = c
+            # the next `size` due elements; padding points past the batch end
+            at = start + jnp.arange(size, dtype=jnp.int32)
+            idx = jnp.where(at < due, order[jnp.minimum(at, axis_size - 1)], axis_size)
             take = jnp.minimum(idx, axis_size - 1)
             res = jax.vmap(true_fn)(jax.tree.map(lambda a: a[take], x))
             acc = jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), acc, res)
-            return done.at[idx].set(True, mode="drop"), acc
+            return start + size, acc
 
-        _, out = jax.lax.while_loop(pending, one_chunk, (jnp.zeros(axis_size, bool), out))
+        _, out = jax.lax.while_loop(pending, one_chunk, (jnp.zeros((), jnp.int32), out))
         return out, jax.tree.map(lambda _: True, out)
 
     return run(pred, operand)

@@ -342,14 +342,6 @@ def _path_unsafe(path, index, pos, points, mask, clearance, sensor_range):
     return jnp.any(near & ahead)
 
 
-#: batch size / PLAN_CHUNK_DIVISOR (rounded up): due plans made together under vmap
-PLAN_CHUNK_DIVISOR = 8
-
-
-def _plan_chunk(batch: int) -> int:
-    return max(1, -(-batch // PLAN_CHUNK_DIVISOR))
-
-
 @functools.lru_cache(maxsize=32)
 def evade_policy(
     params: WorldParams, config: EvadeConfig = EvadeConfig(), plan_when_due: bool = True
@@ -372,7 +364,12 @@ def evade_policy(
     rng = config.sensor_range if config.sensor_range is not None else params.sensor_range
     replan_clear = config.clearance if config.replan_clearance is None else config.replan_clearance
     num = config.path_points
-    cond = functools.partial(sparse_cond, chunk=_plan_chunk) if plan_when_due else jax.lax.cond
+    if plan_when_due:  # due plans with about as many points in range made together
+        cond = functools.partial(
+            sparse_cond, chunk=evade_fast.plan_chunk, priority=evade_fast.points_in_range(rng)
+        )
+    else:
+        cond = jax.lax.cond
     unsafe_test = (
         functools.partial(evade_fast.path_unsafe, plain=_path_unsafe)
         if plan_when_due

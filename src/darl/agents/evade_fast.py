@@ -137,20 +137,13 @@ def unique_means(means, q2, flat, inside, segments: int):
     n = flat.shape[0]
     iota = jnp.arange(n, dtype=jnp.int32)
     first = jnp.full((segments,), n, jnp.int32).at[flat].min(iota)
-    first = inside & (first[flat] == iota)
-    if n <= 1024:  # inclusive prefix count from a triangular product (exact below 2^24)
-        cum = (first.astype(jnp.float32) @ jnp.triu(jnp.ones((n, n), jnp.float32))).astype(
-            jnp.int32
-        )
-    else:
-        cum = jnp.cumsum(first.astype(jnp.int32))
-    count = cum[-1]
-    # the k-th occupied bin's point: the number of points with fewer than k + 1 before them
-    order = jnp.sum((cum[None, :] <= iota[:, None]).astype(jnp.int32), axis=1)
-    order = jnp.where(iota < count, order, n)
+    first = inside & (first[flat] == iota)  # the first point of each occupied bin
+    cum = jnp.cumsum(first.astype(jnp.int32))
+    # the k-th first point to row k (the others to a dropped row n)
+    order = jnp.full((n + 1,), n, jnp.int32).at[jnp.where(first, cum - 1, n)].set(iota)[:n]
     qs = jnp.concatenate([means, jnp.zeros((1, 3), means.dtype)])[order]
     qq = jnp.concatenate([q2, jnp.full((1,), jnp.inf, q2.dtype)])[order]
-    return qs, qq, count
+    return qs, qq, cum[-1]
 
 
 def nearest_sq(qs, qq, count, dirs, r_mid, block: int = BLOCK):
@@ -226,15 +219,15 @@ def path_unsafe(path, index, pos, points, mask, clearance: float, sensor_range: 
     lo, hi = 1.0 - DIST_BAND, 1.0 + DIST_BAND
     rel = points - pos
     r2 = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1] + rel[:, 2] * rel[:, 2]
-    in_sure = mask & (r2 < (lo * sensor_range) ** 2)
     maybe_in = mask & (r2 < (hi * sensor_range) ** 2)
+    at_range = jnp.any(maybe_in & (r2 >= (lo * sensor_range) ** 2))  # a point at the range
     dp = path[:, None, :] - points[None]
     d2 = dp[..., 0] * dp[..., 0] + dp[..., 1] * dp[..., 1] + dp[..., 2] * dp[..., 2]  # (L, N)
+    # one float minimum over the points (boolean reductions are slow on a CPU)
+    nearest = jnp.min(jnp.where(maybe_in[None], d2, jnp.inf), axis=1)  # (L,) m²
     ahead = jnp.arange(path.shape[0]) >= index
-    # float minima over the points, then (L,) comparisons (boolean reductions are slow on a CPU)
-    near_sure = jnp.min(jnp.where(in_sure[None], d2, jnp.inf), axis=1) < (lo * clearance) ** 2
-    near_maybe = jnp.min(jnp.where(maybe_in[None], d2, jnp.inf), axis=1) < (hi * clearance) ** 2
-    near_sure, near_maybe = jnp.any(near_sure & ahead), jnp.any(near_maybe & ahead)
+    near_sure = jnp.any(ahead & (nearest < (lo * clearance) ** 2)) & ~at_range
+    near_maybe = jnp.any(ahead & (nearest < (hi * clearance) ** 2))
     op = (path, index, pos, points, mask)
     return sparse_cond(
         near_maybe & ~near_sure,
@@ -242,3 +235,25 @@ def path_unsafe(path, index, pos, points, mask, clearance: float, sensor_range: 
         lambda o: o[1],
         (op, near_sure),
     )
+
+
+#: batch size / PLAN_CHUNK_DIVISOR (rounded up): due plans made together under vmap
+PLAN_CHUNK_DIVISOR = 8
+
+
+def plan_chunk(batch: int) -> int:
+    """Due plans made in one call under ``vmap`` for a batch of ``batch`` episodes."""
+    return max(1, -(-batch // PLAN_CHUNK_DIVISOR))
+
+
+def points_in_range(sensor_range: float):
+    """The replan operand's body points within ``sensor_range`` (m) of the evader (int32): a
+    plan's cost grows with them (its occupied bins)."""
+
+    def count(op):
+        pos, _, points, mask = op[:4]
+        rel = points - pos
+        r2 = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1] + rel[:, 2] * rel[:, 2]
+        return jnp.sum((mask & (r2 < sensor_range**2)).astype(jnp.int32))
+
+    return count
