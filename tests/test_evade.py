@@ -253,8 +253,8 @@ collision, the rest by time-out (over 64 episodes of key 3: 18 collisions, 46 ti
 
 @pytest.fixture(scope="module")
 def evade_vs_experts():
-    """The same episodes played by the default program (plans only when due, with the
-    shortcuts of darl.agents.evade_fast) and by the plain one (a full plan every step)."""
+    """The same episodes played by the default program (plans only when due, the fast way
+    of darl.agents.evade_fast) and by the plain one (a full plan every step)."""
     adv = expert_adversaries(T)
     return tuple(
         jit_rollout_catmouse(KEY, T, evade_policy(T, plan_when_due=w), adv, N_EXPERTS, False)
@@ -283,9 +283,10 @@ def test_runs_in_the_test_protocol_against_the_experts(evade_vs_experts):
 
 
 def test_planning_when_due_keeps_every_outcome(evade_vs_experts):
-    """Episode by episode, the default program ends as the plain one: same result, cause
-    and length; the returns agree to float rounding (a near-tie of two bins may send one
-    episode along a slightly different path: one of 64 measured, its return 0.3% off)."""
+    """Episode by episode, the default program (plans only when due, the fast way of
+    darl.agents.evade_fast) ends as the plain one: same result, cause and length; the returns
+    agree (an exact tie of two bins, rounded by how XLA compiles each program, may send an
+    episode along another path: one of 64 measured, its return 1.2% off)."""
     fast, plain = evade_vs_experts
     for f in ("result", "cause", "length"):
         np.testing.assert_array_equal(getattr(fast, f), getattr(plain, f), err_msg=f)

@@ -33,6 +33,8 @@ adversaries' points); the type is dispatched at trace time. Everything has stati
 arrays of waypoints with masks, a fixed 10-point path) so the policy runs inside ``lax.scan`` +
 ``vmap`` rollouts. Under ``vmap`` the replanning ``lax.cond`` becomes a select, i.e. a plan is
 computed every step; a plan costs about ``shells × m² × N`` distance evaluations (N body points).
+The default program (``evade_policy(..., plan_when_due=True)``) plans only where due, the fast
+way of :mod:`darl.agents.evade_fast`, with the same plans.
 
 Decisions where docs/spec.md §6 is silent:
 
@@ -193,11 +195,10 @@ def plan_path(
     Args:
       points: (N, 3) body points, m (world frame); mask: (N,) bool, which exist.
       sensor_range: R (m), used when ``config.sensor_range`` is None.
-      fast: compute the nearest means and the chain the fast way of
-        :mod:`darl.agents.evade_fast` (one point per occupied bin; approximate bin costs with
-        error bounds, exact costs only for the bins those cannot separate), falling back to
-        the plain computation (``fast=False``) for a plan they cannot decide; the plain plan
-        (see that module), from several times fewer operations.
+      fast: the nearest means and the chain the way of :mod:`darl.agents.evade_fast` (one
+        point per occupied bin; approximate bin costs with error bounds), the plain
+        computation (``fast=False``) for a plan those cannot decide: the plain plan, from
+        several times fewer operations.
 
     Returns ``(path, brake, waypoints, valid)``: the smoothed path (path_points, 3) m, whether it
     ends at a stop point (the goal, or a hold), the chain (shells, 3) m (unused rows repeat the
@@ -353,12 +354,14 @@ def evade_policy(
     Calls with equal arguments return the same (hashable) policy, so jit caches are shared.
 
     ``plan_when_due`` (default): under ``vmap`` a step plans only for the episodes whose replan
-    is due (:func:`darl.sparse_cond.sparse_cond`) and still running (``act_live``), with the
-    shortcuts of ``plan_path(fast=True)``; False: the earlier program, where the replanning
-    ``lax.cond`` becomes a select and every episode computes a full plain plan every step.
-    Planning when due alone gives the plain program's episodes bit for bit; the shortcuts
-    agree up to float rounding (same results, causes and lengths episode by episode, tested;
-    docs/benchmarks.md has the speeds).
+    is due (:func:`darl.sparse_cond.sparse_cond`, ordered by their body points in range, 1/8
+    of the batch per call) and still running (``act_live``), with ``plan_path(fast=True)``,
+    and the replan test is :func:`darl.agents.evade_fast.path_unsafe`; False: the plain
+    program, where the replanning ``lax.cond`` becomes a select and every episode computes a
+    full plain plan every step. Both make the same plans and replan decisions (evade_fast has
+    the one kind of exception measured: an exact tie of two bins' costs, which XLA rounds by
+    how it compiles the program); tests/test_evade.py checks every result, cause and length
+    episode by episode; docs/benchmarks.md has the speeds.
     """
     gains = tracker_gains(params, config.tracker)
     rng = config.sensor_range if config.sensor_range is not None else params.sensor_range

@@ -1,7 +1,9 @@
-"""The fast form of an EVADE plan's two costly steps (:func:`darl.agents.evade.plan_path`).
+"""The fast form of an EVADE plan's costly steps (:func:`darl.agents.evade.plan_path`) and of
+its replan test (:func:`darl.agents.evade.evade_policy`'s ``act``).
 
-Both steps compute what the plain program computes; where they cannot be sure to, they say
-so (``overflow``) and ``plan_path`` makes that plan the plain way. Units: m, rad.
+Each computes what the plain program computes; where it cannot be sure to, it says so and
+the plain computation decides (``plan_path`` makes such a plan the plain way, the replan test
+asks the plain test). Units: m, rad.
 
 * :func:`nearest_sq`: the squared distance (m²) from every bin centre to the nearest occupied
   bin's mean. The plain loop visits all N body points; a point out of sensor range adds +inf
@@ -10,17 +12,27 @@ so (``overflow``) and ``plan_path`` makes that plan the plain way. Units: m, rad
   the plain one bit for bit (a minimum does not depend on order).
 * :func:`chain`: the greedy waypoint chain, shell by shell. The plain argmin evaluates two
   ``arccos`` per bin (m² per shell, the costliest part of a plan). Here a polynomial
-  ``arccos`` of accurately computed cosines gives every bin an approximate cost with an error
-  bound (:func:`approx_cost`): within 5e-7 rad of ``arccos`` for the same cosine, plus the
-  cosine's own error (``KC``) magnified near 0 and π, where ``arccos`` is ill-conditioned.
-  Only the bins whose interval meets that of the approximately cheapest bin can be the plain
-  argmin; there is almost always one, that bin, which is then the plain argmin. A second one
-  sets ``overflow`` (about one plan in 200): the plain program decides such near-ties.
+  ``arccos`` (:func:`acos_fast`) of accurately computed cosines gives every bin an
+  approximate cost with an error bound (:func:`approx_cost`): within 5e-7 rad of ``arccos``
+  for the same cosine, plus the cosine's own error (``KC``) magnified near 0 and π, where
+  ``arccos`` is ill-conditioned. Only the bins whose interval meets that of the approximately
+  cheapest bin can be the plain argmin; there is almost always one, that bin, which is then
+  the plain argmin. A second one sets ``overflow`` (about one plan in 300), and the plain
+  program decides that near-tie.
+* :func:`path_unsafe`: the replan test from squared distances summed elementwise; a distance
+  within 1e-5 (relative) of the replan clearance or the sensor range leaves it to the plain
+  norms.
 
-Measured (2026-12-25): over 4096 plans from test-protocol episodes against the experts, every
-plan equal to the plain one bit for bit, none overflowing; in tests/test_evade.py every
-result, cause and length of the episodes equal to the plain program's. A residual risk is an
-exact tie decided by the last bit of two costs computed in different XLA fusions.
+Together with the due plans ordered by their points in range (:func:`points_in_range`, so
+that plans of a similar cost share a call) these make EVADE about 13x faster than the plain
+program per test-protocol episode (docs/benchmarks.md, "EVADE planning when due").
+
+Measured (2026-12-25): 4096 plans from test-protocol episodes against the experts, each equal
+to the plain plan bit for bit (15 of them left to the plain program); 128 test-protocol
+episodes (evaluation key 11) and 32 Stage I episodes equal to the plain program's in every
+field; of the 64 of ``darl bench evade`` (key 3) every result, cause and length equal, one
+return 1.2% off: there two mirror-image bins' plain costs differ by 3 ulp, and the plain
+program itself picks the other one when compiled for one plan instead of a batch.
 """
 
 from __future__ import annotations
@@ -75,14 +87,8 @@ def acos_fast(c: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(big, large, small)
 
 
-def _apart(x: jnp.ndarray) -> jnp.ndarray:
-    """``x`` (k,) unchanged (exact for finite x: a product with the identity, up to the sign of
-    a zero), computed on its own: XLA does not fuse a dot into its consumers, so the scalar
-    chain that led to ``x`` is not recomputed for each of the m² bins that read it."""
-    return jnp.dot(x, jnp.eye(x.shape[0], dtype=x.dtype), precision=jax.lax.Precision.HIGHEST)
-
-
 def _unit(a: jnp.ndarray) -> jnp.ndarray:
+    """``a`` (3,) scaled to length 1 (0 for a zero vector)."""
     return a / jnp.sqrt(jnp.maximum(a[0] * a[0] + a[1] * a[1] + a[2] * a[2], 1e-24))
 
 
@@ -91,9 +97,7 @@ def approx_cost(to_goal, prev_seg, centres, prev, turn_weight: float):
     ``prev`` (3,) m (as :func:`shell_cost` of ``centres - prev``) and a bound on
     |approx - plain cost|: E0 + KC / sin θ per angle θ (sin clamped at √(KC/2), where the
     bound becomes √(2 KC), the error of arccos at 1 ± KC)."""
-    parts = [prev, _unit(to_goal)] + ([] if prev_seg is None else [_unit(prev_seg)])
-    pk = _apart(jnp.concatenate(parts))
-    to_c = centres - pk[:3]
+    to_c = centres - prev
     bx, by, bz = to_c[:, 0], to_c[:, 1], to_c[:, 2]
     nb = jnp.sqrt(jnp.maximum(bx * bx + by * by + bz * bz, 1e-24))
 
@@ -101,10 +105,10 @@ def approx_cost(to_goal, prev_seg, centres, prev, turn_weight: float):
         c = jnp.clip((u[0] * bx + u[1] * by + u[2] * bz) / nb, -1.0, 1.0)
         return c, KC * jax.lax.rsqrt(jnp.maximum((1.0 - c) * (1.0 + c), KC / 2))
 
-    cg, eg = cos_err(pk[3:6])
+    cg, eg = cos_err(_unit(to_goal))
     approx, err = acos_fast(cg), E0 + eg
     if prev_seg is not None:
-        ct, et = cos_err(pk[6:9])
+        ct, et = cos_err(_unit(prev_seg))
         approx = approx + turn_weight * acos_fast(ct)
         err = err + turn_weight * et
     return approx, err
@@ -178,7 +182,7 @@ def chain(g, rg, goal_bin, allowed, free, d2, dirs, r_mid, r_out, turn_weight: f
     prev_seg = g
     active = jnp.ones((), bool)
     at_goal = jnp.zeros((), bool)
-    overflow = jnp.zeros((), bool)
+    overflow = ~jnp.all(jnp.isfinite(g))  # the plain program's NaN handling, not ours
     waypoints, valid = [], []
     for s in range(r_mid.shape[0]):
         centres = r_mid[s] * dirs  # (m², 3)

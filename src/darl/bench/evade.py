@@ -1,7 +1,12 @@
 """``darl bench evade``: EVADE's cost per test-protocol episode against the experts, the
-default program (plans only when due, with the shortcuts of :mod:`darl.agents.evade_fast`)
-beside the plain one (a full plan every step) and a rule evader (``sensed-reactive``) as the
-floor, and whether the two EVADE programs end every episode alike.
+default program (plans only when due, the fast way of :mod:`darl.agents.evade_fast`) beside
+the plain one (a full plan every step) and a rule evader (``sensed-reactive``) as the floor,
+and whether the two EVADE programs end every episode alike.
+
+On a machine shared with other jobs the seconds move from run to run, and XLA's splitting of
+an operation over two threads waits for a busy core more often in the default program (many
+small operations) than in the plain one: compare the two in one run, best of several
+(``--repeats``), and say whether the run was pinned to one core (``taskset -c 0``).
 
 Each row: the first call (compilation included) and the best of ``repeats`` timed calls on
 new episodes, in s and s per 1000 episodes. JSON on stdout (and ``out``).
