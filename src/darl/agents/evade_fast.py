@@ -23,16 +23,17 @@ asks the plain test). Units: m, rad.
   within 1e-5 (relative) of the replan clearance or the sensor range leaves it to the plain
   norms.
 
-Together with the due plans ordered by their points in range (:func:`points_in_range`, so
-that plans of a similar cost share a call) these make EVADE about 13x faster than the plain
-program per test-protocol episode (docs/benchmarks.md, "EVADE planning when due").
+With the due plans ordered by their points in range (:func:`points_in_range`, so that plans
+of a similar cost share a call) these make EVADE 13-15x faster than the plain program per
+test-protocol episode on the shared 2-core machine pinned to one core, 9-11x not pinned
+(docs/benchmarks.md, "EVADE planning when due").
 
 Measured (2026-12-25): 4096 plans from test-protocol episodes against the experts, each equal
 to the plain plan bit for bit (15 of them left to the plain program); 128 test-protocol
 episodes (evaluation key 11) and 32 Stage I episodes equal to the plain program's in every
 field; of the 64 of ``darl bench evade`` (key 3) every result, cause and length equal, one
 return 1.2% off: there two mirror-image bins' plain costs differ by 3 ulp, and the plain
-program itself picks the other one when compiled for one plan instead of a batch.
+program itself, compiled for one plan instead of a batch, picks the bin this one picks.
 """
 
 from __future__ import annotations
