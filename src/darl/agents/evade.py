@@ -288,12 +288,11 @@ def _plain_chain(g, rg, goal_bin, allowed, free, d2, dirs, r_mid, grid, config):
             ok = jnp.any(free[0])
         take = active & ok
         goal_in = (rg < grid.r_out[s]) & (goal_bin == best)
-        point = jnp.where(goal_in, g, centres[best])
-        waypoints.append(jnp.where(take, point, prev))
+        wp, prev, prev_seg, at_goal = evade_fast.chain_step(
+            take, goal_in, g, centres[best], prev, prev_seg, at_goal
+        )
+        waypoints.append(wp)
         valid.append(take)
-        prev_seg = jnp.where(take, point - prev, prev_seg)
-        prev = jnp.where(take, point, prev)
-        at_goal = at_goal | (take & goal_in)
         active = take & ~goal_in
     return jnp.stack(waypoints), jnp.stack(valid), at_goal
 

@@ -199,14 +199,25 @@ def chain(g, rg, goal_bin, allowed, free, d2, dirs, r_mid, r_out, turn_weight: f
             ok = far > -jnp.inf
         take = active & ok
         goal_in = (rg < r_out[s]) & (goal_bin == best)
-        point = jnp.where(goal_in, g, centres[best])
-        waypoints.append(jnp.where(take, point, prev))
+        wp, prev, prev_seg, at_goal = chain_step(
+            take, goal_in, g, centres[best], prev, prev_seg, at_goal
+        )
+        waypoints.append(wp)
         valid.append(take)
-        prev_seg = jnp.where(take, point - prev, prev_seg)
-        prev = jnp.where(take, point, prev)
-        at_goal = at_goal | (take & goal_in)
         active = take & ~goal_in
     return jnp.stack(waypoints), jnp.stack(valid), at_goal, overflow
+
+
+def chain_step(take, goal_in, g, centre, prev, prev_seg, at_goal):
+    """One link of a plan's waypoint chain, shared by the plain and the fast chain: the
+    waypoint (the goal ``g`` where it lies in the chosen bin, else the bin's ``centre``, m) if
+    the link is ``take``n, else the previous one held; returns ``(waypoint, prev, prev_seg,
+    at_goal)`` for the next link."""
+    point = jnp.where(goal_in, g, centre)
+    waypoint = jnp.where(take, point, prev)
+    prev_seg = jnp.where(take, point - prev, prev_seg)
+    prev = jnp.where(take, point, prev)
+    return waypoint, prev, prev_seg, at_goal | (take & goal_in)
 
 
 #: relative band around the replan clearance and the sensor range where our squared distances
