@@ -187,6 +187,9 @@ def observe(state: Stage2State, params: CatMouseParams) -> dict:
 
 
 def _draw_adversaries(key, goal, params: CatMouseParams):
+    """K start positions (m): a point at a shared distance s ~ U[min, max] on the start-goal
+    line, plus for each adversary its own offset e_i (a uniform direction times a length
+    ~ U[0, offset_max]): adversary i at s u + e_i."""
     k = params.num_adversaries
     k1, k2, k3 = jax.random.split(key, 3)
     u = goal / jnp.linalg.norm(goal)
