@@ -4,6 +4,7 @@ Usage::
 
     darl report runs/quick            # writes runs/quick/report/
     darl report runs/quick --out DIR  # elsewhere
+    darl report runs/quick --pages    # also docs/data/results.json's Table 1 and the pages
 
 It runs no job: it reads ``plan.json`` and ``status.json`` of a ``darl reproduce`` root and
 whatever finished job outputs are there (:func:`darl.reproduce.report.write_report`), so it
@@ -31,7 +32,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "Runs no job, so it works on a reproduction still in progress (the missing jobs are "
         "named in the report). Exit status 0, or 2 when ROOT has no plan.",
         examples="  darl report runs/quick                  # writes runs/quick/report/\n"
-        "  darl report runs/quick --out runs/quick_report",
+        "  darl report runs/quick --out runs/quick_report\n"
+        "  darl report runs/t1 --pages            # also results.json, README, results page",
     )
     r.add_argument(
         "root", type=Path, metavar="ROOT", help="a `darl reproduce --out ROOT` directory"
@@ -42,6 +44,32 @@ def register(subparsers) -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="report directory (default: ROOT/report)",
+    )
+    r.add_argument(
+        "--pages",
+        action="store_true",
+        help="also store the root's Table 1 in the checkout's docs/data/results.json (key "
+        "--key) and rewrite the README's and docs/results.md's generated blocks from it",
+    )
+    r.add_argument(
+        "--repo",
+        type=Path,
+        default=Path("."),
+        metavar="DIR",
+        help="the darl checkout whose pages --pages writes (default: the current directory)",
+    )
+    r.add_argument(
+        "--key",
+        default="table1",
+        metavar="NAME",
+        help="the results.json entry --pages writes (default table1, the one the pages show; "
+        "another key writes the data file only)",
+    )
+    r.add_argument(
+        "--command",
+        default=None,
+        metavar="TEXT",
+        help="with --pages: the command that made the root, stored beside the entry",
     )
     r.set_defaults(func=run)
     return r
@@ -71,4 +99,9 @@ def run(args) -> int:
     out = write_report(root, plan, status=status, out=args.out)
     done = sum(v.get("state") in ("done", "ran") for v in status.values())
     print(f"report: {out / 'report.md'} ({done} of {len(plan.get('jobs', []))} jobs done)")
+    if args.pages:
+        from darl.reproduce.datafile import write_pages
+
+        for line in write_pages(root, args.repo, key=args.key, command=args.command):
+            print(line)
     return 0

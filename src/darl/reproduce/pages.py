@@ -30,6 +30,8 @@ BEGIN, END = "<!-- TABLE1 -->", "<!-- /TABLE1 -->"
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
 PAIRS = (("DARL", "SA"), ("DARL", "MA"), ("DARL", "NSA"), ("MA", "SA"), ("NSA", "MA"))
 """The Stage II pairs X − Y of the results page's pair table."""
+_RULES = ("EVADE",)
+"""Methods with no snapshots (nothing learned): no kept score."""
 
 
 def _minus(text: str) -> str:
@@ -60,11 +62,16 @@ def readme_table1(data: dict) -> str:
     """The README's Table 1 block (without the markers) from the results data ``data``."""
     t, old = data["table1"], data.get("table1_paper_learner")
     n = len(t["seeds"])
+    steady = all("steady" in t["methods"][m]["experts"] for m in METHODS if m not in _RULES)
     head = (
-        f"| method | paper | ours: `quick` ({n} seeds, mean [95% bootstrap CI]) "
-        "| ours − BE (pp, paired by seed) |"
+        f"| method | paper | ours: `{t.get('preset', 'quick')}` ({n} seed{'s' * (n != 1)}, "
+        "mean [95% bootstrap CI]) | ours − BE (pp, paired by seed) |"
     )
     rule = "|---|---|---|---|"
+    if steady:
+        w = max(t["methods"][m].get("steady_window", 0) for m in METHODS if m not in _RULES)
+        head += f" kept score (mean of the last {w} snapshots) | kept score − BE (pp) |"
+        rule += "---|---|"
     if old is not None:
         head += " ours at the paper's evader learner (entropy 0.3, one-step targets) |"
         rule += "---|"
@@ -74,17 +81,26 @@ def readme_table1(data: dict) -> str:
         s = t["methods"][m]["experts"]["success"]
         row = f"| {m} | {_paper(data['paper_table1'][m]['success'])} | {_mean_ci(s)} | "
         row += ("—" if m == "BE" else _diff(s, be)) + " |"
+        if steady:
+            k = t["methods"][m]["experts"].get("steady")
+            if k is None:
+                row += " — | — |"
+            else:
+                kb = t["methods"]["BE"]["experts"]["steady"]
+                row += f" {_mean_ci(k)} | " + ("—" if m == "BE" else _diff(k, kb)) + " |"
         if old is not None:
             row += f" {_mean_ci(old['methods'][m]['experts']['success'])} |"
         lines.append(row)
     rule_rate = data["rule_evaders"]["sensed-reactive"]["experts"]
     tail = f"| `sensed-reactive` rule (not in the paper) | — | {rule_rate:g} (one rule) | |"
-    lines.append(tail + (" |" if old is not None else ""))
+    lines.append(tail + " |" * ((old is not None) + 2 * steady))
     return "\n".join(lines) + "\n"
 
 
-def _seeds(values: list[float]) -> str:
-    return " / ".join(f"{v:.1f}" for v in values)
+def _seeds(values: list[float] | None) -> str:
+    if values is None:
+        return "—"
+    return " / ".join("–" if v is None else f"{v:.1f}" for v in values)
 
 
 def results_seeds(data: dict) -> str:
@@ -97,21 +113,24 @@ def results_seeds(data: dict) -> str:
         "| `zero`, % of BE | `lqr-experts,R=1000` | `experts,c=strong` |",
         "|---|---|---|---|---|---|---|",
     ]
-    be_zero = t["BE"]["zero_success"]
+    be_zero = t["BE"].get("zero_success")
     for m in METHODS:
         r, pooled = t[m], t[m]["pooled"]
         if m in ("EVADE", "BE"):
-            zero = f"{_seeds(r['zero_success'])} (success %)"
+            zero = f"{_seeds(r.get('zero_success'))} (success %)"
+        elif r.get("zero_success") is None or be_zero is None:
+            zero = "—"
         else:
             zero = " / ".join(
-                f"{100 * a / b:.0f}" for a, b in zip(r["zero_success"], be_zero, strict=True)
+                "–" if not b else f"{100 * a / b:.0f}"
+                for a, b in zip(r["zero_success"], be_zero, strict=True)
             )
         lines.append(
             f"| {m} | {_seeds(r['experts']['success'])} "
             f"| {_paper(data['paper_table1'][m]['failure'])} / {pooled['failure']:.1f} "
             f"| {pooled['timeout']:.1f} / {pooled['collision']:.1f} | {zero} "
-            f"| {_seeds(r['lqr_experts_R1000_success'])} "
-            f"| {_seeds(r['experts_strong_success'])} |"
+            f"| {_seeds(r.get('lqr_experts_R1000_success'))} "
+            f"| {_seeds(r.get('experts_strong_success'))} |"
         )
     return "\n".join(lines) + "\n"
 

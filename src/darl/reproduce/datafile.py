@@ -1,0 +1,171 @@
+"""The reader pages' data file: a reproduction root's Table 1 as one entry of
+``docs/data/results.json``, and the pages' generated blocks rewritten from it.
+
+:func:`table1_entry` reads the finished jobs of a ``darl reproduce`` root (its ``plan.json``
+and each evaluation's ``result.json``, through :func:`darl.reproduce.tables.collect`; a root
+whose jobs were restored from committed records reads the same) and returns, per method, the
+success / failure / time-out % per training seed against the experts, the kept score per seed
+(the mean success of the last snapshots, ``eval.steady_window``) when the evaluations carry it,
+the pooled rates, and the success per seed against ``zero``, ``lqr-experts@0.6``,
+``lqr-experts,R=1000`` and ``experts,c=strong``; then every method's success minus BE's and
+the Stage II pairs (:data:`darl.reproduce.pages.PAIRS`, DARL against SA, MA and NSA), paired
+by seed with the 95% percentile bootstrap interval over the seeds and P(X > Y) (rliable's
+probability of improvement), against the experts, ``zero`` and ``lqr-experts,R=1000``. Rates
+are in % rounded to 0.1; only numbers the jobs wrote are used, and a method without results is
+left out.
+
+:func:`write_pages` stores that entry under a key of the data file and rewrites the README's
+and the results page's blocks (:mod:`darl.reproduce.pages`): ``darl report ROOT --pages``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from darl.evaluate.stats import paired_differences
+from darl.files import atomic_write_text, read_json
+from darl.reproduce import pages
+from darl.reproduce.tables import collect
+from darl.viz.figures import job_done, plan_jobs
+
+SETS = {
+    "zero": "zero_success",
+    "lqr-experts@0.6": "lqr_experts_0p6_success",
+    "lqr-experts,R=1000": "lqr_experts_R1000_success",
+    "experts,c=strong": "experts_strong_success",
+}
+"""Sensitivity adversary set -> the per-seed success key of a method's row."""
+
+PAIR_SETS = ("experts", "zero", "lqr-experts,R=1000")
+"""The adversary sets whose paired differences the entry holds."""
+
+
+def pct(x: float | None) -> float | None:
+    """A rate (fraction) in % rounded to 0.1 (``None`` stays ``None``)."""
+    return None if x is None else round(100.0 * x, 1)
+
+
+def _causes_by_seed(root: Path, plan: dict, method: str) -> dict[str, dict[str, float]]:
+    """{seed: {cause: %}} of ``method``'s evaluations against the experts."""
+    out = {}
+    for j in plan_jobs(plan, "eval"):
+        if j["inputs"]["method"] == method and job_done(root, j):
+            r = read_json(root / j["out"] / "result.json")
+            n = r["episodes"]
+            out[str(r["training_seed"])] = {c: 100.0 * v / n for c, v in r["causes"].items()}
+    return out
+
+
+def pair(per_a: dict, per_b: dict) -> dict:
+    """``a - b`` paired by seed (``{seed: rate}`` each), in pp: ``per_seed`` (seed order),
+    ``mean``, ``ci95`` (percentile bootstrap over the seeds, ``None`` below two) and
+    ``p_improvement`` (P(a > b) over the seeds)."""
+    d = paired_differences(per_a, per_b)
+    ci = d["ci95"]
+    return {
+        "per_seed": [pct(d["differences"][k]) for k in d["keys"]],
+        "mean": pct(d["mean"]),
+        "ci95": None if ci is None else [pct(ci[0]), pct(ci[1])],
+        "p_improvement": None if d["p_improvement"] is None else round(d["p_improvement"], 3),
+    }
+
+
+def _row(e: dict, order: list[str], causes: dict, sens: dict, method: str) -> dict:
+    row = {
+        "experts": {
+            "success": [pct(e["success"]["per_seed"].get(s)) for s in order],
+            "failure": [pct(e["failure"]["per_seed"].get(s)) for s in order],
+            "timeout": [
+                round(causes[s].get("timeout", 0.0), 1) if s in causes else None for s in order
+            ],
+        },
+        "pooled": {
+            "success": pct(e["success"]["rate"]),
+            "success_wilson95": [pct(v) for v in e["success"]["ci95"]],
+            "failure": pct(e["failure"]["rate"]),
+            "collision": pct(e["causes"].get("collision", 0) / e["episodes"]),
+            "timeout": pct(e["causes"].get("timeout", 0) / e["episodes"]),
+        },
+    }
+    if "steady" in e:
+        row["experts"]["steady"] = [pct(e["steady"]["per_seed"].get(s)) for s in order]
+        row["steady_window"] = e["steady"]["window"]
+    for spec, key in SETS.items():
+        if method in sens.get(spec, {}):
+            row[key] = [pct(sens[spec][method]["success"]["per_seed"].get(s)) for s in order]
+    return row
+
+
+def table1_entry(root: str | Path) -> dict:
+    """The Table 1 entry of the reproduction root ``root`` (see the module)."""
+    root = Path(root)
+    plan = json.loads((root / "plan.json").read_text())
+    col = collect(root, plan)
+    methods = {m: e for m, e in col["methods"].items() if e.get("available")}
+    sens = col.get("sensitivity", {})
+    seeds = sorted({int(s) for e in methods.values() for s in e["success"]["per_seed"]})
+    order = [str(s) for s in seeds]
+    out: dict = {"preset": plan.get("preset"), "seeds": seeds, "methods": {}}
+    for m, e in methods.items():
+        out["methods"][m] = _row(e, order, _causes_by_seed(root, plan, m), sens, m)
+    sets = {"experts": methods, **{s: sens[s] for s in PAIR_SETS[1:] if s in sens}}
+    for spec, by_m in sets.items():
+        per = {m: e["success"]["per_seed"] for m, e in by_m.items()}
+        out[f"paired_minus_BE_{spec}_pp"] = {
+            m: pair(per[m], per["BE"]) for m in per if m != "BE" and "BE" in per
+        }
+        out[f"paired_stage2_{spec}_pp"] = {
+            f"{a}-{b}": pair(per[a], per[b]) for a, b in pages.PAIRS if a in per and b in per
+        }
+    steady = {m: e["steady"]["per_seed"] for m, e in methods.items() if "steady" in e}
+    if "BE" in steady:
+        out["paired_minus_BE_steady_pp"] = {
+            m: pair(v, steady["BE"]) for m, v in steady.items() if m != "BE"
+        }
+    return out
+
+
+def write_pages(
+    root: str | Path,
+    repo: str | Path = ".",
+    key: str = "table1",
+    command: str | None = None,
+    source: str | None = None,
+) -> list[str]:
+    """Store :func:`table1_entry` of ``root`` under ``key`` of ``repo``'s
+    ``docs/data/results.json`` (``command`` and ``source`` beside it: the given ones, else those
+    the key held) and rewrite
+    the blocks of the README and the results page from the file
+    (:func:`darl.reproduce.pages.update_blocks`; with another ``key`` only the data file is
+    written). Returns one line per file: rewritten or already up to date."""
+    repo = Path(repo)
+    data_path = repo / "docs" / "data" / "results.json"
+    if not data_path.is_file():
+        raise FileNotFoundError(f"{data_path} not found: --repo must be a darl checkout")
+    data = json.loads(data_path.read_text(encoding="utf-8"))
+    entry = table1_entry(root)
+    if not entry["methods"]:
+        raise ValueError(f"{root}: no finished evaluation against the experts to record")
+    missing = [m for m in pages.METHODS if m not in entry["methods"]]
+    if key == "table1" and missing:
+        raise ValueError(
+            f"{root}: the pages' Table 1 needs all of {', '.join(pages.METHODS)} evaluated "
+            f"against the experts; missing {', '.join(missing)} (store a partial root under "
+            "another --key)"
+        )
+    kept = data.get(key, {})  # a stored command / source stays unless a new one is given
+    extra = {k: v or kept.get(k) for k, v in (("source", source), ("command", command))}
+    extra = {k: v for k, v in extra.items() if v}
+    new = json.dumps({**data, key: {**extra, **entry}}, indent=1, ensure_ascii=False) + "\n"
+    lines = []
+    if new != data_path.read_text(encoding="utf-8"):
+        atomic_write_text(data_path, new)
+        lines.append(f"{data_path}: {key} rewritten")
+    else:
+        lines.append(f"{data_path}: {key} already up to date")
+    if key == "table1":
+        for page in pages.PAGES:
+            changed = pages.update_blocks(repo / page, data_path)
+            lines.append(f"{repo / page}: " + ("rewritten" if changed else "already up to date"))
+    return lines

@@ -1,0 +1,162 @@
+"""The pages' data file from a reproduction root (darl.reproduce.datafile, `darl report ROOT
+--pages`): a synthetic root of six methods, three seeds, the experts (with the kept score) and
+two validation sets, no training; the entry's numbers against hand-computed ones, and the
+README's and results page's blocks rewritten from it in a copy of the checkout."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from darl.evaluate.stats import probability_of_improvement
+from darl.reproduce import datafile as D
+from darl.reproduce import pages
+
+REPO = Path(__file__).resolve().parent.parent
+N = 100
+SEEDS = (0, 1, 2)
+SUCCESS = {  # success count of N per (adversaries, method) and seed
+    "experts": {
+        "EVADE": (0, 0, 0),
+        "BE": (10, 30, 20),
+        "SA": (15, 25, 20),
+        "MA": (40, 35, 45),
+        "DARL": (50, 55, 40),
+        "NSA": (30, 45, 35),
+    },
+    "zero": {m: (90, 95, 92) for m in ("EVADE", "BE", "SA", "MA", "DARL", "NSA")},
+    "lqr-experts,R=1000": {m: (70, 80, 75) for m in ("EVADE", "BE", "SA", "MA", "DARL", "NSA")},
+}
+STEADY = {"BE": (0.12, 0.28, 0.22), "SA": (0.2, 0.2, 0.2), "MA": (0.4, 0.4, 0.5)}
+STEADY |= {"DARL": (0.5, 0.5, 0.45), "NSA": (0.33, 0.4, 0.35)}
+
+
+def _result(method, spec, seed, k):
+    out = {"episodes": N, "training_seed": seed, "method": method, "adversaries": spec}
+    for o, c in (("failure", N - k - 5 if k <= N - 5 else 0), ("success", k)):
+        out[o] = {"count": c, "rate": c / N}
+    out["partial"] = {"count": N - k - out["failure"]["count"]}
+    out["partial"]["rate"] = out["partial"]["count"] / N
+    out["causes"] = {
+        "goal": k,
+        "collision": out["failure"]["count"],
+        "timeout": N - k - out["failure"]["count"],
+    }
+    out["mean_length"] = 400.0
+    if spec == "experts" and method in STEADY:
+        out["steady"] = {"window": 5, "mean": STEADY[method][seed]}
+    return out
+
+
+def _root(tmp_path, methods=tuple(SUCCESS["experts"])):
+    root = tmp_path / "root"
+    jobs = []
+    for spec, by_m in SUCCESS.items():
+        for m in methods:
+            for s, k in zip(SEEDS, by_m[m], strict=True):
+                kind = "eval" if spec == "experts" else "sensitivity"
+                out = f"seed{s}/{kind}/{spec}/{m}"
+                inputs = {"method": m, "seed": s} | (
+                    {} if kind == "eval" else {"adversaries": spec}
+                )
+                jobs.append(
+                    {
+                        "id": f"{kind}/{m}@{spec}/seed{s}",
+                        "kind": kind,
+                        "out": out,
+                        "deps": [],
+                        "inputs": inputs,
+                    }
+                )
+                (root / out).mkdir(parents=True)
+                (root / out / "result.json").write_text(json.dumps(_result(m, spec, s, k)))
+                (root / out / "done.json").write_text("{}")
+    plan = {"preset": "quick", "seeds": 3, "methods": list(methods), "jobs": jobs}
+    (root / "plan.json").write_text(json.dumps(plan))
+    return root
+
+
+def _checkout(tmp_path):
+    repo = tmp_path / "repo"
+    (repo / "docs" / "data").mkdir(parents=True)
+    shutil.copyfile(REPO / "README.md", repo / "README.md")
+    shutil.copyfile(REPO / "docs" / "results.md", repo / "docs" / "results.md")
+    shutil.copyfile(
+        REPO / "docs" / "data" / "results.json", repo / "docs" / "data" / "results.json"
+    )
+    return repo
+
+
+def test_entry_holds_every_seed_the_kept_score_and_the_pairs(tmp_path):
+    e = D.table1_entry(_root(tmp_path))
+    assert e["preset"] == "quick" and e["seeds"] == [0, 1, 2]
+    darl, be = e["methods"]["DARL"], e["methods"]["BE"]
+    assert darl["experts"]["success"] == [50.0, 55.0, 40.0]
+    assert darl["experts"]["steady"] == [50.0, 50.0, 45.0] and darl["steady_window"] == 5
+    assert "steady" not in e["methods"]["EVADE"]["experts"]
+    assert darl["pooled"]["success"] == round(100 * 145 / 300, 1)
+    assert darl["zero_success"] == [90.0, 95.0, 92.0] and darl["lqr_experts_R1000_success"] == [
+        70.0,
+        80.0,
+        75.0,
+    ]
+    assert "experts_strong_success" not in darl  # no such jobs in this root
+    d = e["paired_minus_BE_experts_pp"]["DARL"]
+    assert d["per_seed"] == [40.0, 25.0, 20.0] and d["mean"] == pytest.approx(28.3, abs=0.05)
+    assert 20.0 <= d["ci95"][0] <= d["mean"] <= d["ci95"][1] <= 40.0  # inside the seeds' range
+    assert d["p_improvement"] == 1.0
+    p = e["paired_stage2_experts_pp"]["DARL-MA"]
+    assert p["per_seed"] == [10.0, 20.0, -5.0]
+    a = {str(s): v / N for s, v in zip(SEEDS, SUCCESS["experts"]["DARL"], strict=True)}
+    b = {str(s): v / N for s, v in zip(SEEDS, SUCCESS["experts"]["MA"], strict=True)}
+    assert p["p_improvement"] == round(
+        probability_of_improvement(list(a.values()), list(b.values())), 3
+    )
+    assert set(e["paired_stage2_experts_pp"]) == {f"{x}-{y}" for x, y in pages.PAIRS}
+    assert e["paired_minus_BE_steady_pp"]["DARL"]["per_seed"] == [38.0, 22.0, 23.0]
+    assert e["paired_minus_BE_zero_pp"]["DARL"]["per_seed"] == [0.0, 0.0, 0.0]
+    assert be["experts"]["timeout"] == [5.0, 5.0, 5.0] and be["pooled"]["collision"] == 75.0
+
+
+def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
+    from darl import cli
+
+    root, repo = _root(tmp_path), _checkout(tmp_path)
+    assert (
+        cli.main(
+            ["report", str(root), "--pages", "--repo", str(repo), "--command", "darl reproduce X"]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "README.md: rewritten" in out and "results.md: rewritten" in out
+    data = json.loads((repo / "docs" / "data" / "results.json").read_text())
+    assert data["table1"]["command"] == "darl reproduce X" and data["table1"]["seeds"] == [0, 1, 2]
+    readme = (repo / "README.md").read_text()
+    assert pages.readme_block(readme) == pages.readme_table1(data)
+    assert "kept score (mean of the last 5 snapshots)" in readme
+    assert "| DARL | 48.5 | 48.3 [" in readme  # mean of 50, 55, 40
+    results = (repo / "docs" / "results.md").read_text()
+    for name, render in pages.BLOCKS.items():
+        assert pages.block(results, name) == render(data), name
+    # a second run changes nothing
+    assert D.write_pages(root, repo) == [
+        f"{repo / 'docs' / 'data' / 'results.json'}: table1 already up to date",
+        f"{repo / 'README.md'}: already up to date",
+        f"{repo / 'docs' / 'results.md'}: already up to date",
+    ]
+
+
+def test_a_partial_root_is_refused_for_the_pages_but_kept_under_another_key(tmp_path, capsys):
+    from darl import cli
+
+    root, repo = _root(tmp_path, methods=("BE", "DARL")), _checkout(tmp_path)
+    before = (repo / "README.md").read_text()
+    assert cli.main(["report", str(root), "--pages", "--repo", str(repo)]) == 2
+    assert "missing EVADE, SA, MA, NSA" in capsys.readouterr().err
+    assert (repo / "README.md").read_text() == before
+    assert cli.main(["report", str(root), "--pages", "--repo", str(repo), "--key", "part"]) == 0
+    data = json.loads((repo / "docs" / "data" / "results.json").read_text())
+    assert set(data["part"]["methods"]) == {"BE", "DARL"}
+    assert (repo / "README.md").read_text() == before
