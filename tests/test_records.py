@@ -86,6 +86,26 @@ def test_a_fresh_root_counts_recorded_jobs_as_done(made, tmp_path):
     assert records.restore(other, made["recs"], tmp_path / "other") == []
 
 
+def test_a_seed_recorded_only_to_its_stage1_trains_again(made, tmp_path):
+    """A Stage I record without the records of the Stage II runs that start from it is not
+    taken (a Stage II run needs Stage I's critic and optimiser, which no record holds), nor is
+    anything that depends on a job not taken; the ids left out are reported."""
+    recs = tmp_path / "records"
+    shutil.copytree(made["recs"], recs)
+    shutil.rmtree(recs / made["s2"].out)  # the MA run's record is missing
+    held = []
+    assert records.restore(made["plan"], recs, tmp_path / "root", held=held) == []
+    assert sorted(held) == sorted([made["s1"].id, made["ev"].id])
+    assert not any(is_done(j, tmp_path / "root") for j in made["plan"])
+    # with the Stage I run done in the root itself, the other records are taken again
+    root = tmp_path / "root2"
+    shutil.copytree(made["root"] / made["s1"].out, root / made["s1"].out)
+    shutil.copytree(made["recs"], recs, dirs_exist_ok=True)
+    assert sorted(records.restore(made["plan"], recs, root)) == sorted(
+        [made["s2"].id, made["ev"].id]
+    )
+
+
 def test_recorded_players_equal_the_runs(made):
     run, rec = made["root"] / made["s2"].out, made["recs"] / made["s2"].out
     params = load_config("smoke", made["s2"].inputs["overrides"]).stage2_test_env()

@@ -20,7 +20,9 @@ A record is the directory ``<records>/<job.out>`` (the job's own path under the 
 :func:`write` makes the record of a finished job (atomically per file; the record's
 ``record.json`` last, so a record without it is incomplete and ignored); :func:`restore` copies
 the records of a plan's jobs into a root whose job is not done there, so the runner counts it as
-done (:func:`darl.reproduce.jobdirs.is_done`).
+done (:func:`darl.reproduce.jobdirs.is_done`); a Stage I record only with the records of every
+Stage II run of its seed (they cannot continue from an actor alone), so a seed whose records
+stop part way trains again from its Stage I.
 """
 
 from __future__ import annotations
@@ -145,17 +147,52 @@ def _as_root(rec: Path, job: Job) -> Path:
     return root
 
 
-def restore(jobs: list[Job], records: str | Path, root: str | Path) -> list[str]:
+TRAINING = ("stage1", "stage2")
+
+
+def _usable(jobs: list[Job], done: set[str], recorded: set[str]) -> set[str]:
+    """The recorded jobs that a root can take from their records: those whose dependencies
+    are done or taken too, and, for a training job that another training job starts from
+    (Stage I, which every Stage II run of its seed continues), only when each such dependent
+    is done or taken too: a record holds the actors, not the critic and optimiser state a
+    Stage II run starts from, so a seed whose records stop after Stage I trains again whole
+    rather than on top of a record it cannot continue."""
+    take = set(recorded)
+    later = {j.id: [k for k in jobs if j.id in k.deps and k.kind in TRAINING] for j in jobs}
+    changed = True
+    while changed:
+        changed = False
+        for j in jobs:
+            if j.id not in take:
+                continue
+            deps_ok = all(d in done or d in take for d in j.deps)
+            next_ok = j.kind not in TRAINING or all(
+                k.id in done or k.id in take for k in later[j.id]
+            )
+            if not (deps_ok and next_ok):
+                take.discard(j.id)
+                changed = True
+    return take
+
+
+def restore(
+    jobs: list[Job], records: str | Path, root: str | Path, held: list[str] | None = None
+) -> list[str]:
     """Copy into ``root`` the records of the ``jobs`` not done there whose record matches their
-    inputs; returns their ids. The copied job directories then count as done."""
+    inputs and that the root can build on (:func:`_usable`); returns their ids. The copied job
+    directories then count as done. The ids of matching records left out are appended to
+    ``held`` when it is given."""
     records, root = Path(records), Path(root)
+    done = {j.id for j in jobs if is_done(j, root)}
+    metas = {j.id: m for j in jobs if j.id not in done and (m := read(records, j)) is not None}
+    take = _usable(jobs, done, set(metas))
+    if held is not None:
+        held.extend(k for k in metas if k not in take)
     got = []
     for job in jobs:
-        if is_done(job, root):
+        if job.id not in take:
             continue
-        meta = read(records, job)
-        if meta is None:
-            continue
+        meta = metas[job.id]
         dst = root / job.out
         dst.mkdir(parents=True, exist_ok=True)
         for n in sorted(meta["files"], key=lambda n: n == "done.json"):  # done.json last

@@ -332,9 +332,15 @@ def _restore_records(
     writes a finished job's record there."""
     from darl.reproduce import records as rec
 
-    got = rec.restore(jobs, records, root)
+    held: list[str] = []
+    got = rec.restore(jobs, records, root, held=held)
     if got:
         log(f"[rec ] {len(got)} job(s) done from the records in {records}")
+    if held:
+        log(
+            f"[rec ] {len(held)} record(s) not used: their seed's training is not complete in "
+            "the records (a Stage II run starts from Stage I's whole learner), so it runs again"
+        )
 
     def on_finished(job):
         rec.write(job, root, records)
