@@ -140,6 +140,11 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     results = (repo / "docs" / "results.md").read_text()
     for name, render in pages.BLOCKS.items():
         assert pages.block(results, name) == render(data), name
+    order = pages.block(results, "ORDER")
+    ordered, unordered = order.splitlines()
+    assert "DARL > BE (DARL − BE +28.3 [" in ordered and "MA > BE" in ordered  # every seed above
+    assert "DARL − MA +8.3 [−5.0, +20.0] (possibly +20.0)" in unordered
+    assert "DARL > MA" not in ordered and "NSA − MA" in unordered
     # a second run changes nothing
     assert D.write_pages(root, repo) == [
         f"{repo / 'docs' / 'data' / 'results.json'}: table1 already up to date",

@@ -9,9 +9,11 @@ inside [0, 100]), and the difference from BE paired by seed with its bootstrap i
 :func:`update_readme` rewrites the block in place; :func:`readme_block` reads it back (the
 default suite checks that the two agree: tests/test_docs.py).
 
-The results page (``docs/results.md``) carries the same Table 1 block and two more:
-``<!-- SEEDS -->`` (:func:`results_seeds`: per seed and per adversary set) and
-``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other).
+The results page (``docs/results.md``) carries the same Table 1 block and three more:
+``<!-- SEEDS -->`` (:func:`results_seeds`: per seed and per adversary set),
+``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other) and
+``<!-- ORDER -->`` (:func:`ordering`: which pairs the data order, and how far the others may
+differ).
 :func:`update_blocks` rewrites any page's blocks.
 
 Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the blocks of both
@@ -24,7 +26,12 @@ import json
 import sys
 from pathlib import Path
 
-from darl.evaluate.stats import bootstrap_interval, probability_of_improvement
+from darl.evaluate.stats import (
+    bootstrap_interval,
+    largest_possible_difference,
+    probability_of_improvement,
+    separated,
+)
 
 BEGIN, END = "<!-- TABLE1 -->", "<!-- /TABLE1 -->"
 METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
@@ -157,7 +164,41 @@ def results_pairs(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-BLOCKS = {"TABLE1": readme_table1, "SEEDS": results_seeds, "PAIRS": results_pairs}
+def ordering(data: dict) -> str:
+    """The ordering as measured, against the experts: the pairs of :data:`PAIRS` and each
+    Stage II method − BE, paired by seed; a pair is *ordered* when the 95% percentile
+    bootstrap interval of its difference excludes 0, and every other pair is given with the
+    largest difference its interval leaves possible
+    (:func:`darl.evaluate.stats.largest_possible_difference`)."""
+    t = data["table1"]["methods"]
+    n = len(data["table1"]["seeds"])
+    ordered, open_ = [], []
+    for x, y in (*PAIRS, *((m, "BE") for m in ("SA", "MA", "DARL", "NSA"))):
+        a, b = t[x]["experts"]["success"], t[y]["experts"]["success"]
+        d = [u - v for u, v in zip(a, b, strict=True)]
+        ci = bootstrap_interval(d)
+        cell = _diff(a, b)
+        if separated(ci):
+            hi, lo = (x, y) if ci[0] > 0 else (y, x)
+            ordered.append(f"{hi} > {lo} ({x} − {y} {cell} pp)")
+        else:
+            most = largest_possible_difference(ci)
+            tail = "" if most is None else _minus(f" (possibly {most:+.1f})")
+            open_.append(f"{x} − {y} {cell}{tail}")
+    return (
+        f"- Ordered at {n} seed{'s' * (n != 1)} (the 95% interval of the paired difference "
+        f"excludes 0): {', '.join(ordered) or 'none'}.\n"
+        "- Not ordered, each with the largest difference the data leave possible (pp): "
+        f"{'; '.join(open_) or 'none'}.\n"
+    )
+
+
+BLOCKS = {
+    "TABLE1": readme_table1,
+    "SEEDS": results_seeds,
+    "PAIRS": results_pairs,
+    "ORDER": ordering,
+}
 """Marker name -> renderer: a page's ``<!-- NAME -->`` ... ``<!-- /NAME -->`` block."""
 
 
