@@ -164,3 +164,16 @@ def test_players_resolve_zoo_specs(made, tmp_path, monkeypatch):
     assert ev.name.startswith("MA")
     adv = players.resolve_adversaries("zoo:smoke/MA/seed0#1", params)
     assert adv.name.endswith("1")
+
+
+def test_the_shipped_records_stay_small():
+    """The records the package ships (``zoo:``; the Table 1 evaders and their adversaries) stay
+    under 30 MB in all, and every record in them is complete: its files match record.json."""
+    base = zoo.root()
+    files = [p for p in base.rglob("*") if p.is_file()] if base.is_dir() else []
+    assert sum(p.stat().st_size for p in files) < 30 * 2**20
+    for meta in (p for p in files if p.name == records.RECORD):
+        listed = json.loads(meta.read_text())["files"]
+        for name, want in listed.items():
+            got = meta.parent / name
+            assert got.is_file() and got.stat().st_size == want["bytes"], got

@@ -39,3 +39,18 @@ def test_wheel_carries_both_controllers(wheel):
         assert "darl/runfmt/presets/quick.toml" in names
         calibrated = json.loads(z.read("darl/data/controller/controller.json"))
         assert calibrated["extra"]["network"]["activation"] == "tanh"
+
+
+def test_wheel_carries_the_shipped_records(wheel):
+    """Every committed job record (the ``zoo:`` evaders, darl/data/records) is in the wheel,
+    byte for byte, so that ``zoo:`` works from an installed package too."""
+    recs = ROOT / "src" / "darl" / "data" / "records"
+    files = [p for p in recs.rglob("*") if p.is_file()] if recs.is_dir() else []
+    if not files:
+        pytest.skip("no records shipped in this checkout")
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        for p in files:
+            name = "darl/" + p.relative_to(ROOT / "src" / "darl").as_posix()
+            assert name in names, name
+            assert z.read(name) == p.read_bytes(), name
