@@ -29,7 +29,7 @@ spacecraft must fly to a goal 40 m away and back while two adversaries try to bl
   EVADE      a planning baseline that needs no training
 
 To start: `darl demo` shows the game; `darl reproduce --preset smoke` checks in minutes
-that the whole pipeline runs; `darl reproduce --preset quick` (about an hour per seed on a
+that the whole pipeline runs; `darl reproduce --preset quick` (about 45 minutes per seed on a
 2-core CPU) or `--preset paper` (a GPU job) gives numbers. The rules, test protocol and
 methods are in docs/spec.md; `darl COMMAND --help` explains each command."""
 

@@ -19,7 +19,7 @@ PRESETS = ("smoke", "quick", "paper", "paper-nstep")
 
 PRESET_COSTS = (
     "  smoke        a few minutes: checks that everything runs; the numbers mean nothing\n"
-    "  quick        roughly an hour per seed on a 2-core CPU; results of reduced scale\n"
+    "  quick        about 45 minutes per seed on a 2-core CPU; results of reduced scale\n"
     "  paper        the paper's full scale: a GPU job, far too long for a CPU\n"
     "  paper-nstep  paper with quick's evader settings (target entropy -3, 10-step Stage II\n"
     "               targets, unopposed episodes)\n"

@@ -130,7 +130,7 @@ def _add_plan_options(parser) -> None:
         "--preset",
         required=True,
         metavar="NAME|FILE",
-        help="required: smoke (minutes, a check), quick (about an hour per seed on a 2-core "
+        help="required: smoke (minutes, a check), quick (about 45 minutes per seed on a 2-core "
         "CPU), paper (full scale, a GPU job), paper-nstep (paper with quick's evader "
         "settings) or a preset TOML file",
     )
