@@ -192,7 +192,7 @@ def test_reproduce_needs_a_preset_and_says_what_each_costs(capsys):
     assert "required: --preset" in err
     for name, words in [
         ("smoke", "a few minutes"),
-        ("quick", "roughly an hour per seed"),
+        ("quick", "about 45 minutes per seed"),
         ("paper", "the paper's full scale"),
         ("paper-nstep", "paper with quick's evader settings"),
     ]:
