@@ -135,8 +135,7 @@ def write_pages(
 ) -> list[str]:
     """Store :func:`table1_entry` of ``root`` under ``key`` of ``repo``'s
     ``docs/data/results.json`` (``command`` and ``source`` beside it: the given ones, else those
-    the key held) and rewrite
-    the blocks of the README and the results page from the file
+    the key held) and rewrite the blocks of the README and the results page from the file
     (:func:`darl.reproduce.pages.update_blocks`; with another ``key`` only the data file is
     written). Returns one line per file: rewritten or already up to date."""
     repo = Path(repo)

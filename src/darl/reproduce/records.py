@@ -158,7 +158,11 @@ def _usable(jobs: list[Job], done: set[str], recorded: set[str]) -> set[str]:
     Stage II run starts from, so a seed whose records stop after Stage I trains again whole
     rather than on top of a record it cannot continue."""
     take = set(recorded)
-    later = {j.id: [k for k in jobs if j.id in k.deps and k.kind in TRAINING] for j in jobs}
+    later: dict[str, list[str]] = {}  # job id -> the training jobs that start from it
+    for k in jobs:
+        if k.kind in TRAINING:
+            for d in k.deps:
+                later.setdefault(d, []).append(k.id)
     changed = True
     while changed:
         changed = False
@@ -166,9 +170,7 @@ def _usable(jobs: list[Job], done: set[str], recorded: set[str]) -> set[str]:
             if j.id not in take:
                 continue
             deps_ok = all(d in done or d in take for d in j.deps)
-            next_ok = j.kind not in TRAINING or all(
-                k.id in done or k.id in take for k in later[j.id]
-            )
+            next_ok = all(k in done or k in take for k in later.get(j.id, ()))
             if not (deps_ok and next_ok):
                 take.discard(j.id)
                 changed = True
