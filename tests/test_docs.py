@@ -174,7 +174,7 @@ def test_results_page_tables_are_written_from_the_data_file(tmp_path):
 
     page, results = ROOT / "docs" / "results.md", ROOT / "docs" / "data" / "results.json"
     text, data = page.read_text(), json.loads(results.read_text())
-    assert pages.page_blocks(text) == ["TABLE1", "SEEDS", "PAIRS", "ORDER"]
+    assert pages.page_blocks(text) == ["TABLE1", "SEEDS", "PAIRS", "ORDER", "BEYOND"]
     for name, render in pages.BLOCKS.items():
         assert pages.block(text, name) == render(data), name
     assert pages.block(text, "TABLE1") == pages.readme_block((ROOT / "README.md").read_text())
@@ -189,3 +189,33 @@ def test_results_page_tables_are_written_from_the_data_file(tmp_path):
         tmp_path / "docs" / "results.md", tmp_path / "docs/data/results.json"
     )
     assert (tmp_path / "docs" / "results.md").read_text() == text
+    beyond = pages.block(text, "BEYOND")
+    assert "| **+34.9 [+32.6, +37.4]** |" in beyond  # rule 16 on lqr-experts@0.6
+    assert pages.block(text.replace("+34.9 [", "+34.8 [", 1), "BEYOND") != pages.results_settings(
+        data
+    )
+
+
+def test_settings_beyond_the_paper_are_rebuilt_from_the_committed_study_files(tmp_path):
+    """scripts/record_settings.py rebuilds the results page's settings rows from the study
+    files in docs/data alone (the run directories it checks the commands against are not in
+    the repository): the data file's entry is what it makes, but for that check's flag."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "record_settings", ROOT / "scripts" / "record_settings.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rebuilt, problems = mod.entry(ROOT / "docs" / "data", tmp_path / "no-runs")
+    assert problems == []
+    stored = json.loads((ROOT / "docs" / "data" / "results.json").read_text())
+    stored = stored["settings_beyond_paper"]
+    for row in (*rebuilt["rows"], *stored["rows"]):
+        row.pop("commands_checked")
+    assert rebuilt == stored
+    # each command parses at today's preset
+    from darl.runfmt.config import load_config
+
+    for row in mod.ROWS:
+        load_config("quick", row["with"]), load_config("quick", row["without"])

@@ -13,7 +13,8 @@ The results page (``docs/results.md``) carries the same Table 1 block and three 
 ``<!-- SEEDS -->`` (:func:`results_seeds`: per seed and per adversary set),
 ``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other) and
 ``<!-- ORDER -->`` (:func:`ordering`: which pairs the data order, and how far the others may
-differ).
+differ) and ``<!-- BEYOND -->`` (:func:`results_settings`: ``quick``'s settings beyond the
+paper, each with and without).
 :func:`update_blocks` rewrites any page's blocks.
 
 Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the blocks of both
@@ -193,11 +194,53 @@ def ordering(data: dict) -> str:
     )
 
 
+def _ci_cell(d: dict) -> str:
+    """A paired difference of the data file (``mean``, ``ci95``) as ``+m [lo, hi]``, bold
+    when the interval excludes 0."""
+    lo, hi = d["ci95"]
+    cell = _minus(f"{d['mean']:+.1f} [{lo:+.1f}, {hi:+.1f}]")
+    return f"**{cell}**" if lo > 0 or hi < 0 else cell
+
+
+def results_settings(data: dict) -> str:
+    """The results page's table of ``quick``'s settings beyond the paper (the data file's
+    ``settings_beyond_paper``, written by ``scripts/record_settings.py``): per setting the
+    validation success per seed with and without it, the paired difference with its
+    bootstrap interval, what `zero` keeps of BE, and the two commands."""
+    e = data["settings_beyond_paper"]
+    seeds = " / ".join(str(k) for k in e["seeds"])
+    lines = [
+        f"| setting: paper → `quick` (option; rule) | `lqr-experts@0.6`, with; without, "
+        f"seeds {seeds} | with − without (pp) | `lqr-experts,R=1000`, with − without (pp) "
+        "| `zero`: with − without (pp); the Stage II run's % of BE | commands (S = "
+        f"{', '.join(str(k) for k in e['seeds'])}) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in e["rows"]:
+        v = r["sets"]
+        zero = _ci_cell(v["zero"]["difference_pp"])
+        if r["zero_share_of_BE"] is not None:
+            share = " / ".join(str(x) for x in r["zero_share_of_BE"])
+            without = " / ".join(str(x) for x in r["zero_share_of_BE_without"])
+            zero += f"; {share} with, {without} without"
+        lines.append(
+            f"| {r['setting']}: {r['paper']} → **{r['quick']}** (`{r['option']}`; "
+            f"[rule {r['rule']}]({r['notebook']})) "
+            f"| {_seeds(v['lqr-experts@0.6']['with'])}; {_seeds(v['lqr-experts@0.6']['without'])} "
+            f"| {_ci_cell(v['lqr-experts@0.6']['difference_pp'])} "
+            f"| {_ci_cell(v['lqr-experts,R=1000']['difference_pp'])} | {zero} "
+            f"| `{r['command_with']}`; without: the same with "
+            f"`{' '.join('--set ' + x for x in r['without_adds'])}` |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 BLOCKS = {
     "TABLE1": readme_table1,
     "SEEDS": results_seeds,
     "PAIRS": results_pairs,
     "ORDER": ordering,
+    "BEYOND": results_settings,
 }
 """Marker name -> renderer: a page's ``<!-- NAME -->`` ... ``<!-- /NAME -->`` block."""
 
