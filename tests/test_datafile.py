@@ -12,6 +12,7 @@ import pytest
 from darl.evaluate.stats import probability_of_improvement
 from darl.reproduce import datafile as D
 from darl.reproduce import pages
+from darl.runfmt.config import load_config
 
 REPO = Path(__file__).resolve().parent.parent
 N = 100
@@ -72,6 +73,11 @@ def _root(tmp_path, methods=tuple(SUCCESS["experts"])):
                 (root / out).mkdir(parents=True)
                 (root / out / "result.json").write_text(json.dumps(_result(m, spec, s, k)))
                 (root / out / "done.json").write_text("{}")
+    stage1 = {"id": "stage1/seed0", "kind": "stage1", "out": "seed0/stage1", "deps": []}
+    (root / "seed0" / "stage1").mkdir(parents=True)
+    (root / "seed0" / "stage1" / "config.json").write_text(load_config("smoke").to_json())
+    (root / "seed0" / "stage1" / "done.json").write_text("{}")
+    jobs.append(stage1 | {"inputs": {"seed": 0}})
     plan = {"preset": "quick", "seeds": 3, "methods": list(methods), "jobs": jobs}
     (root / "plan.json").write_text(json.dumps(plan))
     return root
@@ -91,6 +97,7 @@ def _checkout(tmp_path):
 def test_entry_holds_every_seed_the_kept_score_and_the_pairs(tmp_path):
     e = D.table1_entry(_root(tmp_path))
     assert e["preset"] == "quick" and e["seeds"] == [0, 1, 2]
+    assert e["world"] == "12 s world"  # the Stage I config's step: 4 substeps of 3 s
     darl, be = e["methods"]["DARL"], e["methods"]["BE"]
     assert darl["experts"]["success"] == [50.0, 55.0, 40.0]
     assert darl["experts"]["steady"] == [50.0, 50.0, 45.0] and darl["steady_window"] == 5
@@ -137,9 +144,18 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     assert pages.readme_block(readme) == pages.readme_table1(data)
     assert "kept score (mean of the last 5 snapshots)" in readme
     assert "| DARL | 48.5 | 48.3 [" in readme  # mean of 50, 55, 40
+    assert pages.page_blocks(readme) == ["TABLE1", "CLAIM", "FINDINGS"]
+    for name in pages.page_blocks(readme):
+        assert pages.block(readme, name) == pages.BLOCKS[name](data), name
+    words = " ".join(readme.split())  # the sentences are wrapped
+    assert "Measured at `quick` over 3 training seeds in the 12 s world" in words
+    assert "DARL is above its BE on 3 of 3 seeds" in words  # 50-10, 55-30, 40-20
+    assert "the 12 Stage II runs keep 100–100% of their BE's success" in words  # all 90/95/92
+    assert "**The kept score** (each run's mean over its last 5 snapshots) orders" in words
     results = (repo / "docs" / "results.md").read_text()
-    for name, render in pages.BLOCKS.items():
-        assert pages.block(results, name) == render(data), name
+    assert pages.page_blocks(results) == ["TABLE1", "SEEDS", "PAIRS", "ORDER", "BEYOND"]
+    for name in pages.page_blocks(results):
+        assert pages.block(results, name) == pages.BLOCKS[name](data), name
     order = pages.block(results, "ORDER")
     ordered, unordered = order.splitlines()
     assert "DARL > BE (DARL − BE +28.3 [" in ordered and "MA > BE" in ordered  # every seed above

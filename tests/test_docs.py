@@ -167,6 +167,25 @@ def test_readme_table1_is_written_from_the_data_file(tmp_path):
     assert (tmp_path / "README.md").read_text(encoding="utf-8") == text
 
 
+def test_readme_sentences_with_numbers_are_written_from_the_data_file():
+    """The README's first-screen claim and its findings list are the blocks that
+    darl.reproduce.pagetext renders from docs/data/results.json; a changed digit in either
+    is caught."""
+    from darl.reproduce import pages
+
+    text = README.read_text(encoding="utf-8")
+    data = json.loads((ROOT / "docs" / "data" / "results.json").read_text())
+    assert pages.page_blocks(text) == ["TABLE1", "CLAIM", "FINDINGS"]
+    for name in ("CLAIM", "FINDINGS"):
+        block = pages.block(text, name)
+        assert block == pages.BLOCKS[name](data), name
+        digit = next(c for c in block if c.isdigit() and c != "9")
+        bad = block.replace(digit, "9", 1)
+        assert pages.block(text.replace(block, bad, 1), name) != pages.BLOCKS[name](data)
+    head = text.split("## Quick start", 1)[0]
+    assert "<!-- CLAIM -->" in head  # the paper's claim and what darl measured: first screen
+
+
 def test_results_page_tables_are_written_from_the_data_file(tmp_path):
     """docs/results.md's Table 1, per-seed and pair blocks are what darl.reproduce.pages
     renders from docs/data/results.json; a changed digit makes them disagree."""
@@ -175,8 +194,8 @@ def test_results_page_tables_are_written_from_the_data_file(tmp_path):
     page, results = ROOT / "docs" / "results.md", ROOT / "docs" / "data" / "results.json"
     text, data = page.read_text(), json.loads(results.read_text())
     assert pages.page_blocks(text) == ["TABLE1", "SEEDS", "PAIRS", "ORDER", "BEYOND"]
-    for name, render in pages.BLOCKS.items():
-        assert pages.block(text, name) == render(data), name
+    for name in pages.page_blocks(text):
+        assert pages.block(text, name) == pages.BLOCKS[name](data), name
     assert pages.block(text, "TABLE1") == pages.readme_block((ROOT / "README.md").read_text())
     seeds = pages.block(text, "SEEDS")
     bad = text.replace(seeds, seeds.replace("63.2 / 41.7", "63.3 / 41.7", 1))

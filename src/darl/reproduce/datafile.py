@@ -27,6 +27,7 @@ from darl.evaluate.stats import paired_differences
 from darl.files import atomic_write_text, read_json
 from darl.reproduce import pages
 from darl.reproduce.tables import collect
+from darl.runfmt.config import config_from_json
 from darl.viz.figures import job_done, plan_jobs
 
 SETS = {
@@ -97,6 +98,17 @@ def _row(e: dict, order: list[str], causes: dict, sens: dict, method: str) -> di
     return row
 
 
+def _world(root: Path, plan: dict) -> str | None:
+    """``"12 s world"``: how long one step moves the bodies in the root's Stage I training
+    world (its first finished Stage I job's config, read by today's code); ``None`` without
+    one."""
+    for j in plan_jobs(plan, "stage1"):
+        path = root / j["out"] / "config.json"
+        if job_done(root, j) and path.is_file():
+            return f"{config_from_json(path.read_text()).stage1_env().dt:g} s world"
+    return None
+
+
 def table1_entry(root: str | Path) -> dict:
     """The Table 1 entry of the reproduction root ``root`` (see the module)."""
     root = Path(root)
@@ -107,6 +119,9 @@ def table1_entry(root: str | Path) -> dict:
     seeds = sorted({int(s) for e in methods.values() for s in e["success"]["per_seed"]})
     order = [str(s) for s in seeds]
     out: dict = {"preset": plan.get("preset"), "seeds": seeds, "methods": {}}
+    world = _world(root, plan)
+    if world:
+        out["world"] = world
     for m, e in methods.items():
         out["methods"][m] = _row(e, order, _causes_by_seed(root, plan, m), sens, m)
     sets = {"experts": methods, **{s: sens[s] for s in PAIR_SETS[1:] if s in sens}}

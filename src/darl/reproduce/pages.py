@@ -7,14 +7,16 @@ from the file's ``table1`` (and ``table1_paper_learner``, ``paper_table1``,
 percentile bootstrap interval over the seeds (:func:`darl.evaluate.stats.bootstrap_interval`,
 inside [0, 100]), and the difference from BE paired by seed with its bootstrap interval.
 :func:`update_readme` rewrites the block in place; :func:`readme_block` reads it back (the
-default suite checks that the two agree: tests/test_docs.py).
+default suite checks that the two agree: tests/test_docs.py). The README also carries the
+sentences with numbers of :mod:`darl.reproduce.pagetext`: ``<!-- CLAIM -->`` (the first
+screen's paragraph) and ``<!-- FINDINGS -->`` (the list under Table 1).
 
-The results page (``docs/results.md``) carries the same Table 1 block and three more:
+The results page (``docs/results.md``) carries the same Table 1 block and four more:
 ``<!-- SEEDS -->`` (:func:`results_seeds`: per seed and per adversary set),
-``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other) and
+``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other),
 ``<!-- ORDER -->`` (:func:`ordering`: which pairs the data order, and how far the others may
 differ) and ``<!-- BEYOND -->`` (:func:`results_settings`: ``quick``'s settings beyond the
-paper, each with and without).
+paper, each with and without). The numbers' formats are :mod:`darl.reproduce.pagefmt`'s.
 :func:`update_blocks` rewrites any page's blocks.
 
 Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the blocks of both
@@ -27,43 +29,17 @@ import json
 import sys
 from pathlib import Path
 
-from darl.evaluate.stats import (
-    bootstrap_interval,
-    largest_possible_difference,
-    probability_of_improvement,
-    separated,
-)
+from darl.evaluate.stats import bootstrap_interval, probability_of_improvement
+from darl.reproduce import pagetext
+from darl.reproduce.pagefmt import METHODS, PAIRS, RULES, ci_cell, order_pairs
+from darl.reproduce.pagefmt import diff as _diff
+from darl.reproduce.pagefmt import mean_ci as _mean_ci
+from darl.reproduce.pagefmt import minus as _minus
+from darl.reproduce.pagefmt import paper as _paper
+from darl.reproduce.pagefmt import seeds as _seeds
 
 BEGIN, END = "<!-- TABLE1 -->", "<!-- /TABLE1 -->"
-METHODS = ("EVADE", "BE", "SA", "MA", "DARL", "NSA")
-PAIRS = (("DARL", "SA"), ("DARL", "MA"), ("DARL", "NSA"), ("MA", "SA"), ("NSA", "MA"))
-"""The Stage II pairs X − Y of the results page's pair table."""
-_RULES = ("EVADE",)
-"""Methods with no snapshots (nothing learned): no kept score."""
-
-
-def _minus(text: str) -> str:
-    """The page's minus sign (U+2212) for ASCII hyphen-minus in numbers."""
-    return text.replace("-", "\u2212")
-
-
-def _mean_ci(values: list[float]) -> str:
-    mean = sum(values) / len(values)
-    ci = bootstrap_interval(values)
-    return f"{mean:.1f}" if ci is None else f"{mean:.1f} [{ci[0]:.1f}, {ci[1]:.1f}]"
-
-
-def _diff(values: list[float], base: list[float]) -> str:
-    d = [a - b for a, b in zip(values, base, strict=True)]
-    mean = sum(d) / len(d)
-    ci = bootstrap_interval(d)
-    if ci is None:
-        return _minus(f"{mean:+.1f}")
-    return _minus(f"{mean:+.1f} [{ci[0]:+.1f}, {ci[1]:+.1f}]")
-
-
-def _paper(v: float) -> str:
-    return f"{v:g}"
+_RULES = RULES
 
 
 def readme_table1(data: dict) -> str:
@@ -103,12 +79,6 @@ def readme_table1(data: dict) -> str:
     tail = f"| `sensed-reactive` rule (not in the paper) | — | {rule_rate:g} (one rule) | |"
     lines.append(tail + " |" * ((old is not None) + 2 * steady))
     return "\n".join(lines) + "\n"
-
-
-def _seeds(values: list[float] | None) -> str:
-    if values is None:
-        return "—"
-    return " / ".join("–" if v is None else f"{v:.1f}" for v in values)
 
 
 def results_seeds(data: dict) -> str:
@@ -173,33 +143,13 @@ def ordering(data: dict) -> str:
     (:func:`darl.evaluate.stats.largest_possible_difference`)."""
     t = data["table1"]["methods"]
     n = len(data["table1"]["seeds"])
-    ordered, open_ = [], []
-    for x, y in (*PAIRS, *((m, "BE") for m in ("SA", "MA", "DARL", "NSA"))):
-        a, b = t[x]["experts"]["success"], t[y]["experts"]["success"]
-        d = [u - v for u, v in zip(a, b, strict=True)]
-        ci = bootstrap_interval(d)
-        cell = _diff(a, b)
-        if separated(ci):
-            hi, lo = (x, y) if ci[0] > 0 else (y, x)
-            ordered.append(f"{hi} > {lo} ({x} − {y} {cell} pp)")
-        else:
-            most = largest_possible_difference(ci)
-            tail = "" if most is None else _minus(f" (possibly {most:+.1f})")
-            open_.append(f"{x} − {y} {cell}{tail}")
+    ordered, open_ = order_pairs(t)
     return (
         f"- Ordered at {n} seed{'s' * (n != 1)} (the 95% interval of the paired difference "
         f"excludes 0): {', '.join(ordered) or 'none'}.\n"
         "- Not ordered, each with the largest difference the data leave possible (pp): "
         f"{'; '.join(open_) or 'none'}.\n"
     )
-
-
-def _ci_cell(d: dict) -> str:
-    """A paired difference of the data file (``mean``, ``ci95``) as ``+m [lo, hi]``, bold
-    when the interval excludes 0."""
-    lo, hi = d["ci95"]
-    cell = _minus(f"{d['mean']:+.1f} [{lo:+.1f}, {hi:+.1f}]")
-    return f"**{cell}**" if lo > 0 or hi < 0 else cell
 
 
 def results_settings(data: dict) -> str:
@@ -218,7 +168,7 @@ def results_settings(data: dict) -> str:
     ]
     for r in e["rows"]:
         v = r["sets"]
-        zero = _ci_cell(v["zero"]["difference_pp"])
+        zero = ci_cell(v["zero"]["difference_pp"])
         if r["zero_share_of_BE"] is not None:
             share = " / ".join(str(x) for x in r["zero_share_of_BE"])
             without = " / ".join(str(x) for x in r["zero_share_of_BE_without"])
@@ -227,8 +177,8 @@ def results_settings(data: dict) -> str:
             f"| {r['setting']}: {r['paper']} → **{r['quick']}** (`{r['option']}`; "
             f"[rule {r['rule']}]({r['notebook']})) "
             f"| {_seeds(v['lqr-experts@0.6']['with'])}; {_seeds(v['lqr-experts@0.6']['without'])} "
-            f"| {_ci_cell(v['lqr-experts@0.6']['difference_pp'])} "
-            f"| {_ci_cell(v['lqr-experts,R=1000']['difference_pp'])} | {zero} "
+            f"| {ci_cell(v['lqr-experts@0.6']['difference_pp'])} "
+            f"| {ci_cell(v['lqr-experts,R=1000']['difference_pp'])} | {zero} "
             f"| `{r['command_with']}`; without: the same with "
             f"`{' '.join('--set ' + x for x in r['without_adds'])}` |"
         )
@@ -241,6 +191,8 @@ BLOCKS = {
     "PAIRS": results_pairs,
     "ORDER": ordering,
     "BEYOND": results_settings,
+    "CLAIM": pagetext.claim,
+    "FINDINGS": pagetext.findings,
 }
 """Marker name -> renderer: a page's ``<!-- NAME -->`` ... ``<!-- /NAME -->`` block."""
 
