@@ -73,6 +73,19 @@ def _root(tmp_path, methods=tuple(SUCCESS["experts"])):
                 (root / out).mkdir(parents=True)
                 (root / out / "result.json").write_text(json.dumps(_result(m, spec, s, k)))
                 (root / out / "done.json").write_text("{}")
+    if "DARL" in methods and "SA" in methods:  # cross-play: DARL's evader against SA's policy
+        for s, k in zip(SEEDS, (60, 70, 80), strict=True):
+            out = f"seed{s}/crossplay/DARL-vs-SA"
+            inputs = {"seed": s, "evader_method": "DARL", "adversary_method": "SA"}
+            jobs.append(
+                {"id": f"crossplay/DARL-vs-SA/seed{s}", "kind": "crossplay", "out": out}
+                | {"deps": [], "inputs": inputs}
+            )
+            x = _result("DARL", "SA/0", s, k)
+            r = {"evader": "DARL", "adversary_method": "SA", "training_seed": s, "results": [x]}
+            (root / out).mkdir(parents=True)
+            (root / out / "result.json").write_text(json.dumps(r))
+            (root / out / "done.json").write_text("{}")
     stage1 = {"id": "stage1/seed0", "kind": "stage1", "out": "seed0/stage1", "deps": []}
     (root / "seed0" / "stage1").mkdir(parents=True)
     (root / "seed0" / "stage1" / "config.json").write_text(load_config("smoke").to_json())
@@ -98,6 +111,12 @@ def test_entry_holds_every_seed_the_kept_score_and_the_pairs(tmp_path):
     e = D.table1_entry(_root(tmp_path))
     assert e["preset"] == "quick" and e["seeds"] == [0, 1, 2]
     assert e["world"] == "12 s world"  # the Stage I config's step: 4 substeps of 3 s
+    cp = e["crossplay"]
+    assert cp["columns"] == ["experts", "SA/0"] and "DARL" in cp["rows"]
+    darl = cp["rows"].index("DARL")
+    assert cp["success"][darl] == [round(100 * 145 / 300, 1), 70.0]  # pooled over the seeds
+    assert cp["episodes"][darl] == [300, 300]
+    assert cp["success"][cp["rows"].index("BE")][1] is None  # no such job
     darl, be = e["methods"]["DARL"], e["methods"]["BE"]
     assert darl["experts"]["success"] == [50.0, 55.0, 40.0]
     assert darl["experts"]["steady"] == [50.0, 50.0, 45.0] and darl["steady_window"] == 5
@@ -153,14 +172,25 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     assert "the 12 Stage II runs keep 100–100% of their BE's success" in words  # all 90/95/92
     assert "**The kept score** (each run's mean over its last 5 snapshots) orders" in words
     results = (repo / "docs" / "results.md").read_text()
-    assert pages.page_blocks(results) == ["TABLE1", "SEEDS", "PAIRS", "ORDER", "BEYOND"]
+    assert pages.page_blocks(results) == [
+        "TABLE1",
+        "SEEDS",
+        "PAIRS",
+        "BEYOND",
+        "CROSSPLAY",
+        "FINDINGS",
+    ]
     for name in pages.page_blocks(results):
         assert pages.block(results, name) == pages.BLOCKS[name](data), name
-    order = pages.block(results, "ORDER")
-    ordered, unordered = order.splitlines()
+    found = " ".join(pages.block(results, "FINDINGS").split())
+    ordered = found.split("**Ordered at 3 training seeds**", 1)[1].split("**Not ordered**")[0]
+    unordered = found.split("**Not ordered**", 1)[1].split("- **")[0]
     assert "DARL > BE (DARL − BE +28.3 [" in ordered and "MA > BE" in ordered  # every seed above
     assert "DARL − MA +8.3 [−5.0, +20.0] (possibly +20.0)" in unordered
     assert "DARL > MA" not in ordered and "NSA − MA" in unordered
+    crossplay = pages.block(results, "CROSSPLAY")
+    assert "| evader \\ adversaries | `experts` | `SA/0` |" in crossplay
+    assert "| DARL | 48.3 | 70.0 |" in crossplay and "| BE | 20.0 | — |" in crossplay
     # a second run changes nothing
     assert D.write_pages(root, repo) == [
         f"{repo / 'docs' / 'data' / 'results.json'}: table1 already up to date",

@@ -193,7 +193,14 @@ def test_results_page_tables_are_written_from_the_data_file(tmp_path):
 
     page, results = ROOT / "docs" / "results.md", ROOT / "docs" / "data" / "results.json"
     text, data = page.read_text(), json.loads(results.read_text())
-    assert pages.page_blocks(text) == ["TABLE1", "SEEDS", "PAIRS", "ORDER", "BEYOND"]
+    assert pages.page_blocks(text) == [
+        "TABLE1",
+        "SEEDS",
+        "PAIRS",
+        "BEYOND",
+        "CROSSPLAY",
+        "FINDINGS",
+    ]
     for name in pages.page_blocks(text):
         assert pages.block(text, name) == pages.BLOCKS[name](data), name
     assert pages.block(text, "TABLE1") == pages.readme_block((ROOT / "README.md").read_text())

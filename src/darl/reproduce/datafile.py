@@ -7,7 +7,9 @@ whose jobs were restored from committed records reads the same) and returns, per
 success / failure / time-out % per training seed against the experts, the kept score per seed
 (the mean success of the last snapshots, ``eval.steady_window``) when the evaluations carry it,
 the pooled rates, and the success per seed against ``zero``, ``lqr-experts@0.6``,
-``lqr-experts,R=1000`` and ``experts,c=strong``; then every method's success minus BE's and
+``lqr-experts,R=1000`` and ``experts,c=strong``; the cross-play success (each trained evader
+against the experts and every learned adversary policy, pooled over the seeds) when the root
+has it; then every method's success minus BE's and
 the Stage II pairs (:data:`darl.reproduce.pages.PAIRS`, DARL against SA, MA and NSA), paired
 by seed with the 95% percentile bootstrap interval over the seeds and P(X > Y) (rliable's
 probability of improvement), against the experts, ``zero`` and ``lqr-experts,R=1000``. Rates
@@ -132,6 +134,14 @@ def table1_entry(root: str | Path) -> dict:
         }
         out[f"paired_stage2_{spec}_pp"] = {
             f"{a}-{b}": pair(per[a], per[b]) for a, b in pages.PAIRS if a in per and b in per
+        }
+    cp = col.get("crossplay")
+    if cp and any(v is not None for row in cp["success_rate"] for v in row[1:]):
+        out["crossplay"] = {
+            "rows": cp["rows"],
+            "columns": cp["columns"],
+            "success": [[pct(v) for v in row] for row in cp["success_rate"]],
+            "episodes": cp["episodes"],
         }
     steady = {m: e["steady"]["per_seed"] for m, e in methods.items() if "steady" in e}
     if "BE" in steady:

@@ -14,9 +14,10 @@ screen's paragraph) and ``<!-- FINDINGS -->`` (the list under Table 1).
 The results page (``docs/results.md``) carries the same Table 1 block and four more:
 ``<!-- SEEDS -->`` (:func:`results_seeds`: per seed and per adversary set),
 ``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other),
-``<!-- ORDER -->`` (:func:`ordering`: which pairs the data order, and how far the others may
-differ) and ``<!-- BEYOND -->`` (:func:`results_settings`: ``quick``'s settings beyond the
-paper, each with and without). The numbers' formats are :mod:`darl.reproduce.pagefmt`'s.
+``<!-- FINDINGS -->`` (the README's list: which pairs the data order, and how far the others
+may differ, among others) and ``<!-- BEYOND -->`` (:func:`results_settings`: ``quick``'s settings beyond the
+paper, each with and without); ``<!-- CROSSPLAY -->`` (:func:`results_crossplay`) when the
+page has it. The numbers' formats are :mod:`darl.reproduce.pagefmt`'s.
 :func:`update_blocks` rewrites any page's blocks.
 
 Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the blocks of both
@@ -31,7 +32,7 @@ from pathlib import Path
 
 from darl.evaluate.stats import bootstrap_interval, probability_of_improvement
 from darl.reproduce import pagetext
-from darl.reproduce.pagefmt import METHODS, PAIRS, RULES, ci_cell, order_pairs
+from darl.reproduce.pagefmt import METHODS, PAIRS, RULES, ci_cell
 from darl.reproduce.pagefmt import diff as _diff
 from darl.reproduce.pagefmt import mean_ci as _mean_ci
 from darl.reproduce.pagefmt import minus as _minus
@@ -135,23 +136,6 @@ def results_pairs(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def ordering(data: dict) -> str:
-    """The ordering as measured, against the experts: the pairs of :data:`PAIRS` and each
-    Stage II method − BE, paired by seed; a pair is *ordered* when the 95% percentile
-    bootstrap interval of its difference excludes 0, and every other pair is given with the
-    largest difference its interval leaves possible
-    (:func:`darl.evaluate.stats.largest_possible_difference`)."""
-    t = data["table1"]["methods"]
-    n = len(data["table1"]["seeds"])
-    ordered, open_ = order_pairs(t)
-    return (
-        f"- Ordered at {n} seed{'s' * (n != 1)} (the 95% interval of the paired difference "
-        f"excludes 0): {', '.join(ordered) or 'none'}.\n"
-        "- Not ordered, each with the largest difference the data leave possible (pp): "
-        f"{'; '.join(open_) or 'none'}.\n"
-    )
-
-
 def results_settings(data: dict) -> str:
     """The results page's table of ``quick``'s settings beyond the paper (the data file's
     ``settings_beyond_paper``, written by ``scripts/record_settings.py``): per setting the
@@ -185,12 +169,29 @@ def results_settings(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def results_crossplay(data: dict) -> str:
+    """The results page's cross-play table: each trained evader's success (%) against the
+    experts and every learned adversary policy (``SA/0``: SA's policy 0), pooled over the
+    seeds (the data file's ``table1.crossplay``)."""
+    cp = data["table1"].get("crossplay")
+    if cp is None:
+        return "No cross-play is recorded in the data file for this Table 1.\n"
+    lines = [
+        "| evader \\ adversaries | " + " | ".join(f"`{c}`" for c in cp["columns"]) + " |",
+        "|---" * (len(cp["columns"]) + 1) + "|",
+    ]
+    for e, row in zip(cp["rows"], cp["success"], strict=True):
+        cells = ["—" if v is None else f"{v:.1f}" for v in row]
+        lines.append(f"| {e} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 BLOCKS = {
     "TABLE1": readme_table1,
     "SEEDS": results_seeds,
     "PAIRS": results_pairs,
-    "ORDER": ordering,
     "BEYOND": results_settings,
+    "CROSSPLAY": results_crossplay,
     "CLAIM": pagetext.claim,
     "FINDINGS": pagetext.findings,
 }
