@@ -166,6 +166,12 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     assert pages.page_blocks(readme) == ["TABLE1", "CLAIM", "FINDINGS"]
     for name in pages.page_blocks(readme):
         assert pages.block(readme, name) == pages.BLOCKS[name](data), name
+    # the shipped data file's rule was played in the 15 s world: no row beside a 12 s table
+    assert "`sensed-reactive` rule" not in pages.readme_block(readme)
+    ruled = data | {"rule_evaders": {"12 s world": {"sensed-reactive": {"experts": 35.8}}}}
+    assert "| `sensed-reactive` rule (not in the paper) | — | 35.8 (one rule) |" in (
+        pages.readme_table1(ruled)
+    )
     words = " ".join(readme.split())  # the sentences are wrapped
     assert "Measured at `quick` over 3 training seeds in the 12 s world" in words
     assert "DARL is above its BE on 3 of 3 seeds" in words  # 50-10, 55-30, 40-20

@@ -2,8 +2,9 @@
 number of the README's Table 1 and of the results page's tables comes from one source.
 
 :func:`readme_table1` renders the block between ``<!-- TABLE1 -->`` and ``<!-- /TABLE1 -->``
-from the file's ``table1`` (and ``table1_paper_learner``, ``paper_table1``,
-``rule_evaders``) entries: per method the mean success over the training seeds with a 95%
+from the file's ``table1`` (and ``table1_paper_learner``, ``paper_table1``, and
+``rule_evaders``, by world: the rule's row only when it was played in the table's world)
+entries: per method the mean success over the training seeds with a 95%
 percentile bootstrap interval over the seeds (:func:`darl.evaluate.stats.bootstrap_interval`,
 inside [0, 100]), and the difference from BE paired by seed with its bootstrap interval.
 :func:`update_readme` rewrites the block in place; :func:`readme_block` reads it back (the
@@ -76,9 +77,11 @@ def readme_table1(data: dict) -> str:
         if old is not None:
             row += f" {_mean_ci(old['methods'][m]['experts']['success'])} |"
         lines.append(row)
-    rule_rate = data["rule_evaders"]["sensed-reactive"]["experts"]
-    tail = f"| `sensed-reactive` rule (not in the paper) | — | {rule_rate:g} (one rule) | |"
-    lines.append(tail + " |" * ((old is not None) + 2 * steady))
+    rule = data.get("rule_evaders", {}).get(t.get("world", "15 s world"), {})
+    if "sensed-reactive" in rule:  # the rule's row only where it was played in the same world
+        rule_rate = rule["sensed-reactive"]["experts"]
+        tail = f"| `sensed-reactive` rule (not in the paper) | — | {rule_rate:g} (one rule) | |"
+        lines.append(tail + " |" * ((old is not None) + 2 * steady))
     return "\n".join(lines) + "\n"
 
 
