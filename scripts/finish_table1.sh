@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# Table 1 over training seeds 0-9 at `quick` (pre-registered in docs/notebook.md, "Table 1 over
+# ten seeds"): the steps after every validation job is in. Run from the checkout's root, once:
+#
+#   bash scripts/finish_table1.sh            # ROOT=runs/t1/root CODE=e98efe4 by default
+#
+# 1. the validation pass again with the frozen code of the records (it must find nothing left
+#    to run; it stops here if a job is missing);
+# 2. the second pass: the test (the calibrated experts and experts,c=strong), read once;
+# 3. the sensed-reactive rule on seed 0's test episodes in the same world, into results.json
+#    rule_evaders["12 s world"] (its Table 1 row);
+# 4. the 15 s world's Table 1 kept under table1_15s_world, table1_paper_learner dropped (its
+#    column belongs to that table), then `darl report ROOT --pages`: results.json table1 and
+#    the README's and results page's generated blocks;
+# 5. the zoo: evaders replaying their seed-0 cells (tests/test_zoo_cells.py).
+# The pages' hand-written lines (the README's results box, results.md's box and Setup) are
+# left to edit by hand; the script says so at the end.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+CODE=${CODE:-e98efe4}
+ROOT=${ROOT:-runs/t1/root}
+WT=${WT:-/work/t1}
+REC=src/darl/data/records/quick
+PY=.venv/bin/python
+[ -d "$WT/src/darl" ] || git worktree add "$WT" "$CODE"
+[ "$(git -C "$WT" rev-parse --short=7 HEAD)" = "${CODE:0:7}" ] || { echo "$WT is not at $CODE"; exit 1; }
+old() { PYTHONPATH="$WT/src" .venv/bin/darl "$@"; }
+
+echo "== 1. validation pass (nothing may be left to run) =="
+old reproduce --preset quick --seeds 10 --out "$ROOT" --records "$REC" --validation-only --no-report \
+  | tee "$ROOT/finish_validation.log"
+if grep -q "^\[run " "$ROOT/finish_validation.log"; then
+  echo "validation jobs were still missing and have run now: rerun this script"; exit 1
+fi
+
+echo "== 2. the test, read once =="
+old reproduce --preset quick --seeds 10 --out "$ROOT" --records "$REC" | tee "$ROOT/finish_test.log"
+
+echo "== 3. the sensed-reactive rule in the same world =="
+.venv/bin/darl evaluate --preset quick --evader sensed-reactive --adversaries experts \
+  --adversaries zero --adversaries "lqr-experts,R=1000" --adversaries "experts,c=strong" \
+  --episodes 1000 --seed 10000 --out "$ROOT/../rule"
+$PY - "$ROOT/../rule/evaluation.json" <<'PY'
+import json, sys
+rows = json.load(open(sys.argv[1]))
+rate = {r["adversaries"]: round(100 * r["success"]["rate"], 1) for r in rows}
+p = "docs/data/results.json"
+d = json.load(open(p))
+d.setdefault("rule_evaders", {})["12 s world"] = {
+    "source": "scripts/finish_table1.sh: darl evaluate --preset quick --evader sensed-reactive "
+    "(1000 episodes, episode seed 10000: training seed 0's test starts)",
+    "sensed-reactive": {
+        "experts": rate["experts"],
+        "zero": rate["zero"],
+        "lqr_experts_R1000": rate["lqr-experts,R=1000"],
+        "experts_strong": rate["experts,c=strong"],
+    },
+}
+if d.get("table1", {}).get("world", "15 s world") == "15 s world":
+    d["table1_15s_world"] = d.pop("table1")
+d.pop("table1_paper_learner", None)
+open(p, "w").write(json.dumps(d, indent=1, ensure_ascii=False) + "\n")
+print(rate)
+PY
+
+echo "== 4. the pages =="
+.venv/bin/darl report "$ROOT" --pages \
+  --command "darl reproduce --preset quick --seeds 10 --out OUT --records $REC"
+
+echo "== 5. the zoo's seed-0 cells =="
+$PY -m pytest -q -p no:xdist -m slow tests/test_zoo_cells.py
+
+echo "done. By hand: the README's results box and the explanation under its Table 1,"
+echo "docs/results.md's box, Setup and the Table 1 command; then the default suite."
