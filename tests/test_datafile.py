@@ -157,6 +157,9 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     )
     out = capsys.readouterr().out
     assert "README.md: rewritten" in out and "results.md: rewritten" in out
+    assert "table1.png: drawn" in out
+    png = (repo / D.FIGURE).read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     data = json.loads((repo / "docs" / "data" / "results.json").read_text())
     assert data["table1"]["command"] == "darl reproduce X" and data["table1"]["seeds"] == [0, 1, 2]
     readme = (repo / "README.md").read_text()
@@ -200,6 +203,7 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     # a second run changes nothing
     assert D.write_pages(root, repo) == [
         f"{repo / 'docs' / 'data' / 'results.json'}: table1 already up to date",
+        f"{repo / D.FIGURE}: already up to date",
         f"{repo / 'README.md'}: already up to date",
         f"{repo / 'docs' / 'results.md'}: already up to date",
     ]

@@ -17,7 +17,8 @@ are in % rounded to 0.1; only numbers the jobs wrote are used, and a method with
 left out.
 
 :func:`write_pages` stores that entry under a key of the data file and rewrites the README's
-and the results page's blocks (:mod:`darl.reproduce.pages`): ``darl report ROOT --pages``.
+and the results page's blocks (:mod:`darl.reproduce.pages`) and draws the results page's
+Table 1 figure (:func:`draw_figure`): ``darl report ROOT --pages``.
 """
 
 from __future__ import annotations
@@ -25,12 +26,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from darl.evaluate.stats import paired_differences
+from darl.evaluate.protocol import PAPER_TABLE1
+from darl.evaluate.stats import bootstrap_interval, paired_differences
 from darl.files import atomic_write_text, read_json
 from darl.reproduce import pages
 from darl.reproduce.tables import collect
 from darl.runfmt.config import config_from_json
-from darl.viz.figures import job_done, plan_jobs
+from darl.viz.figures import job_done, plan_jobs, seeds_png
 
 SETS = {
     "zero": "zero_success",
@@ -151,6 +153,53 @@ def table1_entry(root: str | Path) -> dict:
     return out
 
 
+FIGURE = "docs/images/table1.png"
+"""The results page's Table 1 figure, drawn by :func:`write_pages` from the entry."""
+
+
+def draw_figure(entry: dict, path: str | Path) -> bool:
+    """Draw Table 1's figure from a data-file entry: every training seed as a dot per method,
+    the mean with its 95% percentile bootstrap interval, the paper's value beside it
+    (:func:`darl.viz.figures.seeds_png`). False when the entry has no method."""
+    methods = {}
+    for m in pages.METHODS:
+        if m not in entry["methods"]:
+            continue
+        values = entry["methods"][m]["experts"]["success"]
+        per = {
+            str(k): v / 100 for k, v in zip(entry["seeds"], values, strict=True) if v is not None
+        }
+        if not per:
+            continue
+        ci = bootstrap_interval(list(per.values()))
+        methods[m] = {
+            "available": True,
+            "success": {
+                "per_seed": per,
+                "seed_mean": sum(per.values()) / len(per),
+                "seed_ci95": None if ci is None else list(ci),
+            },
+        }
+    n = len(entry["seeds"])
+    world = f", {entry['world']}" if entry.get("world") else ""
+    title = f"Success per training seed: {entry.get('preset') or 'quick'}, {n} seeds{world}"
+    return seeds_png({"methods": methods}, path, paper=PAPER_TABLE1, title=title)
+
+
+def _redraw(entry: dict, path: Path) -> str | None:
+    """Draw the figure beside ``path`` and put it in place when its bytes changed: "drawn",
+    "already up to date", or None (nothing to draw)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".new" + path.suffix)
+    if not draw_figure(entry, tmp):
+        return None
+    if path.is_file() and path.read_bytes() == tmp.read_bytes():
+        tmp.unlink()
+        return "already up to date"
+    tmp.replace(path)
+    return "drawn"
+
+
 def write_pages(
     root: str | Path,
     repo: str | Path = ".",
@@ -189,6 +238,9 @@ def write_pages(
     else:
         lines.append(f"{data_path}: {key} already up to date")
     if key == "table1":
+        drawn = _redraw(entry, repo / FIGURE)
+        if drawn:
+            lines.append(f"{repo / FIGURE}: {drawn}")
         for page in pages.PAGES:
             changed = pages.update_blocks(repo / page, data_path)
             lines.append(f"{repo / page}: " + ("rewritten" if changed else "already up to date"))

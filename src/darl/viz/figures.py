@@ -179,7 +179,12 @@ def render_examples(root: Path, plan: dict, out: Path) -> tuple[list[dict], list
     return made, notes
 
 
-def seeds_png(collected: dict, path: str | os.PathLike, paper: dict | None = None) -> bool:
+def seeds_png(
+    collected: dict,
+    path: str | os.PathLike,
+    paper: dict | None = None,
+    title: str = "Success per training seed",
+) -> bool:
     """Success % against the experts per method: every training seed as a dot, the mean over
     seeds with its 95% percentile bootstrap interval (``seed_ci95``) as a bar, and beside it
     the paper's Table 1 value (``paper``: ``{method: (failure %, success %)}``, default
@@ -236,7 +241,7 @@ def seeds_png(collected: dict, path: str | os.PathLike, paper: dict | None = Non
             )
             shown_paper = True
     ax.set_xticks(range(len(ms)), ms)
-    ax.set(ylabel="success % vs the experts", ylim=(-3, 103), title="Success per training seed")
+    ax.set(ylabel="success % vs the experts", ylim=(-3, 103), title=title)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     _save(fig, path)
