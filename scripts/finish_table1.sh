@@ -11,9 +11,10 @@
 #    rule_evaders["12 s world"] (its Table 1 row);
 # 4. the 15 s world's Table 1 kept under table1_15s_world, table1_paper_learner dropped (its
 #    column belongs to that table), then `darl report ROOT --pages`: results.json table1 and
-#    the README's and results page's generated blocks;
+#    the README's and results page's generated blocks, with the jobs' code and machine for the
+#    results page's Setup (MACHINE overrides the default words);
 # 5. the zoo: evaders replaying their seed-0 cells (tests/test_zoo_cells.py).
-# The pages' hand-written lines (the README's results box, results.md's box and Setup) are
+# The pages' hand-written lines (the README's results box, results.md's box) are
 # left to edit by hand; the script says so at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -67,8 +68,20 @@ echo "== 4. the pages =="
 .venv/bin/darl report "$ROOT" --pages \
   --command "darl reproduce --preset quick --seeds 10 --out OUT --records $REC"
 
+# the code and machine of the jobs (a root holds neither; the records hold the commit)
+MACHINE=${MACHINE:-2-core AMD EPYC CPUs without GPU, 23 GB (machines of one kind; see the notebook for which seed ran where)}
+$PY - "$CODE" "$MACHINE" <<'PY'
+import json, sys
+p = "docs/data/results.json"
+d = json.load(open(p))
+d["table1"]["code"] = f"`{sys.argv[1]}` (the commit in every job's record.json)"
+d["table1"]["machine"] = sys.argv[2]
+open(p, "w").write(json.dumps(d, indent=1, ensure_ascii=False) + "\n")
+PY
+$PY -m darl.reproduce.pages
+
 echo "== 5. the zoo's seed-0 cells =="
 $PY -m pytest -q -p no:xdist -m slow tests/test_zoo_cells.py
 
 echo "done. By hand: the README's results box and the explanation under its Table 1,"
-echo "docs/results.md's box, Setup and the Table 1 command; then the default suite."
+echo "docs/results.md's box and the Table 1 command; then the default suite."

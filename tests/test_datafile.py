@@ -89,7 +89,10 @@ def _root(tmp_path, methods=tuple(SUCCESS["experts"])):
     stage1 = {"id": "stage1/seed0", "kind": "stage1", "out": "seed0/stage1", "deps": []}
     (root / "seed0" / "stage1").mkdir(parents=True)
     (root / "seed0" / "stage1" / "config.json").write_text(load_config("smoke").to_json())
-    (root / "seed0" / "stage1" / "done.json").write_text("{}")
+    (root / "seed0" / "stage1" / "done.json").write_text(
+        json.dumps({"finished_utc": "2026-12-25T10:06:24+00:00"})
+    )
+    (root / "seed0" / "stage1" / "versions.json").write_text(json.dumps({"jax": "0.10.2"}))
     jobs.append(stage1 | {"inputs": {"seed": 0}})
     plan = {"preset": "quick", "seeds": 3, "methods": list(methods), "jobs": jobs}
     (root / "plan.json").write_text(json.dumps(plan))
@@ -187,10 +190,16 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
         "PAIRS",
         "BEYOND",
         "CROSSPLAY",
+        "SETUP",
         "FINDINGS",
     ]
     for name in pages.page_blocks(results):
         assert pages.block(results, name) == pages.BLOCKS[name](data), name
+    setup = pages.block(results, "SETUP")
+    assert "| training seeds | 0, 1, 2 |" in setup and "| world | the 12 s world: " in setup
+    assert data["table1"]["jobs_run"] == {"finished_utc": ["2026-12-25"] * 2, "jax": ["0.10.2"]}
+    assert "finished 2026-12-25, on" in setup and "JAX 0.10.2." in setup
+    assert "the code of a commit not recorded" in setup  # a root does not hold its commit
     found = " ".join(pages.block(results, "FINDINGS").split())
     ordered = found.split("**Ordered at 3 training seeds**", 1)[1].split("**Not ordered**")[0]
     unordered = found.split("**Not ordered**", 1)[1].split("- **")[0]

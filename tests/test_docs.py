@@ -199,13 +199,17 @@ def test_results_page_tables_are_written_from_the_data_file(tmp_path):
         "PAIRS",
         "BEYOND",
         "CROSSPLAY",
+        "SETUP",
         "FINDINGS",
     ]
     for name in pages.page_blocks(text):
         assert pages.block(text, name) == pages.BLOCKS[name](data), name
     assert pages.block(text, "TABLE1") == pages.readme_block((ROOT / "README.md").read_text())
     seeds = pages.block(text, "SEEDS")
-    bad = text.replace(seeds, seeds.replace("63.2 / 41.7", "63.3 / 41.7", 1))
+    darl = next(line for line in seeds.splitlines() if line.startswith("| DARL |"))
+    cell = darl.split(" | ")[1]  # DARL's success per seed
+    digit = next(c for c in cell if c.isdigit() and c != "9")
+    bad = text.replace(seeds, seeds.replace(darl, darl.replace(cell, cell.replace(digit, "9", 1))))
     assert bad != text
     (tmp_path / "docs" / "data").mkdir(parents=True)
     (tmp_path / "docs" / "results.md").write_text(bad)
@@ -215,6 +219,10 @@ def test_results_page_tables_are_written_from_the_data_file(tmp_path):
         tmp_path / "docs" / "results.md", tmp_path / "docs/data/results.json"
     )
     assert (tmp_path / "docs" / "results.md").read_text() == text
+    setup = pages.block(text, "SETUP")  # the seeds and the interval's words follow table1
+    n = len(data["table1"]["seeds"])
+    assert f"| training seeds | {', '.join(str(k) for k in data['table1']['seeds'])} |" in setup
+    assert f"the mean over the {n} seeds" in setup and f"{n} × {n} pairs" in setup
     beyond = pages.block(text, "BEYOND")
     assert "| **+34.9 [+32.6, +37.4]** |" in beyond  # rule 16 on lqr-experts@0.6
     assert pages.block(text.replace("+34.9 [", "+34.8 [", 1), "BEYOND") != pages.results_settings(

@@ -12,7 +12,10 @@ against the experts and every learned adversary policy, pooled over the seeds) w
 has it; then every method's success minus BE's and
 the Stage II pairs (:data:`darl.reproduce.pages.PAIRS`, DARL against SA, MA and NSA), paired
 by seed with the 95% percentile bootstrap interval over the seeds and P(X > Y) (rliable's
-probability of improvement), against the experts, ``zero`` and ``lqr-experts,R=1000``. Rates
+probability of improvement), against the experts, ``zero`` and ``lqr-experts,R=1000``; and
+``jobs_run``, the dates the jobs finished and their JAX versions (the code's commit is not in
+a root: the records hold it, and the results page's Setup reads it from ``code``, set by
+whoever stores the entry). Rates
 are in % rounded to 0.1; only numbers the jobs wrote are used, and a method without results is
 left out.
 
@@ -113,6 +116,21 @@ def _world(root: Path, plan: dict) -> str | None:
     return None
 
 
+def _jobs_run(root: Path, plan: dict) -> dict:
+    """When and with what the root's finished jobs ran: the first and last ``finished_utc``
+    dates of their ``done.json`` and the JAX versions of their ``versions.json``."""
+    dates, jax = [], set()
+    for j in plan["jobs"]:
+        if not job_done(root, j):
+            continue
+        dates.append(read_json(root / j["out"] / "done.json").get("finished_utc", "")[:10])
+        v = root / j["out"] / "versions.json"
+        if v.is_file():
+            jax.add(read_json(v).get("jax", "?"))
+    dates = sorted(d for d in dates if d)
+    return {"finished_utc": [dates[0], dates[-1]] if dates else None, "jax": sorted(jax)}
+
+
 def table1_entry(root: str | Path) -> dict:
     """The Table 1 entry of the reproduction root ``root`` (see the module)."""
     root = Path(root)
@@ -126,6 +144,7 @@ def table1_entry(root: str | Path) -> dict:
     world = _world(root, plan)
     if world:
         out["world"] = world
+    out["jobs_run"] = _jobs_run(root, plan)
     for m, e in methods.items():
         out["methods"][m] = _row(e, order, _causes_by_seed(root, plan, m), sens, m)
     sets = {"experts": methods, **{s: sens[s] for s in PAIR_SETS[1:] if s in sens}}

@@ -17,8 +17,9 @@ The results page (``docs/results.md``) carries the same Table 1 block and four m
 ``<!-- PAIRS -->`` (:func:`results_pairs`: the Stage II methods against each other),
 ``<!-- FINDINGS -->`` (the README's list: which pairs the data order, and how far the others
 may differ, among others) and ``<!-- BEYOND -->`` (:func:`results_settings`: ``quick``'s settings beyond the
-paper, each with and without); ``<!-- CROSSPLAY -->`` (:func:`results_crossplay`) when the
-page has it. The numbers' formats are :mod:`darl.reproduce.pagefmt`'s.
+paper, each with and without); ``<!-- CROSSPLAY -->`` (:func:`results_crossplay`) and
+``<!-- SETUP -->`` (:func:`results_setup`: the seeds, world, test, code and machine of the
+Table 1) when the page has them. The numbers' formats are :mod:`darl.reproduce.pagefmt`'s.
 :func:`update_blocks` rewrites any page's blocks.
 
 Run ``python -m darl.reproduce.pages`` from the repository root to rewrite the blocks of both
@@ -189,12 +190,68 @@ def results_crossplay(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def results_setup(data: dict) -> str:
+    """The results page's Setup table: the data file's ``setup`` (the preset, the test, the
+    experts' controller, the world's description) and the Table 1 entry's seeds, world, code,
+    machine and the dates and JAX versions its jobs ran with (``jobs_run``); the interval
+    row's words follow the number of seeds."""
+    s, t = data["setup"], data["table1"]
+    n, preset = len(t["seeds"]), t.get("preset") or s["preset"]
+    world = t.get("world", "15 s world")
+    run = t.get("jobs_run") or {}
+    dates = run.get("finished_utc")
+    when = "" if not dates else f", finished {' to '.join(dict.fromkeys(dates))}"
+    jax = ", ".join(run.get("jax") or []) or "not recorded"
+    few = (
+        f" With {n} seeds this interval is close to the range of the seeds' values, and it "
+        "under-covers."
+        if n <= 5
+        else ""
+    )
+    rows = [
+        ("preset", f"`{preset}` (`src/darl/runfmt/presets/{preset}.toml`): {s['preset_summary']}"),
+        ("training seeds", ", ".join(str(k) for k in t["seeds"])),
+        ("world", f"the {world}: {s['worlds'][world]}"),
+        (
+            "test",
+            "[spec.md](spec.md) §5: 1 m collision radius, 3 m goal threshold, 1024 steps, the "
+            f"expert blocker and collider; {s['test_episodes_per_method_and_seed']} episodes "
+            f"per method and seed, episode seed {s['episode_seed']}; learned evaders "
+            + (
+                "sample their actions, as in the paper"
+                if s["evader_actions"] == "sample"
+                else "play their mean actions"
+            ),
+        ),
+        (
+            "experts' controller c()",
+            f"`{s['experts_controller']}` {s['experts_controller_note']}, sha256 "
+            f"`{s['experts_controller_sha256']}`",
+        ),
+        (
+            "intervals",
+            f"the mean over the {n} seeds with its 95% percentile bootstrap interval over the "
+            "seeds (10 000 resamples), as in the README; differences are paired by seed."
+            f"{few} P(X > Y), as rliable defines it: the share of the {n} × {n} pairs of seeds "
+            "in which X's run beats Y's (ties count half)",
+        ),
+        (
+            "code and machine",
+            f"the jobs ran with the code of {t.get('code', 'a commit not recorded')}{when}, on "
+            f"{t.get('machine', 'a machine not recorded')}, JAX {jax}. On another machine the "
+            "same seed lands elsewhere ([index.md](index.md))",
+        ),
+    ]
+    return "| | |\n|---|---|\n" + "".join(f"| {k} | {v} |\n" for k, v in rows)
+
+
 BLOCKS = {
     "TABLE1": readme_table1,
     "SEEDS": results_seeds,
     "PAIRS": results_pairs,
     "BEYOND": results_settings,
     "CROSSPLAY": results_crossplay,
+    "SETUP": results_setup,
     "CLAIM": pagetext.claim,
     "FINDINGS": pagetext.findings,
 }
