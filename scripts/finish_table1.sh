@@ -9,8 +9,9 @@
 # 2. the second pass: the test (the calibrated experts and experts,c=strong), read once;
 # 3. the sensed-reactive rule on seed 0's test episodes in the same world, into results.json
 #    rule_evaders["12 s world"] (its Table 1 row);
-# 4. the 15 s world's Table 1 kept under table1_15s_world, table1_paper_learner dropped (its
-#    column belongs to that table), then `darl report ROOT --pages`: results.json table1 and
+# 4. the 15 s world's Table 1 kept under table1_15s_world, table1_paper_learner marked as that
+#    world's (the pages show it beside a table of its world only), then `darl report ROOT
+#    --pages`: results.json table1 and
 #    the README's and results page's generated blocks, with the jobs' code and machine for the
 #    results page's Setup (MACHINE overrides the default words);
 # 5. the zoo: evaders replaying their seed-0 cells (tests/test_zoo_cells.py).
@@ -59,7 +60,9 @@ d.setdefault("rule_evaders", {})["12 s world"] = {
 }
 if d.get("table1", {}).get("world", "15 s world") == "15 s world":
     d["table1_15s_world"] = d.pop("table1")
-d.pop("table1_paper_learner", None)
+    rec = d["setup"]["recorded_at_commits"]
+    rec["table1_15s_world"] = rec.pop("table1")
+d.get("table1_paper_learner", {}).setdefault("world", "15 s world")  # shown beside its own
 open(p, "w").write(json.dumps(d, indent=1, ensure_ascii=False) + "\n")
 print(rate)
 PY

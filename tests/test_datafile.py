@@ -169,7 +169,7 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     assert pages.readme_block(readme) == pages.readme_table1(data)
     assert "kept score (mean of the last 5 snapshots)" in readme
     assert "| DARL | 48.5 | 48.3 [" in readme  # mean of 50, 55, 40
-    assert pages.page_blocks(readme) == ["TABLE1", "CLAIM", "FINDINGS"]
+    assert pages.page_blocks(readme) == ["TABLE1", "CLAIM", "FINDINGS", "NOTE"]
     for name in pages.page_blocks(readme):
         assert pages.block(readme, name) == pages.BLOCKS[name](data), name
     # the shipped data file's rule was played in the 15 s world: no row beside a 12 s table
@@ -183,6 +183,12 @@ def test_pages_command_rewrites_the_data_and_both_pages(tmp_path, capsys):
     assert "DARL is above its BE on 3 of 3 seeds" in words  # 50-10, 55-30, 40-20
     assert "the 12 Stage II runs keep 100–100% of their BE's success" in words  # all 90/95/92
     assert "**The kept score** (each run's mean over its last 5 snapshots) orders" in words
+    note = " ".join(pages.block(readme, "NOTE").split())
+    assert "`darl reproduce X`, trained and tested in the 12 s world" in note
+    assert "mean of the 3 training seeds' rates" in note and "under-covers" in note
+    assert "The kept score is each run's mean success over the last 5 actor snapshots" in note
+    assert "paper's evader learner" not in note  # the shipped data file's is the 15 s world's
+    assert "paper's evader learner" not in pages.readme_block(readme)
     results = (repo / "docs" / "results.md").read_text()
     assert pages.page_blocks(results) == [
         "TABLE1",

@@ -175,8 +175,8 @@ def test_readme_sentences_with_numbers_are_written_from_the_data_file():
 
     text = README.read_text(encoding="utf-8")
     data = json.loads((ROOT / "docs" / "data" / "results.json").read_text())
-    assert pages.page_blocks(text) == ["TABLE1", "CLAIM", "FINDINGS"]
-    for name in ("CLAIM", "FINDINGS"):
+    assert pages.page_blocks(text) == ["TABLE1", "CLAIM", "FINDINGS", "NOTE"]
+    for name in ("CLAIM", "FINDINGS", "NOTE"):
         block = pages.block(text, name)
         assert block == pages.BLOCKS[name](data), name
         digit = next(c for c in block if c.isdigit() and c != "9")

@@ -75,3 +75,13 @@ def order_pairs(t: dict, score: str = "success") -> tuple[list[str], list[str]]:
             tail = "" if most is None else minus(f" (possibly {most:+.1f})")
             open_.append(f"{x} − {y} {cell}{tail}")
     return ordered, open_
+
+
+def same_world(entry: dict | None, table: dict) -> dict | None:
+    """``entry`` (another Table 1 entry of the data file) when it was measured in ``table``'s
+    world (an entry without ``world`` is the 15 s world's), else ``None``: a column or row
+    sits beside a table of the same world only."""
+    if entry is None:
+        return None
+    world = table.get("world", "15 s world")
+    return entry if entry.get("world", "15 s world") == world else None

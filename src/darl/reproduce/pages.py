@@ -3,7 +3,8 @@ number of the README's Table 1 and of the results page's tables comes from one s
 
 :func:`readme_table1` renders the block between ``<!-- TABLE1 -->`` and ``<!-- /TABLE1 -->``
 from the file's ``table1`` (and ``table1_paper_learner``, ``paper_table1``, and
-``rule_evaders``, by world: the rule's row only when it was played in the table's world)
+``rule_evaders``, by world: the paper-learner column and the rule's row only when they were
+measured in the table's world)
 entries: per method the mean success over the training seeds with a 95%
 percentile bootstrap interval over the seeds (:func:`darl.evaluate.stats.bootstrap_interval`,
 inside [0, 100]), and the difference from BE paired by seed with its bootstrap interval.
@@ -34,7 +35,7 @@ from pathlib import Path
 
 from darl.evaluate.stats import bootstrap_interval, probability_of_improvement
 from darl.reproduce import pagetext
-from darl.reproduce.pagefmt import METHODS, PAIRS, RULES, ci_cell
+from darl.reproduce.pagefmt import METHODS, PAIRS, RULES, ci_cell, same_world
 from darl.reproduce.pagefmt import diff as _diff
 from darl.reproduce.pagefmt import mean_ci as _mean_ci
 from darl.reproduce.pagefmt import minus as _minus
@@ -47,7 +48,8 @@ _RULES = RULES
 
 def readme_table1(data: dict) -> str:
     """The README's Table 1 block (without the markers) from the results data ``data``."""
-    t, old = data["table1"], data.get("table1_paper_learner")
+    t = data["table1"]
+    old = same_world(data.get("table1_paper_learner"), t)
     n = len(t["seeds"])
     steady = all("steady" in t["methods"][m]["experts"] for m in METHODS if m not in _RULES)
     head = (
@@ -254,6 +256,7 @@ BLOCKS = {
     "SETUP": results_setup,
     "CLAIM": pagetext.claim,
     "FINDINGS": pagetext.findings,
+    "NOTE": pagetext.table1_note,
 }
 """Marker name -> renderer: a page's ``<!-- NAME -->`` ... ``<!-- /NAME -->`` block."""
 

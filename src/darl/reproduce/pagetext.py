@@ -8,6 +8,8 @@ and darl's, by mean, with the pairs the seeds separate. :func:`findings` is the 
 the README's Table 1: each Stage II method's gain over BE beside the paper's, the pairs
 ordered and not, the kept score's ordering, what the Stage II evaders keep of BE against
 ``zero`` (the acceptance line: at least 90% on every run), and how the learned evaders fail.
+:func:`table1_note` is the paragraph under the README's Table 1: the protocol, the command,
+the world, the dates, what the intervals are for this many seeds and what each column is.
 Intervals are the 95% percentile bootstrap over the training seeds
 (:mod:`darl.reproduce.pagefmt`).
 """
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 import textwrap
 
-from darl.reproduce.pagefmt import METHODS, STAGE2, diff, minus, order_pairs, paper
+from darl.reproduce.pagefmt import METHODS, STAGE2, diff, minus, order_pairs, paper, same_world
 
 KEEP = 90
 """The share of BE's success against ``zero`` (%) that every Stage II evader must keep."""
@@ -156,3 +158,63 @@ def findings(data: dict) -> str:
         )
     lines += [_kept(t), _fails(t)]
     return _wrap("".join(lines))
+
+
+STEADY_RULE = (
+    "docs/notebook.md#a-steadier-score-per-run-0423-utc-rule-6-keeps-the-mean-of-the-last-5-"
+    "snapshots-the-runs-own-noise-is-small"
+)
+"""The notebook section of the rule that chose the kept score (README-relative link)."""
+
+
+def table1_note(data: dict) -> str:
+    """The paragraph under the README's Table 1 (see the module)."""
+    t, s = data["table1"], data["setup"]
+    n = len(t["seeds"])
+    words = t["command"].split()
+    for k in range(len(words) - 1):  # the reader's own output folder
+        if words[k] == "--out":
+            words[k + 1] = "OUT"
+    command = " ".join(words)
+    run = t.get("jobs_run") or {}
+    dates = run.get("finished_utc")
+    when = f" ({' to '.join(dict.fromkeys(dates))})" if dates else ""
+    few = f" but with {n} seeds it is close to the range of the seeds and under-covers" * (n <= 5)
+    text = (
+        "All numbers are success rates in % on the paper's test protocol: 1 m collision radius, "
+        "3 m goal radius, 1024 steps, against the expert blocker and collider calibrated to the "
+        "paper's strength ([docs/spec.md](docs/spec.md) §5). Each method and seed gets "
+        f"{s['test_episodes_per_method_and_seed']} test episodes, and learned evaders "
+        + (
+            "sample their actions, as in the paper. "
+            if s["evader_actions"] == "sample"
+            else "play their mean actions. "
+        )
+        + f'"Ours: `{t.get("preset") or "quick"}`" is one command, `{command}`, trained and '
+        f"tested in the {t.get('world', '15 s world')} on the 2-core CPU{when}. Each cell is the "
+        f"mean of the {n} training seeds' rates with a 95% percentile bootstrap interval over "
+        f"the seeds (10 000 resamples; it stays inside [0, 100]{few})."
+    )
+    w = t["methods"]["DARL"].get("steady_window")
+    if w and "steady" in t["methods"]["DARL"]["experts"]:
+        text += (
+            f" The kept score is each run's mean success over the last {w} actor snapshots of "
+            f"its training, each played on a {w}th of the same episodes (chosen before the runs "
+            f"as the steadier score: [notebook]({STEADY_RULE})); the final weights' score is "
+            "the paper's."
+        )
+    if same_world(data.get("table1_paper_learner"), t) is not None:
+        text += (
+            " The last column is the same command with the paper's evader learner settings, "
+            "measured 2026-12-17/18."
+        )
+    if "sensed-reactive" in data.get("rule_evaders", {}).get(t.get("world", "15 s world"), {}):
+        text += (
+            " The rule's row is darl's `sensed-reactive` evader (nothing learned) on training "
+            "seed 0's test episodes in the same world."
+        )
+    text += (
+        " The table is written from [docs/data/results.json](docs/data/results.json) by "
+        "`python -m darl.reproduce.pages`, and the test suite fails when the two disagree.\n"
+    )
+    return _wrap(text)
