@@ -253,3 +253,58 @@ def test_settings_beyond_the_paper_are_rebuilt_from_the_committed_study_files(tm
 
     for row in mod.ROWS:
         load_config("quick", row["with"]), load_config("quick", row["without"])
+
+
+def _data_numbers() -> set[float]:
+    """Every number in the committed data files of docs/data (values and the numbers inside
+    their strings), rounded to 0.1, without sign."""
+    found: set[float] = set()
+
+    def walk(x):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                walk(k)
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+        elif isinstance(x, bool):
+            return
+        elif isinstance(x, int | float):
+            found.add(round(abs(float(x)), 1))
+        elif isinstance(x, str):
+            found.update(round(float(m), 1) for m in re.findall(r"\d+(?:\.\d+)?", x))
+
+    for path in sorted((ROOT / "docs" / "data").glob("*.json")):
+        walk(json.loads(path.read_text(encoding="utf-8")))
+    return found
+
+
+DECIMAL = re.compile(r"(?<![\w.§:])\d+\.\d+(?![\w.]*\])")
+
+
+def _prose_decimals(text: str) -> list[str]:
+    """The decimal numbers of a page's prose: outside the generated blocks, code, link
+    targets and section numbers."""
+    text = re.sub(r"<!-- (\w+) -->.*?<!-- /\1 -->", "", text, flags=re.DOTALL)
+    text = FENCE.sub("", text)
+    text = INLINE_CODE.sub("", text)
+    text = re.sub(r"\]\([^)]*\)", "]", text)
+    return DECIMAL.findall(text)
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/results.md"], ids=lambda p: p)
+def test_the_reader_pages_hand_written_numbers_are_in_the_data_files(page):
+    """A result typed into the README or the results page by hand (outside the generated
+    blocks) must be a number of docs/data: every decimal of their prose is found there, so a
+    number edited on a page alone, or left behind when its data changed, fails."""
+    numbers = _data_numbers()
+    missing = [
+        m
+        for m in _prose_decimals((ROOT / page).read_text(encoding="utf-8"))
+        if round(float(m), 1) not in numbers
+    ]
+    assert not missing, f"{page}: {missing} are in no docs/data file"
+    # the check is live: a number typed into the prose that no data file holds is caught
+    fake = next(f"{v / 10:.1f}" for v in range(101, 10_000) if round(v / 10, 1) not in numbers)
+    assert _prose_decimals(f"DARL got {fake}% [see](x.md#a-1.5), §11.1") == [fake]
