@@ -6,7 +6,8 @@
 #
 # 1. the validation pass again with the frozen code of the records (it must find nothing left
 #    to run; it stops here if a job is missing);
-# 2. the second pass: the test (the calibrated experts and experts,c=strong), read once;
+# 2. the second pass: the test (the calibrated experts and experts,c=strong), its 120 jobs in
+#    two streams at once, then the whole pass, which writes the report: read once;
 # 3. the sensed-reactive rule on seed 0's test episodes in the same world, into results.json
 #    rule_evaders["12 s world"] (its Table 1 row);
 # 4. the 15 s world's Table 1 kept under table1_15s_world, table1_paper_learner marked as that
@@ -36,6 +37,27 @@ if grep -q "^\[run " "$ROOT/finish_validation.log"; then
 fi
 
 echo "== 2. the test, read once =="
+# the test jobs in two streams at once (every other one each; both cores), then the whole pass,
+# which finds them done and writes the report: the test's numbers are first read there
+test_ids() {
+  PYTHONPATH="$WT/src" $PY - "$1" <<'PY'
+import sys
+
+from darl.reproduce.jobs import eval_sizes, plan_jobs, validation_ids
+
+jobs = plan_jobs("quick", 10, (), None, eval_sizes("quick"), False)
+ok = set(validation_ids(jobs))
+test = [j.id for j in jobs if j.id not in ok]
+print(" ".join(f"--job {j}" for j in test[int(sys.argv[1])::2]))
+PY
+}
+# shellcheck disable=SC2046
+old reproduce --preset quick --seeds 10 --out "$ROOT" --records "$REC" $(test_ids 0) \
+  > "$ROOT/finish_test_a.log" 2>&1 &
+# shellcheck disable=SC2046
+old reproduce --preset quick --seeds 10 --out "$ROOT" --records "$REC" $(test_ids 1) \
+  > "$ROOT/finish_test_b.log" 2>&1 &
+wait
 old reproduce --preset quick --seeds 10 --out "$ROOT" --records "$REC" | tee "$ROOT/finish_test.log"
 
 echo "== 3. the sensed-reactive rule in the same world =="
