@@ -106,7 +106,7 @@ PY
 $PY -m darl.reproduce.pages
 
 echo "== 5. the zoo's seed-0 cells =="
-$PY -m pytest -q -p no:xdist -m slow tests/test_zoo_cells.py
+$PY -m pytest -q -n 2 -m slow tests/test_zoo_cells.py
 
 echo "done. By hand: the README's results box and the explanation under its Table 1,"
 echo "docs/results.md's box and the Table 1 command; then the default suite."
