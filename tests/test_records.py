@@ -177,3 +177,22 @@ def test_the_shipped_records_stay_small():
         for name, want in listed.items():
             got = meta.parent / name
             assert got.is_file() and got.stat().st_size == want["bytes"], got
+
+
+def test_this_commit_plans_the_jobs_the_shipped_records_hold():
+    """A fresh clone restores the shipped Table 1 instead of training it again: this commit's
+    plan of ``darl reproduce --preset quick --seeds 10`` gives every recorded job the inputs
+    (config, episodes, seeds, upstream jobs) that its record was made with, so each one counts
+    as done (darl.reproduce.jobdirs). A change to the preset or to the job inputs that would
+    retrain the table fails here."""
+    base = zoo.root() / "quick"
+    done = {p.parent.relative_to(base).as_posix(): p for p in base.rglob("done.json")}
+    if not done:
+        pytest.skip("no quick records shipped")
+    jobs = {j.out: j for j in rj.plan_jobs("quick", 10, (), None, rj.eval_sizes("quick"), False)}
+    stale = [
+        out
+        for out, p in done.items()
+        if out not in jobs or json.loads(p.read_text())["inputs_sha"] != jobs[out].inputs_sha
+    ]
+    assert not stale, f"{len(stale)} of {len(done)} records no longer match: {stale[:5]}"
