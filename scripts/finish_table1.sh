@@ -5,7 +5,8 @@
 #   bash scripts/finish_table1.sh            # ROOT=runs/t1/root CODE=e98efe4 by default
 #
 # 1. the validation pass again with the frozen code of the records (it must find nothing left
-#    to run; it stops here if a job is missing);
+#    to run; it stops here if a job is missing), and every run's kept-score snapshots there
+#    (a seed trained on another machine: scripts/table1_snapshots.sh first);
 # 2. the second pass: the test (the calibrated experts and experts,c=strong), its 120 jobs in
 #    two streams at once, then the whole pass, which writes the report: read once;
 # 3. the sensed-reactive rule on seed 0's test episodes in the same world, into results.json
@@ -34,6 +35,15 @@ old reproduce --preset quick --seeds 10 --out "$ROOT" --records "$REC" --validat
   | tee "$ROOT/finish_validation.log"
 if grep -q "^\[run " "$ROOT/finish_validation.log"; then
   echo "validation jobs were still missing and have run now: rerun this script"; exit 1
+fi
+
+# the kept score plays each run's last 5 snapshots, which no record holds: a seed trained on
+# another machine needs them again first (scripts/table1_snapshots.sh)
+missing=$(for d in "$ROOT"/seed*/stage1 "$ROOT"/seed*/stage2_*; do
+  [ "$(ls "$d/snapshots" 2>/dev/null | wc -l)" -ge 5 ] || echo "${d#"$ROOT"/}"; done)
+if [ -n "$missing" ]; then
+  echo "no snapshots for the kept score in:" $missing
+  echo "run scripts/table1_snapshots.sh for those seeds first"; exit 1
 fi
 
 echo "== 2. the test, read once =="
