@@ -10,5 +10,5 @@ mapfile -t new < <(git ls-files --others --exclude-standard "$REC" | grep '/reco
 [ ${#new[@]} -eq 0 ] && { echo "no new whole record"; exit 0; }
 git add -- "${new[@]}"
 all=$(find "$REC" -name record.json | wc -l)
-git commit -q -m "records: ${#new[@]} more finished job record(s) of the ${PRESET:-quick} Table 1 over seeds 0-9 (validation jobs; $all in all)" -- "${new[@]}"
+git commit -q -m "records: ${#new[@]} more finished job record(s) of the ${PRESET:-quick} Table 1 over seeds 0-9 (${MSG:-validation jobs}; $all in all)" -- "${new[@]}"
 git log --oneline -1
