@@ -4,7 +4,6 @@ the README's and the results page's boxes, the results page's Table 1 command, t
 entries and world.md's line on the worlds. None of it depends on the test's numbers; the
 Open questions do, and are left to write by hand once the table is read."""
 
-import re
 from pathlib import Path
 
 R = Path("README.md")
