@@ -37,8 +37,14 @@ if grep -q "^\[run " "$ROOT/finish_validation.log"; then
   echo "validation jobs were still missing and have run now: rerun this script"; exit 1
 fi
 
-# the kept score plays each run's last 5 snapshots, which no record holds: a seed trained on
-# another machine needs them again first (scripts/table1_snapshots.sh)
+# the kept score plays each run's last 5 snapshots, which no record holds: those kept in git
+# (snapshots/, scripts/keep_snapshots.sh) go into the root; a seed trained on another machine
+# needs them again first (scripts/table1_snapshots.sh)
+for d in snapshots/quick/seed*/*/snapshots; do
+  [ -d "$d" ] || continue
+  j=${d#snapshots/quick/}; j=${j%/snapshots}
+  [ "$(ls "$ROOT/$j/snapshots" 2>/dev/null | wc -l)" -ge 5 ] || { mkdir -p "$ROOT/$j/snapshots"; cp -r "$d"/. "$ROOT/$j/snapshots/"; }
+done
 missing=$(for d in "$ROOT"/seed*/stage1 "$ROOT"/seed*/stage2_*; do
   [ "$(ls "$d/snapshots" 2>/dev/null | wc -l)" -ge 5 ] || echo "${d#"$ROOT"/}"; done)
 if [ -n "$missing" ]; then
