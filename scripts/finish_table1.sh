@@ -37,16 +37,13 @@ if grep -q "^\[run " "$ROOT/finish_validation.log"; then
   echo "validation jobs were still missing and have run now: rerun this script"; exit 1
 fi
 
-# the kept score plays each run's last 5 snapshots, which no record holds: those kept in git
-# (snapshots/, scripts/keep_snapshots.sh) go into the root; a seed trained on another machine
-# needs them again first (scripts/table1_snapshots.sh)
-for d in snapshots/quick/seed*/*/snapshots; do
-  [ -d "$d" ] || continue
-  j=${d#snapshots/quick/}; j=${j%/snapshots}
-  [ "$(ls "$ROOT/$j/snapshots" 2>/dev/null | wc -l)" -ge 5 ] || { mkdir -p "$ROOT/$j/snapshots"; cp -r "$d"/. "$ROOT/$j/snapshots/"; }
-done
-missing=$(for d in "$ROOT"/seed*/stage1 "$ROOT"/seed*/stage2_*; do
-  [ "$(ls "$d/snapshots" 2>/dev/null | wc -l)" -ge 5 ] || echo "${d#"$ROOT"/}"; done)
+# the kept score plays each run's last 5 snapshots, which no record holds: a seed trained on
+# another machine needs them again first (scripts/table1_snapshots.sh)
+declare -A RUN=([BE]=stage1 [SA]=stage2_sa [MA]=stage2_ma [DARL]=stage2_darl [NSA]=stage2_nsa)
+missing=$(for d in "$ROOT"/seed*; do s=${d##*/}; for m in BE SA MA DARL NSA; do
+  [ -e "$REC/$s/eval/$m/record.json" ] && continue  # its test is recorded
+  [ "$(ls "$d/${RUN[$m]}/snapshots" 2>/dev/null | wc -l)" -ge 5 ] || echo "$s/${RUN[$m]}"
+done; done)
 if [ -n "$missing" ]; then
   echo "no snapshots for the kept score in:" $missing
   echo "run scripts/table1_snapshots.sh for those seeds first"; exit 1
